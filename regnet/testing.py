@@ -1,0 +1,193 @@
+"""Input builders shared by the tests and the benchmarks.
+
+Nothing here is needed for inference; it makes reproducible synthetic clouds
+that look like the single-view tabletop scenes REGNet consumes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tabletop_cloud(n: int = 25600, n_objects: int = 10, seed: int = 0, table_z: float = 0.0) -> np.ndarray:
+    """A synthetic tabletop scene: a 0.6 m x 0.6 m table plane plus objects.
+
+    About 45% of the points lie on the table (with 1 mm noise), the rest on the
+    surfaces of ``n_objects`` boxes, cylinders and spheres of 3-12 cm placed on
+    it, so point density is strongly non-uniform, as in a real capture.
+
+    Args:
+        n: number of points.
+        n_objects: number of objects on the table (>= 0).
+        seed: seed of the generator; the same seed gives the same cloud.
+        table_z: height of the table plane (metres).
+
+    Returns:
+        ``(n, 3)`` float32 array in metres, in random order.
+    """
+    rng = np.random.default_rng(seed)
+    n_table = n if n_objects == 0 else int(0.45 * n)
+    parts = [
+        np.column_stack(
+            [rng.uniform(-0.3, 0.3, n_table), rng.uniform(-0.3, 0.3, n_table), rng.normal(table_z, 0.001, n_table)]
+        )
+    ]
+    if n_objects > 0:
+        per = np.full(n_objects, (n - n_table) // n_objects)
+        per[: (n - n_table) - per.sum()] += 1
+        for k in range(n_objects):
+            m = int(per[k])
+            c = np.array([rng.uniform(-0.22, 0.22), rng.uniform(-0.22, 0.22), 0.0])
+            size = rng.uniform(0.03, 0.12)
+            kind = k % 3
+            if kind == 0:  # box surface
+                p = rng.uniform(-0.5, 0.5, (m, 3))
+                face = rng.integers(0, 3, m)
+                p[np.arange(m), face] = np.sign(p[np.arange(m), face]) * 0.5
+                p = p * np.array([size, size * 0.7, size * 1.2])
+                p[:, 2] += size * 0.6
+            elif kind == 1:  # cylinder side
+                a = rng.uniform(0, 2 * np.pi, m)
+                p = np.column_stack([0.4 * size * np.cos(a), 0.4 * size * np.sin(a), rng.uniform(0, size * 1.5, m)])
+            else:  # sphere
+                v = rng.normal(size=(m, 3))
+                p = 0.5 * size * v / np.linalg.norm(v, axis=1, keepdims=True)
+                p[:, 2] += 0.5 * size
+            parts.append(p + c + np.array([0.0, 0.0, table_z]) + rng.normal(0, 0.0005, (m, 3)))
+    cloud = np.concatenate(parts).astype(np.float32)
+    return cloud[rng.permutation(len(cloud))]
+
+
+def random_rotations(n: int, seed: int = 0) -> np.ndarray:
+    """``(n, 3, 3)`` float32 rotation matrices, uniform on SO(3)."""
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        axis=1,
+    ).reshape(n, 3, 3)
+    return R.astype(np.float32)
+
+
+# --------------------------------------------------------------------------- brute-force references
+# Pure-torch versions of every kernel in regnet.ops, written for clarity, not
+# speed. They use the kernels' exact arithmetic order, so results compare
+# bit for bit (indices) or to float rounding (features).
+
+
+def _dist2(a, b):
+    """Squared distances (..., n, m) evaluated as ((dx*dx + dy*dy) + dz*dz)."""
+    d = a[..., :, None, :] - b[..., None, :, :]
+    return (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
+
+
+def fps_reference(xyz, npoint: int):
+    """Brute-force farthest point sampling, (B, N, 3) -> (B, npoint) int64."""
+    import torch
+
+    out = torch.zeros((xyz.shape[0], npoint), dtype=torch.int64)
+    for b in range(xyz.shape[0]):
+        p = xyz[b]
+        md = torch.full((p.shape[0],), float("inf"))
+        cur = 0
+        for s in range(1, npoint):
+            d = (p[:, 0] - p[cur, 0]) ** 2 + (p[:, 1] - p[cur, 1]) ** 2 + (p[:, 2] - p[cur, 2]) ** 2
+            md = torch.minimum(md, d)
+            best = md.max()
+            if best > 0:
+                cur = int(torch.nonzero(md == best)[0, 0])  # lowest index on ties
+            out[b, s] = cur
+    return out
+
+
+def ball_query_reference(xyz, new_xyz, radius: float, nsample: int):
+    """Brute-force ball query: first nsample hits in index order, padded with the first."""
+    import torch
+
+    hit = _dist2(new_xyz, xyz) < radius * radius  # (B, M, N)
+    N = xyz.shape[1]
+    ar = torch.arange(N).expand_as(hit)
+    first_k = torch.where(hit, ar, N + ar).sort(dim=-1).values[..., :nsample]
+    if first_k.shape[-1] < nsample:
+        first_k = torch.cat([first_k, first_k.new_full((*first_k.shape[:-1], nsample - first_k.shape[-1]), 2 * N)], -1)
+    count = hit.sum(-1).clamp(max=nsample)
+    slot = torch.arange(nsample)
+    pad = torch.where(count[..., None] > 0, first_k[..., :1], torch.zeros_like(first_k[..., :1]))
+    idx = torch.where(slot < count[..., None], first_k, pad)
+    return idx, count
+
+
+def three_nn_reference(unknown, known):
+    """Brute-force three nearest neighbours (ascending distance, lower index on ties)."""
+    import torch
+
+    d = _dist2(unknown, known)
+    srt, idx = torch.sort(d, dim=-1, stable=True)
+    return srt[..., :3].contiguous(), idx[..., :3].contiguous()
+
+
+def three_interpolate_reference(features, idx, weight):
+    """sum_k weight[b,i,k] * features[b,:,idx[b,i,k]] with plain torch indexing."""
+    import torch
+
+    g = torch.stack([features[b][:, idx[b]] for b in range(features.shape[0])])  # (B, C, n, 3)
+    return (g * weight[:, None]).sum(-1)
+
+
+def group_points_reference(features, idx):
+    """features[b, :, idx[b]] with plain torch indexing, (B, C, M, K)."""
+    import torch
+
+    return torch.stack([features[b][:, idx[b]] for b in range(features.shape[0])])
+
+
+def local_coordinates_reference(xyz, center, rotation):
+    """p_local = R^T (p - c) for every point and grasp, (B, K, N, 3), kernel rounding order."""
+    import torch
+
+    d = xyz[:, None, :, :] - center[:, :, None, :]  # (B, K, N, 3)
+    R = rotation[:, :, None]  # (B, K, 1, 3, 3)
+    cols = [(R[..., 0, j] * d[..., 0] + R[..., 1, j] * d[..., 1]) + R[..., 2, j] * d[..., 2] for j in range(3)]
+    return torch.stack(cols, dim=-1)
+
+
+def _inside(local, lo, hi):
+    return ((local > lo) & (local < hi)).all(dim=-1)
+
+
+def crop_closing_area_reference(xyz, center, rotation, box_min, box_max, max_points: int):
+    """Brute-force crop: first max_points inside points in index order, padded with the first."""
+    import torch
+
+    local = local_coordinates_reference(xyz, center, rotation)
+    inside = _inside(local, box_min, box_max)  # (B, K, N)
+    count = inside.sum(-1)
+    N = xyz.shape[1]
+    if N == 0:
+        B, K = center.shape[:2]
+        return torch.zeros(B, K, max_points, 3), torch.zeros(B, K, max_points, dtype=torch.int64), count
+    ar = torch.arange(N).expand_as(inside)
+    first = torch.where(inside, ar, N + ar).sort(dim=-1).values
+    if first.shape[-1] < max_points:
+        first = torch.cat([first, first.new_full((*first.shape[:-1], max_points - first.shape[-1]), 2 * N)], -1)
+    first = first[..., :max_points]
+    slot = torch.arange(max_points)
+    pad = torch.where(count[..., None] > 0, first[..., :1], torch.zeros_like(first[..., :1]))
+    idx = torch.where(slot < count[..., None], first, pad)
+    loc = torch.gather(local, 2, idx[..., None].expand(*idx.shape, 3))
+    loc = torch.where((count > 0)[..., None, None], loc, torch.zeros_like(loc))
+    return loc, idx, count
+
+
+def gripper_point_counts_reference(xyz, center, rotation, boxes):
+    """Brute-force per-box counts, (B, K, P) int64."""
+    import torch
+
+    local = local_coordinates_reference(xyz, center, rotation)
+    return torch.stack([_inside(local, boxes[p, 0], boxes[p, 1]).sum(-1) for p in range(boxes.shape[0])], dim=-1)
