@@ -1,0 +1,66 @@
+"""Grasp geometry for REGNet: gripper boxes, grasp frames and grasp sets.
+
+Pure numpy (float64), no dependency on the rest of :mod:`regnet`.
+
+* :mod:`.gripper` -- :class:`GripperConfig`, the gripper boxes in the grasp
+  frame (x = approach, y = closing axis, z = x × y, origin at the finger base).
+* :mod:`.frames` -- the paper's ``(c, r, theta)`` representation, poses,
+  origin <-> closing-centre conversion, rotation distances.
+* :mod:`.grasp_set` -- :class:`GraspSet`, a batch of grasps with NMS, I/O and
+  graspnetAPI conversion.
+
+Units: metres and radians throughout.
+"""
+
+from .frames import (
+    DEGENERATE_EPS,
+    ORTHONORMAL_TOL,
+    canonicalize_r_theta,
+    check_rotation,
+    closing_center_from_origin,
+    grasp_pose,
+    horizontal_basis,
+    invert_pose,
+    offset_along_approach,
+    origin_from_closing_center,
+    points_grasp_to_world,
+    points_world_to_grasp,
+    pose_to_center_rotation,
+    project_to_rotation,
+    r_theta_from_rotation,
+    random_rotations,
+    rotation_distance,
+    rotation_from_r_theta,
+    wrap_angle,
+)
+from .grasp_set import COLUMNS, GRASPNET_COLUMNS, NUM_COLUMNS, GraspSet
+from .gripper import BOX_NAMES, GripperConfig, points_in_box
+
+__all__ = [
+    "BOX_NAMES",
+    "COLUMNS",
+    "DEGENERATE_EPS",
+    "GRASPNET_COLUMNS",
+    "NUM_COLUMNS",
+    "ORTHONORMAL_TOL",
+    "GraspSet",
+    "GripperConfig",
+    "canonicalize_r_theta",
+    "check_rotation",
+    "closing_center_from_origin",
+    "grasp_pose",
+    "horizontal_basis",
+    "invert_pose",
+    "offset_along_approach",
+    "origin_from_closing_center",
+    "points_grasp_to_world",
+    "points_in_box",
+    "points_world_to_grasp",
+    "pose_to_center_rotation",
+    "project_to_rotation",
+    "r_theta_from_rotation",
+    "random_rotations",
+    "rotation_distance",
+    "rotation_from_r_theta",
+    "wrap_angle",
+]

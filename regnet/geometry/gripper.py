@@ -1,0 +1,272 @@
+"""Parallel-jaw gripper geometry in the grasp frame.
+
+Grasp frame (the authors' convention, official-code notes §5.1, §6, §7)
+------------------------------------------------------------------------
+* origin: the finger base, i.e. the front face of the palm (the point the
+  authors' code stores as the grasp "centre" ``c``);
+* ``x``: approach direction (from the palm towards the fingertips);
+* ``y``: closing axis (finger to finger), the paper's ``r``;
+* ``z = x × y``: the "minor" axis, along the hand thickness.
+
+All lengths are in metres. Every box is an axis-aligned box *in the grasp
+frame*, stored as a ``(2, 3)`` array ``[[x_min, y_min, z_min], [x_max, y_max,
+z_max]]``. Whether the faces are inclusive or not is left to the consumer; the
+authors use strict inequalities (``lo < p < hi``) everywhere except the
+evaluation's closing region, which starts at ``x >= 0`` (notes §7, §9.2).
+:func:`points_in_box` implements both.
+
+Box layout (default gripper, notes §7)::
+
+                 z = +/- height/2 for every box
+      y ^
+        |  +-----------+-----------------------+   y = width/2 + finger_thickness
+        |  |           |  left_finger          |
+        |  |           +-----------------------+   y = width/2
+        |  |   palm    |  closing              |
+        |  |           +-----------------------+   y = -width/2
+        |  |           |  right_finger         |
+        |  +-----------+-----------------------+   y = -width/2 - finger_thickness
+        +--x=-palm_depth---x=0-------------x=depth----> x (approach)
+
+The authors' evaluation tests the finger slabs over ``-palm_depth < x < depth``;
+for ``x < 0`` that part lies inside the palm box, so the union palm ∪ fingers
+is the same hand volume as theirs while our boxes do not overlap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "BOX_NAMES",
+    "GripperConfig",
+    "points_in_box",
+]
+
+#: Order of the boxes returned by :meth:`GripperConfig.boxes`.
+BOX_NAMES: tuple[str, ...] = ("palm", "left_finger", "right_finger", "closing")
+
+#: Physical parts of the hand (what collides), in drawing order.
+_PART_NAMES: tuple[str, ...] = ("palm", "left_finger", "right_finger")
+
+#: Largest value accepted for any length; anything bigger is assumed to be mm.
+_MAX_METRES = 1.0
+
+
+def _box(lo: Sequence[float], hi: Sequence[float]) -> np.ndarray:
+    """Build one ``(2, 3)`` float64 box ``[min, max]`` (metres)."""
+    return np.array([lo, hi], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """Dimensions of a two-finger parallel-jaw gripper, in metres.
+
+    Defaults are the REGNet values (official code ``train.py`` L73-74 and
+    ``eval_score/configs/config.py``; notes §1, §7). Changing them changes the
+    collision model and the ground truth labels, so a network trained for one
+    gripper must be retrained for another.
+
+    Attributes:
+        width: maximum opening between the inner finger faces along the
+            grasp ``y`` axis, metres (REGNet: 0.08).
+        depth: finger length along the approach axis ``x``, measured from the
+            finger base (frame origin) to the fingertips, metres (0.06).
+        finger_thickness: thickness of each finger along ``y``, metres (0.01).
+        height: hand thickness along the grasp ``z`` axis, metres (0.01).
+        palm_depth: extent of the palm behind the origin along ``-x``,
+            metres (0.06; the authors' ``BOTTOM_LENGTH``).
+
+    Raises:
+        ValueError: in ``__post_init__`` if a field is not a positive finite
+            number, or exceeds 1 m (which almost always means millimetres).
+    """
+
+    width: float = 0.08
+    """Maximum opening (inner finger distance) along grasp y, metres."""
+
+    depth: float = 0.06
+    """Finger length along the approach axis x from the finger base, metres."""
+
+    finger_thickness: float = 0.01
+    """Finger thickness along grasp y, metres."""
+
+    height: float = 0.01
+    """Hand thickness along grasp z, metres."""
+
+    palm_depth: float = 0.06
+    """Palm extent behind the frame origin along -x, metres."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(
+                    f"GripperConfig.{f.name} must be a real number in metres, got {value!r}"
+                )
+            value = float(value)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(
+                    f"GripperConfig.{f.name} must be a positive finite length in metres, got {value!r}"
+                )
+            if value > _MAX_METRES:
+                raise ValueError(
+                    f"GripperConfig.{f.name} = {value!r} is larger than {_MAX_METRES} m; "
+                    "gripper dimensions are in metres, not millimetres"
+                )
+            object.__setattr__(self, f.name, value)
+
+    # ------------------------------------------------------------------ io
+    def to_dict(self) -> dict[str, float]:
+        """Return the fields as a JSON-safe ``dict`` of Python floats (metres)."""
+        return {k: float(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "GripperConfig":
+        """Build a config from a mapping produced by :meth:`to_dict`.
+
+        Missing keys take the defaults; unknown keys are rejected.
+
+        Args:
+            data: mapping field name -> length in metres.
+
+        Raises:
+            ValueError: naming every unknown key, or from validation.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"GripperConfig.from_dict expects a mapping, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in data if k not in known)
+        if unknown:
+            raise ValueError(
+                f"unknown GripperConfig key(s): {', '.join(unknown)}; known keys: {', '.join(sorted(known))}"
+            )
+        return cls(**dict(data))
+
+    # ------------------------------------------------------------ geometry
+    @property
+    def closing_center_offset(self) -> float:
+        """Distance along the approach ``x`` from the frame origin to the centre
+        of the closing area, metres (``depth / 2``)."""
+        return 0.5 * self.depth
+
+    def boxes(self) -> dict[str, np.ndarray]:
+        """All gripper boxes in the grasp frame, in the order of :data:`BOX_NAMES`.
+
+        Returns:
+            ordered ``dict`` name -> ``(2, 3)`` float64 ``[min, max]`` (metres):
+
+            * ``"palm"``: ``-palm_depth < x < 0``,
+              ``|y| < width/2 + finger_thickness``, ``|z| < height/2``;
+            * ``"left_finger"``: ``0 < x < depth``,
+              ``width/2 < y < width/2 + finger_thickness``, ``|z| < height/2``;
+            * ``"right_finger"``: the mirror image in ``y``;
+            * ``"closing"``: the gripper closing area, ``0 < x < depth``,
+              ``|y| < width/2``, ``|z| < height/2``.
+
+            A fresh copy is returned on every call.
+        """
+        hw = 0.5 * self.width
+        hh = 0.5 * self.height
+        outer = hw + self.finger_thickness
+        return {
+            "palm": _box((-self.palm_depth, -outer, -hh), (0.0, outer, hh)),
+            "left_finger": _box((0.0, hw, -hh), (self.depth, outer, hh)),
+            "right_finger": _box((0.0, -outer, -hh), (self.depth, -hw, hh)),
+            "closing": _box((0.0, -hw, -hh), (self.depth, hw, hh)),
+        }
+
+    def boxes_array(self, names: Sequence[str] | None = None) -> np.ndarray:
+        """Boxes stacked for a point-counting kernel.
+
+        Args:
+            names: box names to include, in the wanted order; ``None`` means
+                all of :data:`BOX_NAMES` in that order.
+
+        Returns:
+            ``(P, 2, 3)`` float32 array, ``[:, 0]`` = min and ``[:, 1]`` = max
+            corner in the grasp frame, metres.
+
+        Raises:
+            ValueError: naming any unknown box name.
+        """
+        all_boxes = self.boxes()
+        if names is None:
+            names = BOX_NAMES
+        if isinstance(names, str):
+            names = (names,)
+        unknown = [n for n in names if n not in all_boxes]
+        if unknown:
+            raise ValueError(f"unknown box name(s) {unknown}; known: {list(BOX_NAMES)}")
+        if len(names) == 0:
+            return np.zeros((0, 2, 3), dtype=np.float32)
+        return np.stack([all_boxes[n] for n in names]).astype(np.float32)
+
+    def refine_box(self) -> np.ndarray:
+        """Refine Network crop box in the grasp frame (notes §5.2).
+
+        Returns:
+            ``(2, 3)`` float64 ``[min, max]``: ``0 < x < depth/2``,
+            ``|y| < width/2``, ``|z| < height/2`` (metres). The authors test
+            it with strict inequalities and keep a proposal if more than 5
+            points fall inside.
+        """
+        hw = 0.5 * self.width
+        hh = 0.5 * self.height
+        return _box((0.0, -hw, -hh), (0.5 * self.depth, hw, hh))
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of the smallest origin-centred sphere containing every box,
+        metres (maximum corner norm over :meth:`boxes`)."""
+        b = self.boxes_array().astype(np.float64)  # (P, 2, 3)
+        # every corner of a box picks, per axis, either min or max: the largest
+        # norm uses the larger absolute value on each axis.
+        per_axis = np.max(np.abs(b), axis=1)  # (P, 3)
+        return float(np.max(np.linalg.norm(per_axis, axis=-1)))
+
+    def gripper_mesh_boxes(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Physical hand parts as centre / half-extent pairs, for drawing.
+
+        Returns:
+            ordered ``dict`` over ``"palm"``, ``"left_finger"``,
+            ``"right_finger"``: name -> ``(center (3,), half_extents (3,))``
+            float64, in the grasp frame, metres. To draw in the world, map the
+            box corners with ``T_world_grasp``.
+        """
+        all_boxes = self.boxes()
+        out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name in _PART_NAMES:
+            lo, hi = all_boxes[name]
+            out[name] = (0.5 * (lo + hi), 0.5 * (hi - lo))
+        return out
+
+
+def points_in_box(points: np.ndarray, box: np.ndarray, strict: bool = True) -> np.ndarray:
+    """Membership of points in one axis-aligned box (numpy reference).
+
+    Args:
+        points: ``(..., 3)`` points in the same frame as the box (usually the
+            grasp frame), metres.
+        box: ``(2, 3)`` ``[min, max]``, metres.
+        strict: ``True`` tests ``min < p < max`` on every axis (the authors'
+            rule); ``False`` tests ``min <= p <= max``.
+
+    Returns:
+        ``(...)`` bool mask.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    b = np.asarray(box, dtype=np.float64)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points must have shape (..., 3), got {p.shape}")
+    if b.shape != (2, 3):
+        raise ValueError(f"box must have shape (2, 3), got {b.shape}")
+    if strict:
+        inside = (p > b[0]) & (p < b[1])
+    else:
+        inside = (p >= b[0]) & (p <= b[1])
+    return np.all(inside, axis=-1)
