@@ -148,26 +148,42 @@ void three_nn(const float* unknown, const float* known, int64_t B, int64_t n, in
     Grid grid;
     grid.build(kn, m, cell, std::max<int64_t>(64, 16 * m));
     const int maxring = std::max({grid.nx, grid.ny, grid.nz});
+    // Visit the queries in cell order, so consecutive queries reuse the same
+    // known points from cache.
+    std::vector<int32_t> qorder(n);
+    {
+      std::vector<int32_t> start(grid.ncells() + 1, 0), qcell(n);
+      for (int64_t i = 0; i < n; ++i) {
+        qcell[i] = int32_t(grid.cell_id(grid.cell_x(un.x[i]), grid.cell_y(un.y[i]), grid.cell_z(un.z[i])));
+        ++start[qcell[i] + 1];
+      }
+      for (int64_t c = 0; c < grid.ncells(); ++c) start[c + 1] += start[c];
+      for (int64_t i = 0; i < n; ++i) qorder[start[qcell[i]]++] = int32_t(i);
+    }
     parallel_for(n, num_threads, 256, [&](int64_t i0, int64_t i1) {
-      for (int64_t i = i0; i < i1; ++i) {
+      for (int64_t qi = i0; qi < i1; ++qi) {
+        const int64_t i = qorder[qi];
         const float qx = un.x[i], qy = un.y[i], qz = un.z[i];
         const int cx = grid.cell_x(qx), cy = grid.cell_y(qy), cz = grid.cell_z(qz);
         Top3 top;
+        auto scan = [&](int32_t s0, int32_t s1) {
+          for (int32_t s = s0; s < s1; ++s) {
+            const float d = dist2(grid.sx[s], grid.sy[s], grid.sz[s], qx, qy, qz);
+            if (d <= top.d[2]) top.push(d, grid.order[s]);
+          }
+        };
         for (int r = 0; r <= maxring; ++r) {
           const int x0 = cx - r, x1 = cx + r, y0 = cy - r, y1 = cy + r, z0 = cz - r, z1 = cz + r;
+          const int xa = std::max(x0, 0), xb = std::min(x1, grid.nx - 1);
           for (int zz = std::max(z0, 0); zz <= std::min(z1, grid.nz - 1); ++zz)
             for (int yy = std::max(y0, 0); yy <= std::min(y1, grid.ny - 1); ++yy) {
-              const bool face = zz == z0 || zz == z1 || yy == y0 || yy == y1;
               const int64_t row = grid.cell_id(0, yy, zz);
-              auto scan = [&](int xx) {
-                for (int32_t s = grid.cell_start[row + xx]; s < grid.cell_start[row + xx + 1]; ++s)
-                  top.push(dist2(grid.sx[s], grid.sy[s], grid.sz[s], qx, qy, qz), grid.order[s]);
-              };
-              if (face) {
-                for (int xx = std::max(x0, 0); xx <= std::min(x1, grid.nx - 1); ++xx) scan(xx);
+              if (zz == z0 || zz == z1 || yy == y0 || yy == y1) {
+                // a face row of the shell: its cells are contiguous in memory
+                scan(grid.cell_start[row + xa], grid.cell_start[row + xb + 1]);
               } else {
-                if (x0 >= 0) scan(x0);
-                if (x1 < grid.nx && x1 != x0) scan(x1);
+                if (x0 >= 0) scan(grid.cell_start[row + x0], grid.cell_start[row + x0 + 1]);
+                if (x1 < grid.nx && x1 != x0) scan(grid.cell_start[row + x1], grid.cell_start[row + x1 + 1]);
               }
             }
           // Distance from q to the nearest face of the searched cube that still
