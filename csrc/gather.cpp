@@ -26,6 +26,30 @@ void gather_row(const float* __restrict src, const int32_t* __restrict idx, int6
   for (int64_t i = 0; i < len; ++i) dst[i] = src[idx[i]];
 }
 
+__attribute__((target_clones("avx512f", "avx2", "default")))
+void interpolate_rows(const float* __restrict f, int64_t m, int64_t rows, const int32_t* __restrict ii,
+                      const float* __restrict w, int64_t n, float* __restrict o) {
+  if (rows == 4) {
+    const float *f0 = f, *f1 = f + m, *f2 = f + 2 * m, *f3 = f + 3 * m;
+    float *o0 = o, *o1 = o + n, *o2 = o + 2 * n, *o3 = o + 3 * n;
+    for (int64_t i = 0; i < n; ++i) {
+      const int32_t a = ii[3 * i], b = ii[3 * i + 1], c = ii[3 * i + 2];
+      const float wa = w[3 * i], wb = w[3 * i + 1], wc = w[3 * i + 2];
+      o0[i] = wa * f0[a] + wb * f0[b] + wc * f0[c];
+      o1[i] = wa * f1[a] + wb * f1[b] + wc * f1[c];
+      o2[i] = wa * f2[a] + wb * f2[b] + wc * f2[c];
+      o3[i] = wa * f3[a] + wb * f3[b] + wc * f3[c];
+    }
+    return;
+  }
+  for (int64_t r = 0; r < rows; ++r) {
+    const float* fr = f + r * m;
+    float* orow = o + r * n;
+    for (int64_t i = 0; i < n; ++i)
+      orow[i] = w[3 * i] * fr[ii[3 * i]] + w[3 * i + 1] * fr[ii[3 * i + 1]] + w[3 * i + 2] * fr[ii[3 * i + 2]];
+  }
+}
+
 }  // namespace
 
 void group_points(const float* features, const int64_t* idx, int64_t B, int64_t C, int64_t N, int64_t MK,
@@ -59,15 +83,15 @@ void three_interpolate(const float* features, const int64_t* idx, const float* w
   const std::vector<int32_t> id = narrow_indices(idx, B * n * 3, m, "idx");
   for (int64_t i = 0; i < B * n * 3; ++i)
     if (!std::isfinite(weight[i])) throw ArgError("weight contains NaN or inf at flat position " + std::to_string(i));
-  parallel_for(B * C, num_threads, 4, [&](int64_t r0, int64_t r1) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t b = r / C;
-      const float* f = features + r * m;
-      const int32_t* ii = id.data() + b * n * 3;
-      const float* w = weight + b * n * 3;
-      float* o = out + r * n;
-      for (int64_t i = 0; i < n; ++i)
-        o[i] = w[3 * i] * f[ii[3 * i]] + w[3 * i + 1] * f[ii[3 * i + 1]] + w[3 * i + 2] * f[ii[3 * i + 2]];
+  // Blocks of kRows channels share one pass over the (idx, weight) arrays.
+  constexpr int64_t kRows = 4;
+  const int64_t blocks_per_batch = (C + kRows - 1) / kRows;
+  parallel_for(B * blocks_per_batch, num_threads, 2, [&](int64_t k0, int64_t k1) {
+    for (int64_t k = k0; k < k1; ++k) {
+      const int64_t b = k / blocks_per_batch, c0 = (k % blocks_per_batch) * kRows;
+      const int64_t rows = std::min(kRows, C - c0);
+      interpolate_rows(features + (b * C + c0) * m, m, rows, id.data() + b * n * 3, weight + b * n * 3, n,
+                       out + (b * C + c0) * n);
     }
   });
 }
