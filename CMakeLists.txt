@@ -34,10 +34,21 @@ string(SHA256 REGNET_SOURCE_HASH "${REGNET_SRC_CONCAT}")
 pybind11_add_module(_C MODULE ${REGNET_SOURCES})
 target_link_libraries(_C PRIVATE Eigen3::Eigen)
 target_compile_definitions(_C PRIVATE REGNET_SOURCE_HASH="${REGNET_SOURCE_HASH}")
-# -O3, no -march=native: hot loops carry target_clones (runtime dispatch between
-# AVX-512, AVX2 and baseline x86-64). -ffp-contract=off keeps a*b+c unfused so the
-# kernels' squared distances are bit-identical to the pure-torch references.
+# -O3, no -march=native. REGNET_SIMD picks how the hot loops use SIMD:
+#   baseline (default): plain x86-64 (SSE2) code; measured as fast as the others (README)
+#   dispatch: target_clones for AVX-512 / AVX2 / baseline, chosen at load time
+#   avx2: the whole module built with -mavx2 -mfma
+# -ffp-contract=off keeps a*b+c unfused so the kernels' squared distances are
+# bit-identical to the pure-torch references (and independent of the SIMD level).
+set(REGNET_SIMD "baseline" CACHE STRING "baseline | dispatch | avx2")
 target_compile_options(_C PRIVATE -O3 -ffp-contract=off -fno-math-errno -Wall -Wextra)
+if(REGNET_SIMD STREQUAL "dispatch")
+  target_compile_definitions(_C PRIVATE REGNET_RUNTIME_DISPATCH=1)
+elseif(REGNET_SIMD STREQUAL "avx2")
+  target_compile_options(_C PRIVATE -mavx2 -mfma)
+elseif(NOT REGNET_SIMD STREQUAL "baseline")
+  message(FATAL_ERROR "REGNET_SIMD must be dispatch, baseline or avx2, got ${REGNET_SIMD}")
+endif()
 find_package(Threads REQUIRED)
 target_link_libraries(_C PRIVATE Threads::Threads)
 

@@ -15,6 +15,15 @@
 #include <thread>
 #include <vector>
 
+// Hot loops are compiled for AVX-512, AVX2 and baseline x86-64 and picked at
+// load time (GCC/Clang function multi-versioning). -DREGNET_SIMD=baseline or
+// =avx2 in CMake turns this off (see CMakeLists.txt and the README's numbers).
+#if defined(REGNET_RUNTIME_DISPATCH) && (defined(__x86_64__) || defined(_M_X64))
+#define REGNET_SIMD_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define REGNET_SIMD_CLONES
+#endif
+
 namespace regnet {
 
 // Thrown for bad arguments; pybind11 turns it into a Python ValueError.

@@ -37,7 +37,7 @@ inline float box_bound(const Node& n, float px, float py, float pz) {
 
 inline bool better(float d, int32_t i, float bd, int32_t bi) { return d > bd || (d == bd && i < bi); }
 
-__attribute__((target_clones("avx512f", "avx2", "default")))
+REGNET_SIMD_CLONES
 float leaf_update(const float* __restrict x, const float* __restrict y, const float* __restrict z,
                   float* __restrict md, int32_t len, float px, float py, float pz) {
   float m = 0.0f;

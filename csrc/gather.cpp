@@ -21,12 +21,12 @@ std::vector<int32_t> narrow_indices(const int64_t* idx, int64_t count, int64_t l
   return out;
 }
 
-__attribute__((target_clones("avx512f", "avx2", "default")))
+REGNET_SIMD_CLONES
 void gather_row(const float* __restrict src, const int32_t* __restrict idx, int64_t len, float* __restrict dst) {
   for (int64_t i = 0; i < len; ++i) dst[i] = src[idx[i]];
 }
 
-__attribute__((target_clones("avx512f", "avx2", "default")))
+REGNET_SIMD_CLONES
 void interpolate_rows(const float* __restrict f, int64_t m, int64_t rows, const int32_t* __restrict ii,
                       const float* __restrict w, int64_t n, float* __restrict o) {
   if (rows == 4) {

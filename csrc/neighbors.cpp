@@ -7,7 +7,7 @@ namespace {
 
 // Appends, in increasing index order, the indices j (scanning 0..n-1) with
 // dist2(p_j, q) < r2, stopping after k hits. Returns the number of hits.
-__attribute__((target_clones("avx512f", "avx2", "default")))
+REGNET_SIMD_CLONES
 int32_t scan_first_k(const float* __restrict x, const float* __restrict y, const float* __restrict z, int64_t n,
                      float qx, float qy, float qz, float r2, int32_t k, int32_t* __restrict hits) {
   constexpr int kBlock = 64;
