@@ -191,3 +191,73 @@ def gripper_point_counts_reference(xyz, center, rotation, boxes):
 
     local = local_coordinates_reference(xyz, center, rotation)
     return torch.stack([_inside(local, boxes[p, 0], boxes[p, 1]).sum(-1) for p in range(boxes.shape[0])], dim=-1)
+
+
+# --------------------------------------------------------------------------- a scene with known grasps
+
+
+def known_grasp_scene(n: int = 4096, seed: int = 0, n_boxes: int = 3):
+    """A table with ``n_boxes`` long boxes and their known top-down grasps.
+
+    Each box is 3 cm wide, 10 cm long and 6 cm tall; its grasps approach
+    straight down, close across the 3 cm width, with closing-area centres
+    along the box's long axis and 1-2 cm below its top face. Points sample
+    the table and the boxes' top and side faces; the point confidence is
+    eq. 1 of the paper (d_th = 0.02 m) from the grasp centres.
+
+    Returns:
+        dict with ``points (n, 3)``, ``colors (n, 3)`` in [0, 1],
+        ``confidence (n,)``, ``grasp_poses (G, 4, 4)`` (finger-base origins,
+        GripperConfig() depth), ``grasp_centers (G, 3)`` and ``grasp_scores (G,)``,
+        all numpy float32 (poses float64).
+    """
+    from .geometry.gripper import GripperConfig
+
+    rng = np.random.default_rng(seed)
+    depth = GripperConfig().depth
+    n_table = n // 3
+    pts = [np.column_stack([rng.uniform(-0.3, 0.3, n_table), rng.uniform(-0.3, 0.3, n_table), np.zeros(n_table)])]
+    cols = [np.tile([0.6, 0.5, 0.4], (n_table, 1))]
+    poses, centers = [], []
+    per = (n - n_table) // n_boxes
+    for k in range(n_boxes):
+        yaw = rng.uniform(0, np.pi)
+        cx, cy = -0.15 + 0.15 * k, rng.uniform(-0.1, 0.1)
+        Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        L, W, H = 0.10, 0.03, 0.06
+        m = per if k < n_boxes - 1 else n - n_table - per * (n_boxes - 1)
+        # top face and the four side faces, area-weighted
+        areas = np.array([L * W, L * H, L * H, W * H, W * H])
+        face = rng.choice(5, m, p=areas / areas.sum())
+        u, v = rng.uniform(-0.5, 0.5, m), rng.uniform(0, 1, m)
+        local = np.zeros((m, 3))
+        top, sx, sy = face == 0, (face == 1) | (face == 2), face >= 3
+        local[top] = np.column_stack([u[top] * L, (v[top] - 0.5) * W, np.full(top.sum(), H)])
+        local[sx] = np.column_stack([u[sx] * L, np.where(face[sx] == 1, W / 2, -W / 2), v[sx] * H])
+        local[sy] = np.column_stack([np.where(face[sy] == 3, L / 2, -L / 2), u[sy] * W, v[sy] * H])
+        pts.append(local @ Rz.T + [cx, cy, 0.0])
+        cols.append(np.tile(rng.uniform(0.1, 0.9, 3), (m, 1)))
+        for gx in np.linspace(-0.035, 0.035, 8):
+            for dz in (0.01, 0.02):
+                c = Rz @ np.array([gx, 0.0, H - dz]) + [cx, cy, 0.0]
+                a = np.array([0.0, 0.0, -1.0])  # approach: straight down
+                y = Rz @ np.array([0.0, 1.0, 0.0])  # close across the width
+                R = np.column_stack([a, y, np.cross(a, y)])
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R, c - a * depth / 2
+                poses.append(T)
+                centers.append(c)
+    points = np.concatenate(pts) + rng.normal(0, 0.0005, (n, 3))
+    colors = np.clip(np.concatenate(cols) + rng.normal(0, 0.02, (n, 3)), 0, 1)
+    centers_a = np.array(centers)
+    d = np.linalg.norm(points[:, None] - centers_a[None], axis=-1)
+    conf = np.tanh(np.clip(1 - d / 0.02, 0, None).sum(1))
+    perm = rng.permutation(n)
+    return {
+        "points": points[perm].astype(np.float32),
+        "colors": colors[perm].astype(np.float32),
+        "confidence": conf[perm].astype(np.float32),
+        "grasp_poses": np.array(poses),
+        "grasp_centers": centers_a.astype(np.float32),
+        "grasp_scores": np.full(len(poses), 0.9, np.float32),
+    }

@@ -198,11 +198,12 @@ def horizontal_basis(y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     safe = np.where(degenerate, 1.0, nxy)
     x0 = np.stack([y[..., 1] / safe, -y[..., 0] / safe, np.zeros_like(nxy)], axis=-1)
     if np.any(degenerate):
-        ex = np.zeros_like(y)
-        ex[..., 0] = 1.0
-        fallback = ex - y[..., :1] * y  # (1,0,0) - (e_x . y) y
-        fallback = fallback / np.linalg.norm(fallback, axis=-1, keepdims=True)
-        x0 = np.where(degenerate[..., None], fallback, x0)
+        yd = y[degenerate]
+        fallback = np.zeros_like(yd)
+        fallback[:, 0] = 1.0
+        fallback = fallback - yd[:, :1] * yd  # (1,0,0) - (e_x . y) y
+        x0 = x0.copy()
+        x0[degenerate] = fallback / np.linalg.norm(fallback, axis=-1, keepdims=True)
     z0 = np.cross(x0, y)
     z0 = z0 / np.linalg.norm(z0, axis=-1, keepdims=True)
     return x0, z0, degenerate

@@ -1,0 +1,101 @@
+"""Checkpoints that load without unpickling code.
+
+A checkpoint is a ``torch.save`` of a dict holding only tensors and strings:
+the state dict, the :class:`~regnet.model.config.ModelConfig` and the
+:class:`~regnet.geometry.GripperConfig` as JSON, and optional JSON metadata.
+It is read back with ``torch.load(weights_only=True)``; files are written to a
+temporary name and renamed, so an interrupted save never leaves a torn file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .geometry.gripper import GripperConfig
+from .model.config import ModelConfig
+from .model.network import RegNet
+
+FORMAT = "regnet-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that is missing, unreadable or does not match."""
+
+
+def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any] | None = None,
+                    extra_state: dict[str, Any] | None = None) -> Path:
+    """Writes ``model`` (weights + configs) and JSON-serialisable ``meta`` atomically.
+
+    ``extra_state`` may hold further tensors or nested dicts of tensors (optimizer state for resuming).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format": FORMAT,
+        "version": VERSION,
+        "model_config": model.config.to_json(),
+        "gripper": json.dumps(model.gripper.to_dict(), sort_keys=True),
+        "meta": json.dumps(meta or {}, sort_keys=True),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+    }
+    if extra_state is not None:
+        blob["extra_state"] = extra_state
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(blob, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """The raw checkpoint dict, validated; raises :class:`CheckpointError` with what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"weights file not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any failure here means an unreadable file
+        raise CheckpointError(f"{path} is not a readable regnet checkpoint (corrupted or another format): {e}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a regnet checkpoint (no '{FORMAT}' marker)")
+    if blob.get("version") != VERSION:
+        raise CheckpointError(f"{path} has checkpoint version {blob.get('version')}, this regnet reads {VERSION}")
+    for key in ("model_config", "gripper", "state_dict"):
+        if key not in blob:
+            raise CheckpointError(f"{path} lacks '{key}'")
+    return blob
+
+
+def load_checkpoint(path: str | os.PathLike, expect_config: ModelConfig | None = None) -> tuple[RegNet, dict[str, Any]]:
+    """Rebuilds the model stored at ``path``; returns ``(model in eval mode, meta)``.
+
+    Args:
+        expect_config: when given, the stored ModelConfig must equal it.
+    """
+    blob = read_checkpoint(path)
+    try:
+        cfg = ModelConfig.from_json(blob["model_config"])
+        gripper = GripperConfig.from_dict(json.loads(blob["gripper"]))
+    except (ValueError, TypeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{path} holds an invalid configuration: {e}") from None
+    if expect_config is not None and cfg != expect_config:
+        raise CheckpointError(f"{path} was trained with a different ModelConfig (variant {cfg.variant}, "
+                              f"{cfg.num_points} points) than the one requested")
+    model = RegNet(cfg, gripper)
+    try:
+        model.load_state_dict(blob["state_dict"], strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not match the stored ModelConfig: {e}") from None
+    model.eval()
+    return model, json.loads(blob.get("meta", "{}"))

@@ -1,0 +1,237 @@
+"""Typed configuration of the REGNet model (:class:`ModelConfig`).
+
+Two presets: ``paper`` (the sizes of the paper and the authors' code, N =
+25,600 input points) and ``small`` (fewer points and channels, for training on
+a laptop CPU). The ablations of the paper's Table III are switches of the
+same configuration (:meth:`ModelConfig.preset` with ``variant=``), never
+copies of the code.
+
+Where a value departs from the paper or the authors' code, the field's
+docstring says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+VARIANTS = ("w_rn", "wo_rn", "direct_region", "direct_single", "xyz_only")
+"""Table III variants: full REGNet (w/ RN), without the Refine Network,
+direct regression from grasp-region features (no anchors, no RN), direct
+regression from single-point features (the S4G-like variant), and w/ RN on
+xyz only (no rgb)."""
+
+
+@dataclass(frozen=True)
+class SAConfig:
+    """One PointNet++ set-abstraction level."""
+
+    npoint: int
+    """Centroids chosen by farthest point sampling."""
+    radius: float
+    """Ball-query radius around each centroid, metres."""
+    nsample: int
+    """Neighbours per centroid (first-k in index order, padded)."""
+    mlp: tuple[int, ...]
+    """Output channels of the shared 1x1 conv + BN + ReLU layers."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that fixes the network's shape and its training targets."""
+
+    num_points: int = 25600
+    """Points per input cloud N (the paper: 25,600). Inputs are sampled to it."""
+    use_rgb: bool = True
+    """Feed rgb (3 channels in [0, 1]) besides xyz. False = the 'xyz only' ablation."""
+    sa: tuple[SAConfig, ...] = (
+        SAConfig(5120, 0.02, 64, (128, 128, 256)),
+        SAConfig(1024, 0.08, 64, (256, 256, 512)),
+        SAConfig(256, 0.32, 64, (512, 512, 1024)),
+    )
+    """Set-abstraction levels, coarse to fine order of application (official code §2.1)."""
+    fp: tuple[tuple[int, ...], ...] = ((1024, 1024), (512, 512), (256, 256, 256))
+    """Feature-propagation MLPs, from the coarsest level up to the input points.
+    The last entry's last width is the per-point feature size (256)."""
+    score_mlp: tuple[int, ...] = (512, 256, 256, 128)
+    """Score Network head widths (official code), each 1x1 conv + BN + ReLU + dropout."""
+    score_dropout: float = 0.5
+    """Dropout after every score-head layer during training (official code)."""
+    score_threshold: float = 0.5
+    """c_th: a point is positive when its predicted confidence exceeds it (paper)."""
+
+    num_centers_train: int = 64
+    """k1 during training: positives kept by FPS (paper)."""
+    num_centers_test: int = 1024
+    """k1 at inference; configurable (the authors' test script used 4,000)."""
+    region_radius: float = 0.04
+    """phi, grasp-region ball radius, metres: half the largest gripper dimension
+    (0.08 m), as the paper says. The authors' code used 0.008 m."""
+    region_samples: int = 256
+    """N_g, points kept per grasp region (paper)."""
+    region_features: bool = True
+    """Pool features over the grasp region (True) or use the single point's
+    feature (False: the 'direct single' / S4G-like ablation)."""
+    use_anchors: bool = True
+    """Anchor classification + residuals (True) or direct regression (False)."""
+    num_anchors: int = 8
+    """M = 8 anchors (+-sqrt(3)/3)^3 as in the paper, or 4 (the code's x > 0 set).
+    With the r_x >= 0 canonical form of the targets the four -x anchors are
+    never assigned; they are kept to follow the paper."""
+    grn_hidden: tuple[int, ...] = (1024, 256, 128)
+    """GRN MLP: shared layer then per-branch layers (official code §4.2)."""
+    center_scale: float = 0.08
+    """S of eq. 3/5: the largest gripper dimension, metres (paper). The code used 0.06."""
+    match_radius: float = 0.04
+    """A centre p_a is assigned the ground-truth grasp whose closing-area centre
+    is nearest, if within this distance (metres). The paper is silent; the
+    code used 0.0707 m from the finger-base origin. 0.04 = phi: the grasp must
+    lie in the grasp region."""
+    lambda_cls: float = 0.2
+    lambda_center: float = 10.0
+    lambda_r: float = 5.0
+    lambda_theta: float = 1.0
+    lambda_score: float = 1.0
+    """Loss weights of eq. 4 (paper)."""
+
+    use_refine: bool = True
+    """Run the Refine Network (False: the 'w/o RN' ablation)."""
+    refine_min_points: int = 50
+    """Proposals need more than this many points in the gripper closing area (paper: 50)."""
+    refine_samples: int = 64
+    """Closing-area points kept per proposal for the RN (official code)."""
+    refine_point_features: bool = True
+    """Concatenate the backbone feature of each closing-area point to its
+    canonical xyz. The paper feeds the transformed points; the code fed only
+    backbone features; we use both."""
+    refine_mlp: tuple[int, ...] = (256, 256)
+    """Shared MLP over the closing-area points before max-pooling."""
+    refine_hidden: tuple[int, ...] = (1024, 128)
+    """RN head after fusing with the grasp-region feature."""
+    refine_angle_threshold: float = 2 * math.pi / 9
+    """y = 1 needs the orientation within this angle of the ground truth (paper: 2*pi/9)."""
+    refine_theta_threshold: float = math.pi / 3
+    """... and the approach angle within this (paper: pi/3)."""
+    refine_center_threshold: float = 0.025
+    """... and the centre within this distance, metres (paper silent; code: 0.025)."""
+    train_centers_from_labels: bool = True
+    """Training picks the k1 centres among ground-truth positives (c_p > c_th)
+    instead of predicted ones. The paper uses predicted positives; labels make
+    the joint training stable from the first step. Inference always uses predictions."""
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def in_channels(self) -> int:
+        """Input feature channels besides xyz (3 for rgb, 0 for xyz only)."""
+        return 3 if self.use_rgb else 0
+
+    @property
+    def feature_dim(self) -> int:
+        """Per-point feature size of the backbone."""
+        return self.fp[-1][-1]
+
+    @property
+    def variant(self) -> str:
+        """The Table III name of this configuration."""
+        if not self.use_rgb:
+            return "xyz_only"
+        if not self.region_features:
+            return "direct_single"
+        if not self.use_anchors:
+            return "direct_region"
+        return "w_rn" if self.use_refine else "wo_rn"
+
+    def __post_init__(self) -> None:
+        if self.num_points < 64:
+            raise ValueError(f"num_points must be >= 64, got {self.num_points}")
+        if len(self.sa) != len(self.fp):
+            raise ValueError("sa and fp must have the same number of levels")
+        prev = self.num_points
+        for i, s in enumerate(self.sa):
+            if not 0 < s.npoint <= prev:
+                raise ValueError(f"sa[{i}].npoint must be in (0, {prev}], got {s.npoint}")
+            prev = s.npoint
+        if self.num_anchors not in (4, 8):
+            raise ValueError(f"num_anchors must be 4 or 8, got {self.num_anchors}")
+        if not 0.0 < self.score_threshold < 1.0:
+            raise ValueError("score_threshold must be in (0, 1)")
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def preset(cls, name: str = "paper", variant: str = "w_rn", **overrides: Any) -> "ModelConfig":
+        """A named configuration.
+
+        Args:
+            name: ``"paper"`` (N = 25,600, the paper's layer sizes) or
+                ``"small"`` (N = 8,192, a quarter of the channels in the
+                backbone, for CPU training).
+            variant: one of :data:`VARIANTS` (the paper's Table III).
+            overrides: any field, replacing the preset's value.
+        """
+        if name == "paper":
+            base = cls()
+        elif name == "small":
+            base = cls(
+                num_points=8192,
+                sa=(
+                    SAConfig(2048, 0.025, 32, (64, 64, 128)),
+                    SAConfig(512, 0.08, 32, (128, 128, 256)),
+                    SAConfig(128, 0.25, 32, (256, 256, 512)),
+                ),
+                fp=((256, 256), (256, 128), (128, 128, 128)),
+                score_mlp=(128, 64),
+                num_centers_test=512,
+                region_samples=64,
+                grn_hidden=(256, 128, 64),
+                refine_min_points=16,  # ~1/3 of the paper's density: scale the >50 rule
+                refine_samples=32,
+                refine_mlp=(128, 128),
+                refine_hidden=(256, 64),
+            )
+        else:
+            raise ValueError(f"unknown preset {name!r}; choose 'paper' or 'small'")
+        switches = {
+            "w_rn": {},
+            "wo_rn": {"use_refine": False},
+            "direct_region": {"use_anchors": False, "use_refine": False},
+            "direct_single": {"use_anchors": False, "use_refine": False, "region_features": False},
+            "xyz_only": {"use_rgb": False},
+        }
+        if variant not in switches:
+            raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+        return dataclasses.replace(base, **switches[variant], **overrides)
+
+    # ------------------------------------------------------------------ I/O
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["sa"] = [dataclasses.asdict(s) for s in self.sa]
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        if "sa" in d:
+            d["sa"] = tuple(SAConfig(**{**s, "mlp": tuple(s["mlp"])}) for s in d["sa"])
+        for k in ("fp",):
+            if k in d:
+                d[k] = tuple(tuple(x) for x in d[k])
+        for k in ("score_mlp", "grn_hidden", "refine_mlp", "refine_hidden"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+    @classmethod
+    def from_json(cls, s: str) -> "ModelConfig":
+        return cls.from_dict(json.loads(s))
+
+

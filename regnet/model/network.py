@@ -1,0 +1,407 @@
+"""REGNet: Score Network, Grasp Region Network and Refine Network.
+
+Data flows one way: cloud -> backbone features and point confidence (SN) ->
+k1 centres by FPS over the positives -> grasp-region features -> anchor
+class + residuals (GRN, eq. 3) -> stage-2 proposals -> gripper closing-area
+crop in the proposal's frame (canonical transform) fused with the region
+feature -> refinement residuals and y (RN, eq. 5) -> refined grasps.
+
+:meth:`RegNet.forward` runs all stages on a batch and, given targets,
+returns the losses L1 (eq. 2), L2 (eq. 4) and L3 (eq. 6);
+:meth:`RegNet.detect` is the inference path for one cloud and returns a
+:class:`~regnet.geometry.GraspSet`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .. import ops
+from ..geometry.grasp_set import GraspSet
+from ..geometry.gripper import GripperConfig
+from . import coding
+from .backbone import PointNet2, gather_points, mlp1d
+from .config import ModelConfig
+from .targets import SceneTargets, match_centers, refine_labels
+
+
+def _fc(channels: list[int]) -> nn.Sequential:
+    """Linear + BN + ReLU stack (the code's 1x1 convs on length-1 sequences)."""
+    layers: list[nn.Module] = []
+    for a, b in zip(channels[:-1], channels[1:]):
+        layers += [nn.Linear(a, b, bias=False), nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class GraspRegionNetwork(nn.Module):
+    """Pooled region feature ``(n, D)`` -> anchor logits ``(n, M)`` and residuals ``(n, M, 8)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        h0, h1, h2 = cfg.grn_hidden
+        self.m = cfg.num_anchors if cfg.use_anchors else 1
+        self.shared = _fc([cfg.feature_dim, h0])
+        self.cls = nn.Sequential(_fc([h0, h1, h2]), nn.Linear(h2, self.m)) if cfg.use_anchors else None
+        self.reg = nn.Sequential(_fc([h0, h1, h2]), nn.Linear(h2, self.m * 8))
+
+    def forward(self, x: Tensor) -> tuple[Tensor | None, Tensor]:
+        h = self.shared(x)
+        logits = self.cls(h) if self.cls is not None else None
+        return logits, self.reg(h).view(-1, self.m, 8)
+
+
+class RefineNetwork(nn.Module):
+    """Closing-area points ``(n, 3 [+ D], P)`` + region feature ``(n, D)`` -> y logits ``(n, 2)``, residuals ``(n, 8)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        cin = 3 + (cfg.feature_dim if cfg.refine_point_features else 0)
+        self.points = mlp1d([cin, *cfg.refine_mlp])
+        h0, h1 = cfg.refine_hidden
+        self.fuse = _fc([cfg.refine_mlp[-1] + cfg.feature_dim, h0])
+        self.cls = nn.Sequential(_fc([h0, h1]), nn.Linear(h1, 2))
+        self.reg = nn.Sequential(_fc([h0, h1]), nn.Linear(h1, 8))
+
+    def forward(self, pts: Tensor, region: Tensor) -> tuple[Tensor, Tensor]:
+        g = self.points(pts).amax(dim=-1)
+        h = self.fuse(torch.cat([g, region.to(g.dtype)], dim=1))
+        return self.cls(h), self.reg(h)
+
+
+@dataclass
+class Stage:
+    """Grasps of one stage for the selected centres (tensors over ``(B, K)``)."""
+
+    center: Tensor
+    r: Tensor
+    theta: Tensor
+    score: Tensor
+
+
+@dataclass
+class RegNetOutput:
+    """Everything :meth:`RegNet.forward` computes (shapes for batch B, N points, K centres)."""
+
+    confidence: Tensor  # (B, N) predicted c_p
+    center_idx: Tensor  # (B, K) indices of the centres p_a
+    p_a: Tensor  # (B, K, 3)
+    anchor_logits: Tensor | None  # (B, K, M)
+    residuals: Tensor  # (B, K, M, 8)
+    stage2: Stage  # (B, K) proposals from the predicted anchor
+    refine_mask: Tensor | None = None  # (B, K) proposals the RN refined
+    refine_logits: Tensor | None = None  # (k2, 2)
+    refine_residuals: Tensor | None = None  # (k2, 8)
+    refined: Stage | None = None  # (k2,) refined grasps of the masked proposals
+    closing_counts: Tensor | None = None  # (B, K) points in each proposal's closing area
+    losses: dict[str, Tensor] = field(default_factory=dict)
+
+
+class RegNet(nn.Module):
+    """The REGNet detector. ``RegNet(ModelConfig.preset("small"))``."""
+
+    def __init__(self, config: ModelConfig | None = None, gripper: GripperConfig | None = None):
+        super().__init__()
+        self.config = config or ModelConfig()
+        self.gripper = gripper or GripperConfig()
+        cfg = self.config
+        self.backbone = PointNet2(cfg)
+        self.score_head = nn.Sequential(
+            mlp1d([cfg.feature_dim, *cfg.score_mlp], dropout=cfg.score_dropout), nn.Conv1d(cfg.score_mlp[-1], 1, 1)
+        )
+        self.grn = GraspRegionNetwork(cfg)
+        self.rn = RefineNetwork(cfg) if cfg.use_refine else None
+        self.register_buffer("anchor_dirs", coding.anchors(cfg.num_anchors), persistent=False)
+        g = self.gripper
+        half = g.depth / 2
+        # the gripper closing area in the frame centred at c (the paper's O_G)
+        self.register_buffer("closing_lo", torch.tensor([-half, -g.width / 2, -g.height / 2]), persistent=False)
+        self.register_buffer("closing_hi", torch.tensor([half, g.width / 2, g.height / 2]), persistent=False)
+
+    # ------------------------------------------------------------------ stages
+    def encode(self, xyz: Tensor, colors: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Backbone features ``(B, D, N)`` and score logits ``(B, N)``."""
+        feats_in = None
+        if self.config.use_rgb:
+            if colors is None:
+                raise ValueError("colors are required by this model (use_rgb=True); pass (B, N, 3) in [0, 1]")
+            feats_in = colors.transpose(1, 2).contiguous().float()
+        feats = self.backbone(xyz.float().contiguous(), feats_in)
+        return feats, self.score_head(feats).squeeze(1).float()
+
+    def select_centers(self, xyz: Tensor, positive: Tensor, k: int, generator: torch.Generator) -> Tensor:
+        """k1 centre indices ``(B, k)``: FPS over the positives; all positives
+        plus draws with replacement when fewer; random points when none."""
+        B, N = positive.shape
+        out = torch.empty(B, k, dtype=torch.int64)
+        for b in range(B):
+            pos = torch.nonzero(positive[b]).squeeze(1)
+            if pos.numel() >= k:
+                sel = ops.furthest_point_sample(xyz[b : b + 1, pos].contiguous(), k)[0]
+                out[b] = pos[sel]
+            elif pos.numel() > 0:
+                extra = pos[torch.randint(pos.numel(), (k - pos.numel(),), generator=generator)]
+                out[b] = torch.cat([pos, extra])
+            else:
+                out[b] = torch.randperm(N, generator=generator)[:k] if N >= k else torch.randint(N, (k,), generator=generator)
+        return out
+
+    def region_features(self, xyz: Tensor, feats: Tensor, p_a: Tensor, idx: Tensor) -> Tensor:
+        """Grasp-region features ``(B, D, K)``: max-pool over the N_g ball-query
+        neighbours within phi (the first N_g in index order; inputs are in random
+        order, so this is a random subset as the paper's sampling), or the centre
+        point's own feature for the single-point ablation."""
+        if not self.config.region_features:
+            return torch.gather(feats, 2, idx[:, None].expand(-1, feats.shape[1], -1))
+        nbr, _ = ops.ball_query(xyz.float().contiguous(), p_a.float().contiguous(), self.config.region_radius,
+                                self.config.region_samples)
+        return ops.group_points(feats.float().contiguous(), nbr).amax(dim=-1)
+
+    def _anchor_r(self, cls: Tensor) -> Tensor | None:
+        return self.anchor_dirs[cls] if self.config.use_anchors else None
+
+    def decode_stage2(self, logits: Tensor | None, res: Tensor, p_a: Tensor) -> Stage:
+        if logits is None:
+            sel = torch.zeros(res.shape[:2], dtype=torch.int64)
+        else:
+            sel = logits.argmax(dim=-1)
+        r = torch.gather(res, 2, sel[..., None, None].expand(-1, -1, 1, 8)).squeeze(2)
+        c, rr, t, s = coding.decode_grn(r.float(), p_a, self._anchor_r(sel), self.config.center_scale)
+        rr, t = coding.canonicalize(rr, t)
+        return Stage(c, rr, t, s)
+
+    def crop(self, xyz: Tensor, stage: Stage) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Canonical transform of the gripper closing areas of ``stage``:
+        ``local (B, K, P, 3)``, ``idx (B, K, P)``, ``count (B, K)``, ``R (B, K, 3, 3)``."""
+        R = coding.rotation_from_r_theta(stage.r.detach(), stage.theta.detach()).float()
+        local, idx, count = ops.crop_closing_area(
+            xyz.float().contiguous(), stage.center.detach().float().contiguous(), R.contiguous(),
+            self.closing_lo, self.closing_hi, self.config.refine_samples,
+        )
+        return local, idx, count, R
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        xyz: Tensor,
+        colors: Tensor | None = None,
+        targets: list[SceneTargets] | None = None,
+        num_centers: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> RegNetOutput:
+        """Runs every stage on ``xyz (B, N, 3)`` (metres, gravity-aligned
+        frame) and ``colors (B, N, 3)`` in [0, 1]; with ``targets`` (one
+        :class:`SceneTargets` per cloud) also computes the losses."""
+        cfg = self.config
+        if generator is None:
+            generator = torch.Generator().manual_seed(0)
+        B, N = xyz.shape[:2]
+        feats, logit = self.encode(xyz, colors)
+        conf = torch.sigmoid(logit)
+        k = num_centers or (cfg.num_centers_train if self.training else cfg.num_centers_test)
+        if targets is not None and cfg.train_centers_from_labels:
+            positive = torch.stack([t.confidence > cfg.score_threshold for t in targets])
+        else:
+            positive = conf.detach() > cfg.score_threshold
+        cidx = self.select_centers(xyz.detach(), positive, k, generator)
+        p_a = gather_points(xyz.float(), cidx)
+        region = self.region_features(xyz, feats, p_a, cidx)  # (B, D, K)
+        region_flat = region.transpose(1, 2).reshape(B * k, -1)
+        logits, res = self.grn(region_flat)
+        logits = logits.view(B, k, -1).float() if logits is not None else None
+        res = res.view(B, k, -1, 8).float()
+        stage2 = self.decode_stage2(logits, res, p_a)
+        out = RegNetOutput(conf, cidx, p_a, logits, res, stage2)
+
+        matched = match_centers(p_a, targets, cfg.match_radius) if targets is not None else None
+        if targets is not None:
+            out.losses.update(self._score_loss(conf, targets))
+            out.losses.update(self._grn_loss(logits, res, p_a, matched))
+
+        if self.rn is not None:
+            local, idx, count, _ = self.crop(xyz, stage2)
+            mask = count > cfg.refine_min_points
+            if matched is not None:
+                mask = mask & matched.valid  # train on proposals that have a ground truth
+            out.refine_mask, out.closing_counts = mask, count
+            pts = (local / cfg.center_scale).permute(0, 1, 3, 2)  # (B, K, 3, P)
+            if cfg.refine_point_features:
+                pf = ops.group_points(feats.float().contiguous(), idx)  # (B, D, K, P)
+                pts = torch.cat([pts, pf.permute(0, 2, 1, 3).to(pts.dtype)], dim=2)
+            sel = mask.reshape(-1)
+            if bool(sel.any()):
+                rl, rr = self.rn(pts.reshape(B * k, *pts.shape[2:])[sel], region_flat[sel])
+                rl, rr = rl.float(), rr.float()
+                flat = lambda t: t.reshape(B * k, *t.shape[2:])[sel]  # noqa: E731
+                c2, r2, t2, s2 = flat(stage2.center), flat(stage2.r), flat(stage2.theta), flat(stage2.score)
+                c, r, t, s = coding.decode_refine(rr, c2.detach(), r2.detach(), t2.detach(), s2.detach(), cfg.center_scale)
+                out.refine_logits, out.refine_residuals, out.refined = rl, rr, Stage(c, r, t, s)
+                if matched is not None:
+                    out.losses.update(self._rn_loss(rl, rr, (c2, r2, t2, s2), matched, sel))
+            if targets is not None and "refine" not in out.losses:
+                out.losses["refine"] = res.sum() * 0.0
+        if out.losses:
+            out.losses["total"] = sum(v for k_, v in out.losses.items() if k_ in ("score", "grn", "refine"))
+        return out
+
+    # ------------------------------------------------------------------ losses
+    def _score_loss(self, conf: Tensor, targets: list[SceneTargets]) -> dict[str, Tensor]:
+        gt = torch.stack([t.confidence for t in targets])
+        return {"score": F.mse_loss(conf, gt)}  # eq. 2
+
+    def _grn_loss(self, logits: Tensor | None, res: Tensor, p_a: Tensor, m) -> dict[str, Tensor]:
+        cfg = self.config
+        v = m.valid
+        n = int(v.sum())
+        if n == 0:
+            z = res.sum() * 0.0
+            return {"grn": z, "grn_cls": z, "grn_center": z, "grn_r": z, "grn_theta": z, "grn_score": z}
+        if cfg.use_anchors:
+            tgt = coding.assign_anchor(m.r[v], self.anchor_dirs)
+            l_cls = F.cross_entropy(logits[v], tgt, reduction="sum")
+            pred = res[v][torch.arange(n), tgt]
+            anchor_r = self.anchor_dirs[tgt]
+        else:
+            l_cls = res.sum() * 0.0
+            pred = res[v][:, 0]
+            anchor_r = None
+        gt = coding.encode_grn(m.center[v], m.r[v], m.theta[v], m.score[v], p_a[v], anchor_r, cfg.center_scale)
+        sl1 = lambda a, b: F.smooth_l1_loss(a, b, reduction="none").sum()  # noqa: E731
+        l_c, l_r = sl1(pred[:, 0:3], gt[:, 0:3]), sl1(pred[:, 3:6], gt[:, 3:6])
+        l_t, l_s = sl1(pred[:, 6], gt[:, 6]), sl1(pred[:, 7], gt[:, 7])
+        total = (cfg.lambda_cls * l_cls + cfg.lambda_center * l_c + cfg.lambda_r * l_r
+                 + cfg.lambda_theta * l_t + cfg.lambda_score * l_s) / n  # eq. 4, N_pos = matched centres
+        return {"grn": total, "grn_cls": l_cls / n, "grn_center": l_c / n, "grn_r": l_r / n,
+                "grn_theta": l_t / n, "grn_score": l_s / n}
+
+    def _rn_loss(self, logits: Tensor, res: Tensor, stage2, m, sel: Tensor) -> dict[str, Tensor]:
+        cfg = self.config
+        c2, r2, t2, s2 = (x.detach() for x in stage2)
+        gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
+        y = refine_labels(c2, r2, t2, gc, gr, gt_, cfg.refine_angle_threshold, cfg.refine_theta_threshold,
+                          cfg.refine_center_threshold)
+        l_cls = F.cross_entropy(logits, y.long())  # (1/k2) sum, eq. 6
+        k3 = int(y.sum())
+        if k3 == 0:
+            l_reg = res.sum() * 0.0
+        else:
+            tgt = coding.encode_refine(gc[y], gr[y], gt_[y], gs[y], c2[y], r2[y], t2[y], s2[y], cfg.center_scale)
+            l_reg = F.smooth_l1_loss(res[y], tgt, reduction="none").sum() / k3
+        return {"refine": l_cls + l_reg, "refine_cls": l_cls, "refine_reg": l_reg,
+                "refine_pos_frac": y.float().mean().detach()}
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def detect(self, points, colors=None, num_centers: int | None = None, seed: int = 0,
+               score_threshold: float | None = None) -> GraspSet:
+        """Grasps for one cloud (the paper's inference path).
+
+        Args:
+            points: ``(N, 3)`` xyz in metres, in the gravity-aligned frame the
+                model was trained in (table plane below, z up). Sampled to
+                ``config.num_points`` (without replacement when possible).
+            colors: ``(N, 3)`` rgb in [0, 1] (or uint8 0-255); required when
+                the model uses rgb.
+            num_centers: k1 at test time (default ``config.num_centers_test``).
+            seed: seed of the input sampling.
+            score_threshold: keep refined grasps whose score exceeds it
+                (default: the paper's 0.5).
+
+        Returns:
+            A :class:`GraspSet` sorted by score, with per-stage counts in
+            ``self.last_stages`` (input points, positives, proposals, refined, kept).
+        """
+        cfg = self.config
+        xyz, rgb = prepare_cloud(points, colors, cfg.num_points, cfg.use_rgb, seed)
+        was_training = self.training
+        self.eval()
+        try:
+            return self._detect(xyz, rgb, num_centers, seed, cfg.score_threshold if score_threshold is None else score_threshold)
+        finally:
+            self.train(was_training)
+
+    def _detect(self, xyz: Tensor, rgb: Tensor | None, num_centers, seed, thr) -> GraspSet:
+        cfg = self.config
+        gen = torch.Generator().manual_seed(seed)
+        feats, logit = self.encode(xyz, rgb)
+        conf = torch.sigmoid(logit)
+        positive = conf > cfg.score_threshold
+        n_pos = int(positive.sum())
+        stages = {"input_points": int(xyz.shape[1]), "positives": n_pos, "proposals": 0, "refined": 0, "kept": 0}
+        self.last_stages = stages
+        if n_pos == 0:
+            stages["reason"] = "no point scored above c_th"
+            return GraspSet.empty(self.gripper)
+        k = min(num_centers or cfg.num_centers_test, n_pos)
+        cidx = self.select_centers(xyz, positive, k, gen)
+        p_a = gather_points(xyz, cidx)
+        region = self.region_features(xyz, feats, p_a, cidx)
+        region_flat = region.transpose(1, 2).reshape(k, -1)
+        logits, res = self.grn(region_flat)
+        logits = logits.view(1, k, -1).float() if logits is not None else None
+        stage = self.decode_stage2(logits, res.view(1, k, -1, 8).float(), p_a)
+        stages["proposals"] = k
+        c, r, t, s = (x.reshape(k, *x.shape[2:]) for x in (stage.center, stage.r, stage.theta, stage.score))
+        keep = s > thr
+        if self.rn is not None:
+            local, idx, count, _ = self.crop(xyz, stage)
+            sel = (count > cfg.refine_min_points).reshape(-1)
+            stages["refined"] = int(sel.sum())
+            if not bool(sel.any()):
+                stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
+                return GraspSet.empty(self.gripper)
+            pts = (local / cfg.center_scale).permute(0, 1, 3, 2)
+            if cfg.refine_point_features:
+                pts = torch.cat([pts, ops.group_points(feats.float().contiguous(), idx).permute(0, 2, 1, 3).to(pts.dtype)], 2)
+            rl, rr = self.rn(pts.reshape(k, *pts.shape[2:])[sel], region_flat[sel])
+            c, r, t, s = coding.decode_refine(rr.float(), c[sel], r[sel], t[sel], s[sel], cfg.center_scale)
+            keep = (s > thr) & (rl.float().argmax(dim=1) == 1)
+        stages["kept"] = int(keep.sum())
+        if stages["kept"] == 0:
+            stages["reason"] = f"no grasp scored above {thr}"
+            return GraspSet.empty(self.gripper)
+        c, r, t, s = c[keep], r[keep], t[keep], s[keep]
+        R = coding.rotation_from_r_theta(r.double(), t.double())
+        origin = coding.origin_from_center(c.double(), R, self.gripper.depth)
+        T = torch.eye(4, dtype=torch.float64).repeat(len(s), 1, 1)
+        T[:, :3, :3], T[:, :3, 3] = R, origin
+        gs = GraspSet.from_poses(T.numpy(), widths=self.gripper.width, scores=s.double().clamp(0, 1).numpy(),
+                                 gripper=self.gripper)
+        return gs.sort()
+
+
+def prepare_cloud(points, colors, num_points: int, use_rgb: bool, seed: int) -> tuple[Tensor, Tensor | None]:
+    """Validates one cloud and samples it to ``num_points``: returns ``(1, n, 3)`` tensors."""
+    p = torch.as_tensor(np.asarray(points) if not isinstance(points, Tensor) else points).double()
+    if p.dim() != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {tuple(p.shape)}")
+    if p.shape[0] == 0:
+        raise ValueError("points is empty")
+    if not bool(torch.isfinite(p).all()):
+        raise ValueError("points contains NaN or inf values")
+    c = None
+    if use_rgb:
+        if colors is None:
+            raise ValueError("colors are required by this model (it was trained with rgb)")
+        c = torch.as_tensor(np.asarray(colors) if not isinstance(colors, Tensor) else colors)
+        if c.shape != p.shape:
+            raise ValueError(f"colors must have shape {tuple(p.shape)} like points, got {tuple(c.shape)}")
+        c = c.double() / 255.0 if c.dtype == torch.uint8 else c.double()
+        if not bool(torch.isfinite(c).all()) or float(c.min()) < 0 or float(c.max()) > 1:
+            raise ValueError("colors must be finite and in [0, 1] (or uint8 0-255)")
+    g = torch.Generator().manual_seed(seed)
+    n = p.shape[0]
+    if n == num_points:
+        sel = torch.arange(n)  # already the model's size: keep the caller's order
+    elif n > num_points:
+        sel = torch.randperm(n, generator=g)[:num_points]
+    else:
+        sel = torch.randint(n, (num_points,), generator=g)
+    xyz = p[sel].float()[None].contiguous()
+    return xyz, (c[sel].float()[None].contiguous() if c is not None else None)
+
+
