@@ -10,6 +10,9 @@
 // does.
 #include <immintrin.h>
 
+#include <chrono>
+#include <memory>
+
 #include "common.h"
 #include "kernels.h"
 
@@ -202,40 +205,103 @@ void fps_serial(const float* xyz, int64_t n, int64_t npoint, int64_t* out) {
 
 // One cloud, two threads. The points are dealt alternately (by index parity)
 // into two trees that both cover the whole scene, so the work near each new
-// point splits evenly; the threads meet once per step (a spin handshake on two
-// counters) to pick the better of the two roots.
+// point splits evenly. Per step each thread updates its tree, publishes its
+// root, waits for the other's and picks the same winner (one handshake).
+//
+// If the partner is not running (the other core is busy with another process
+// or a spinning thread pool), a wait would last a scheduler time slice. After
+// kPatience the calling thread takes the partner's tree over, if the partner
+// has not yet claimed that step (a compare-and-swap on `claim`), and finishes
+// alone; the partner, detached, exits as soon as it runs again. It never
+// touches the caller's buffers after losing a claim, and it shares only
+// heap state that it co-owns.
 void fps_two_threads(const float* xyz, int64_t n, int64_t npoint, int64_t* out) {
   struct alignas(64) Slot { float best; int32_t arg; };
-  struct alignas(64) Counter { std::atomic<int64_t> v{0}; };
-  Slot slots[2][2];
-  Counter done[2];
-  out[0] = 0;
-  auto run = [&](int t) {
-    std::vector<int32_t> mine;
-    mine.reserve(n / 2 + 1);
-    for (int64_t i = t; i < n; i += 2) mine.push_back(int32_t(i));
-    FpsTree tree(xyz, mine.data(), int64_t(mine.size()));
+  struct alignas(64) Counter { std::atomic<int64_t> v{-1}; };
+  struct State {
+    Slot slots[2][2];
+    Counter done[2];
+    std::atomic<int64_t> claim{-1};  // last step the partner started (0 = building its tree); kTaken once taken over
+    std::unique_ptr<FpsTree> tree1;
+  };
+  constexpr int64_t kTaken = std::numeric_limits<int64_t>::max();
+  constexpr auto kPatience = std::chrono::microseconds(200);
+  auto st = std::make_shared<State>();
+  std::vector<int32_t> part0, part1;
+  part0.reserve(n / 2 + 1);
+  part1.reserve(n / 2 + 1);
+  for (int64_t i = 0; i < n; ++i) (i % 2 ? part1 : part0).push_back(int32_t(i));
+  auto part1p = std::make_shared<std::vector<int32_t>>(std::move(part1));
+
+  std::thread partner([st, xyz, npoint, part1p]() {
+    int64_t expect = -1;
+    if (!st->claim.compare_exchange_strong(expect, 0, std::memory_order_acq_rel)) return;
+    st->tree1 = std::make_unique<FpsTree>(xyz, part1p->data(), int64_t(part1p->size()));
+    st->done[1].v.store(0, std::memory_order_release);
     int32_t cur = 0;
     for (int64_t s = 1; s < npoint; ++s) {
-      tree.update(0, xyz[3 * cur], xyz[3 * cur + 1], xyz[3 * cur + 2]);
-      Slot& w = slots[s & 1][t];
-      w.best = tree.root().best;
-      w.arg = tree.root().arg;
-      done[t].v.store(s, std::memory_order_release);
-      int spins = 0;
-      while (done[1 - t].v.load(std::memory_order_acquire) < s) {
-        if (++spins < 4096) cpu_relax(); else std::this_thread::yield();
+      int64_t expect = s - 1;
+      if (!st->claim.compare_exchange_strong(expect, s, std::memory_order_acq_rel)) return;  // taken over
+      st->tree1->update(0, xyz[3 * cur], xyz[3 * cur + 1], xyz[3 * cur + 2]);
+      st->slots[s & 1][1] = Slot{st->tree1->root().best, st->tree1->root().arg};
+      st->done[1].v.store(s, std::memory_order_release);
+      while (st->done[0].v.load(std::memory_order_acquire) < s) {
+        if (st->claim.load(std::memory_order_acquire) == kTaken) return;
+        cpu_relax();
       }
-      const Slot& a = slots[s & 1][0];
-      const Slot& b = slots[s & 1][1];
+      const Slot& a = st->slots[s & 1][0];
+      const Slot& b = st->slots[s & 1][1];
       const Slot& win = better(a.best, a.arg, b.best, b.arg) ? a : b;
       if (win.best > 0.0f) cur = win.arg;
-      if (t == 0) out[s] = cur;
     }
+  });
+  FpsTree tree0(xyz, part0.data(), int64_t(part0.size()));
+  // Waits until the partner has finished step s; false if it had not started
+  // it after kPatience and the step was taken over (then the caller does it).
+  auto wait_partner = [&](int64_t s) {
+    int spins = 0;
+    auto t0 = std::chrono::steady_clock::now();
+    while (st->done[1].v.load(std::memory_order_acquire) < s) {
+      if (++spins % 512 == 0 && std::chrono::steady_clock::now() - t0 > kPatience) {
+        int64_t expect = s - 1;
+        if (st->claim.compare_exchange_strong(expect, kTaken, std::memory_order_acq_rel)) return false;
+        t0 = std::chrono::steady_clock::now();  // it is inside step s: let it finish
+      }
+      cpu_relax();
+    }
+    return true;
   };
-  std::thread other(run, 1);
-  run(0);
-  other.join();
+  bool alone = !wait_partner(0);
+  if (alone) st->tree1 = std::make_unique<FpsTree>(xyz, part1p->data(), int64_t(part1p->size()));
+  int32_t cur = 0;
+  out[0] = 0;
+  for (int64_t s = 1; s < npoint; ++s) {
+    tree0.update(0, xyz[3 * cur], xyz[3 * cur + 1], xyz[3 * cur + 2]);
+    const Slot a{tree0.root().best, tree0.root().arg};
+    Slot b;
+    if (!alone) {
+      st->slots[s & 1][0] = a;
+      st->done[0].v.store(s, std::memory_order_release);
+      alone = !wait_partner(s);
+      if (alone) {  // the partner never started step s: do it here
+        st->tree1->update(0, xyz[3 * cur], xyz[3 * cur + 1], xyz[3 * cur + 2]);
+        b = Slot{st->tree1->root().best, st->tree1->root().arg};
+      } else {
+        b = st->slots[s & 1][1];
+      }
+    } else {
+      st->tree1->update(0, xyz[3 * cur], xyz[3 * cur + 1], xyz[3 * cur + 2]);
+      b = Slot{st->tree1->root().best, st->tree1->root().arg};
+    }
+    const Slot& win = better(a.best, a.arg, b.best, b.arg) ? a : b;
+    if (win.best > 0.0f) cur = win.arg;
+    out[s] = cur;
+  }
+  if (alone) {
+    partner.detach();  // exits on its own; it co-owns `st`
+  } else {
+    partner.join();    // it has finished its last step
+  }
 }
 
 }  // namespace

@@ -404,3 +404,26 @@ def test_single_thread_and_two_threads_agree():
     for a, b in zip(*[r for r in res]):
         for x, y in zip(a, b):
             assert torch.equal(x, y)
+
+
+def test_fps_two_thread_path_stays_exact_when_the_other_core_is_busy():
+    # A busy process on the other core makes the partner thread miss its
+    # handshakes; the calling thread then takes its half over. The result must
+    # not change, whichever path each call takes.
+    import subprocess
+    import sys
+
+    hog = subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\nwhile time.time()-t<20: pass"])
+    try:
+        xyz = torch.from_numpy(T.tabletop_cloud(6000, 6, 9))[None]
+        ref = T.fps_reference(xyz, 400)
+        old = torch.get_num_threads()
+        torch.set_num_threads(2)
+        try:
+            for _ in range(5):
+                assert torch.equal(ops.furthest_point_sample(xyz, 400), ref)
+        finally:
+            torch.set_num_threads(old)
+    finally:
+        hog.kill()
+        hog.wait()

@@ -1,93 +1,187 @@
-"""PointNet++ segmentation backbone (single-scale grouping) on regnet.ops.
+"""PointNet++ segmentation backbone (single-scale grouping), channels-last.
 
 Set abstraction: FPS -> ball query -> group [relative xyz, features] ->
-shared 1x1 conv + BN + ReLU -> max over neighbours. Feature propagation:
-three-NN inverse-distance interpolation of the coarse features, concatenated
-with the finer level's skip features -> 1x1 conv + BN + ReLU. Layer sizes are
-those of :class:`~regnet.model.config.ModelConfig` (the paper preset is the
-authors' configuration, official code notes §2.1). Every sampling, grouping
-and interpolation step goes through the ``regnet`` custom ops, which work in
-float32; under bf16 autocast the convolutions run in bf16 and the gathers in
-float32.
+shared MLP (linear + BN + ReLU) -> max over the neighbours. Feature
+propagation: three-NN inverse-distance interpolation of the coarse features,
+concatenated with the finer level's skip features -> shared MLP. Layer sizes
+come from :class:`~regnet.model.config.ModelConfig` (the ``paper`` preset is
+the authors' configuration, official code notes §2.1).
+
+Sampling, neighbour search and interpolation run on the ``regnet`` custom
+ops. Features are kept channels-last ``(B, N, C)`` so every layer is one
+large matrix multiply; the grouping of channels-last rows is
+``torch.index_select`` (measured as fast as ``regnet.ops.group_points`` on the
+same data, 15 vs 16 ms for 5120 x 256 -> 1024 x 64, and it supports bf16 and
+autograd natively).
+
+Two exact rewrites keep the FLOPs down without changing the function:
+
+* the first layer of each MLP is linear before its BN, so for the grouped
+  (or interpolated) features it is applied once per *source* point and then
+  gathered (or interpolated), instead of once per neighbour slot;
+* in eval mode every BN is folded into the preceding linear layer.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import ops
 from .config import ModelConfig
 
 
-def mlp2d(channels: list[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for a, b in zip(channels[:-1], channels[1:]):
-        layers += [nn.Conv2d(a, b, 1, bias=False), nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
-    return nn.Sequential(*layers)
+class Dense(nn.Module):
+    """Linear (no bias) + BatchNorm + ReLU over the last dimension.
+
+    ``forward(x, extra)`` adds ``extra`` (same space as the linear output,
+    i.e. before BN) before normalising; with ``split`` set, the weight is the
+    first layer of a concatenated input and can be applied per part.
+    """
+
+    def __init__(self, cin: int, cout: int, relu: bool = True):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(cout, cin))
+        nn.init.kaiming_uniform_(self.weight, a=math.sqrt(5))
+        self.bn = nn.BatchNorm1d(cout)
+        self.relu = relu
+
+    def affine(self) -> tuple[Tensor, Tensor | None]:
+        """``(W, b)`` with the BN folded in (eval) or ``(W, None)`` (training)."""
+        if self.training:
+            return self.weight, None
+        bn = self.bn
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        return self.weight * scale[:, None], bn.bias - bn.running_mean * scale
+
+    def finish(self, y: Tensor, bias: Tensor | None) -> Tensor:
+        """BN (training) or folded bias (eval), then ReLU, on the pre-BN sum ``y``."""
+        if bias is None:
+            shape = y.shape
+            y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
+        else:
+            y = y + bias.to(y.dtype)
+        return F.relu(y, inplace=True) if self.relu else y
+
+    def forward(self, x: Tensor) -> Tensor:
+        W, b = self.affine()
+        if b is None:
+            return self.finish(F.linear(x, W), None)
+        y = F.linear(x, W, b)  # eval: BN folded, bias fused into the matmul
+        return F.relu(y, inplace=True) if self.relu else y
+
+    def forward_max(self, x: Tensor, dim: int) -> Tensor:
+        """``forward(x).amax(dim)``; in eval the max is taken before bias and
+        ReLU (both monotonic per channel; a negative BN scale turns the max
+        of the pre-activation into its min), on ``1/K`` of the elements."""
+        W, b = self.affine()
+        if b is None:
+            return self.forward(x).amax(dim=dim)
+        y = F.linear(x, W)
+        scale = self.bn.weight / torch.sqrt(self.bn.running_var + self.bn.eps)
+        hi = y.amax(dim=dim)
+        if bool((scale < 0).any()):
+            hi = torch.where(scale < 0, y.amin(dim=dim), hi)
+        out = hi + b.to(hi.dtype)
+        return F.relu(out, inplace=True) if self.relu else out
 
 
-def mlp1d(channels: list[int], dropout: float = 0.0) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for a, b in zip(channels[:-1], channels[1:]):
-        layers += [nn.Conv1d(a, b, 1, bias=False), nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
-        if dropout > 0:
-            layers.append(nn.Dropout(dropout))
-    return nn.Sequential(*layers)
+class MLP(nn.Sequential):
+    """A stack of :class:`Dense` layers; the first may be applied in parts."""
+
+    def __init__(self, channels: list[int], dropout: float = 0.0):
+        layers: list[nn.Module] = []
+        for a, b in zip(channels[:-1], channels[1:]):
+            layers.append(Dense(a, b))
+            if dropout > 0:
+                layers.append(nn.Dropout(dropout))
+        super().__init__(*layers)
+
+    def rest(self, x: Tensor, max_dim: int | None = None) -> Tensor:
+        """All layers after the first; with ``max_dim``, followed by a max over that dimension."""
+        layers = list(self)[1:]
+        if max_dim is None:
+            for m in layers:
+                x = m(x)
+            return x
+        if not layers:
+            return x.amax(dim=max_dim)
+        for m in layers[:-1]:
+            x = m(x)
+        return layers[-1].forward_max(x, max_dim)
 
 
 def gather_points(xyz: Tensor, idx: Tensor) -> Tensor:
-    """``xyz (B, N, 3)`` at ``idx (B, M)`` -> ``(B, M, 3)``."""
+    """``xyz (B, N, C)`` at ``idx (B, M)`` -> ``(B, M, C)``."""
     return torch.gather(xyz, 1, idx[..., None].expand(-1, -1, xyz.shape[-1]))
+
+
+def gather_rows(f: Tensor, idx: Tensor) -> Tensor:
+    """``f (B, N, C)`` at ``idx (B, *S)`` -> ``(B, *S, C)`` (one index_select)."""
+    B, N, C = f.shape
+    flat = (idx.reshape(B, -1) + torch.arange(B, device=idx.device)[:, None] * N).reshape(-1)
+    return f.reshape(B * N, C).index_select(0, flat).view(*idx.shape, C)
 
 
 class SetAbstraction(nn.Module):
     def __init__(self, npoint: int, radius: float, nsample: int, in_channels: int, mlp: tuple[int, ...]):
         super().__init__()
         self.npoint, self.radius, self.nsample = npoint, radius, nsample
-        self.mlp = mlp2d([in_channels + 3, *mlp])
+        self.in_channels = in_channels
+        self.mlp = MLP([3 + in_channels, *mlp])  # input order: [relative xyz, features]
 
     def forward(self, xyz: Tensor, features: Tensor | None) -> tuple[Tensor, Tensor]:
-        """``xyz (B, N, 3)``, ``features (B, C, N)`` -> ``(B, M, 3)``, ``(B, C', M)``."""
+        """``xyz (B, N, 3)``, ``features (B, N, C)`` -> ``(B, M, 3)``, ``(B, M, C')``."""
         idx = ops.furthest_point_sample(xyz, self.npoint)
         new_xyz = gather_points(xyz, idx)
         nbr, _ = ops.ball_query(xyz, new_xyz, self.radius, self.nsample)
-        rel = ops.group_points(xyz.transpose(1, 2).contiguous(), nbr) - new_xyz.transpose(1, 2)[..., None]
-        grouped = rel if features is None else torch.cat([rel, ops.group_points(features.float().contiguous(), nbr)], 1)
-        return new_xyz, self.mlp(grouped).amax(dim=-1)
+        first: Dense = self.mlp[0]
+        W, b = first.affine()
+        rel = gather_rows(xyz, nbr) - new_xyz[:, :, None]  # (B, M, K, 3)
+        y = F.linear(rel, W[:, :3], b)  # eval: folded BN bias fused here
+        if features is not None:
+            y = y + gather_rows(F.linear(features, W[:, 3:]), nbr)
+        y = F.relu(y, inplace=True) if b is not None else first.finish(y, None)
+        return new_xyz, self.mlp.rest(y, max_dim=2)
 
 
 class FeaturePropagation(nn.Module):
-    def __init__(self, in_channels: int, mlp: tuple[int, ...]):
+    def __init__(self, sparse_channels: int, dense_channels: int, mlp: tuple[int, ...]):
         super().__init__()
-        self.mlp = mlp1d([in_channels, *mlp])
+        self.cs = sparse_channels
+        self.mlp = MLP([sparse_channels + dense_channels, *mlp])  # input order: [interpolated, skip]
 
     def forward(self, xyz_dense: Tensor, xyz_sparse: Tensor, f_dense: Tensor | None, f_sparse: Tensor) -> Tensor:
         d2, idx = ops.three_nn(xyz_dense, xyz_sparse)
         w = ops.three_nn_weights(d2)
-        up = ops.three_interpolate(f_sparse.float().contiguous(), idx, w)
-        x = up if f_dense is None else torch.cat([up, f_dense.to(up.dtype)], dim=1)
-        return self.mlp(x)
+        first: Dense = self.mlp[0]
+        W, b = first.affine()
+        proj = F.linear(f_sparse, W[:, : self.cs])  # (B, m, C1), then interpolated
+        y = ops.three_interpolate(proj.float().transpose(1, 2).contiguous(), idx, w).transpose(1, 2)
+        if f_dense is not None:
+            y = F.linear(f_dense, W[:, self.cs :]) + y
+        return self.mlp.rest(first.finish(y, b))
 
 
 class PointNet2(nn.Module):
-    """Backbone: ``(xyz (B, N, 3), feats (B, C0, N) or None)`` -> per-point features ``(B, D, N)``."""
+    """Backbone: ``(xyz (B, N, 3), feats (B, N, C0) or None)`` -> per-point features ``(B, N, D)``."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        c0 = cfg.in_channels
+        c = cfg.in_channels
+        widths = [c]
         self.sa = nn.ModuleList()
-        widths = [c0]
-        c = c0
         for s in cfg.sa:
             self.sa.append(SetAbstraction(s.npoint, s.radius, s.nsample, c, s.mlp))
             c = s.mlp[-1]
             widths.append(c)
         self.fp = nn.ModuleList()
-        # FP i goes from level L-i to L-i-1 (coarsest first)
-        for i, mlp in enumerate(cfg.fp):
+        for i, mlp in enumerate(cfg.fp):  # coarsest level first
             skip = widths[len(cfg.sa) - 1 - i]
-            self.fp.append(FeaturePropagation(c + skip, mlp))
+            self.fp.append(FeaturePropagation(c, skip, mlp))
             c = mlp[-1]
 
     def forward(self, xyz: Tensor, feats: Tensor | None) -> Tensor:

@@ -25,17 +25,14 @@ from .. import ops
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from . import coding
-from .backbone import PointNet2, gather_points, mlp1d
+from .backbone import MLP, PointNet2, gather_points, gather_rows
 from .config import ModelConfig
 from .targets import SceneTargets, match_centers, refine_labels
 
 
-def _fc(channels: list[int]) -> nn.Sequential:
+def _fc(channels: list[int]) -> MLP:
     """Linear + BN + ReLU stack (the code's 1x1 convs on length-1 sequences)."""
-    layers: list[nn.Module] = []
-    for a, b in zip(channels[:-1], channels[1:]):
-        layers += [nn.Linear(a, b, bias=False), nn.BatchNorm1d(b), nn.ReLU(inplace=True)]
-    return nn.Sequential(*layers)
+    return MLP(channels)
 
 
 class GraspRegionNetwork(nn.Module):
@@ -56,19 +53,19 @@ class GraspRegionNetwork(nn.Module):
 
 
 class RefineNetwork(nn.Module):
-    """Closing-area points ``(n, 3 [+ D], P)`` + region feature ``(n, D)`` -> y logits ``(n, 2)``, residuals ``(n, 8)``."""
+    """Closing-area points ``(n, P, 3 [+ D])`` + region feature ``(n, D)`` -> y logits ``(n, 2)``, residuals ``(n, 8)``."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         cin = 3 + (cfg.feature_dim if cfg.refine_point_features else 0)
-        self.points = mlp1d([cin, *cfg.refine_mlp])
+        self.points = MLP([cin, *cfg.refine_mlp])
         h0, h1 = cfg.refine_hidden
         self.fuse = _fc([cfg.refine_mlp[-1] + cfg.feature_dim, h0])
         self.cls = nn.Sequential(_fc([h0, h1]), nn.Linear(h1, 2))
         self.reg = nn.Sequential(_fc([h0, h1]), nn.Linear(h1, 8))
 
     def forward(self, pts: Tensor, region: Tensor) -> tuple[Tensor, Tensor]:
-        g = self.points(pts).amax(dim=-1)
+        g = self.points(pts).amax(dim=1)
         h = self.fuse(torch.cat([g, region.to(g.dtype)], dim=1))
         return self.cls(h), self.reg(h)
 
@@ -111,7 +108,7 @@ class RegNet(nn.Module):
         cfg = self.config
         self.backbone = PointNet2(cfg)
         self.score_head = nn.Sequential(
-            mlp1d([cfg.feature_dim, *cfg.score_mlp], dropout=cfg.score_dropout), nn.Conv1d(cfg.score_mlp[-1], 1, 1)
+            MLP([cfg.feature_dim, *cfg.score_mlp], dropout=cfg.score_dropout), nn.Linear(cfg.score_mlp[-1], 1)
         )
         self.grn = GraspRegionNetwork(cfg)
         self.rn = RefineNetwork(cfg) if cfg.use_refine else None
@@ -124,14 +121,14 @@ class RegNet(nn.Module):
 
     # ------------------------------------------------------------------ stages
     def encode(self, xyz: Tensor, colors: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Backbone features ``(B, D, N)`` and score logits ``(B, N)``."""
+        """Backbone features ``(B, N, D)`` and score logits ``(B, N)``."""
         feats_in = None
         if self.config.use_rgb:
             if colors is None:
                 raise ValueError("colors are required by this model (use_rgb=True); pass (B, N, 3) in [0, 1]")
-            feats_in = colors.transpose(1, 2).contiguous().float()
+            feats_in = colors.float()
         feats = self.backbone(xyz.float().contiguous(), feats_in)
-        return feats, self.score_head(feats).squeeze(1).float()
+        return feats, self.score_head(feats).squeeze(-1).float()
 
     def select_centers(self, xyz: Tensor, positive: Tensor, k: int, generator: torch.Generator) -> Tensor:
         """k1 centre indices ``(B, k)``: FPS over the positives; all positives
@@ -151,15 +148,15 @@ class RegNet(nn.Module):
         return out
 
     def region_features(self, xyz: Tensor, feats: Tensor, p_a: Tensor, idx: Tensor) -> Tensor:
-        """Grasp-region features ``(B, D, K)``: max-pool over the N_g ball-query
+        """Grasp-region features ``(B, K, D)``: max-pool over the N_g ball-query
         neighbours within phi (the first N_g in index order; inputs are in random
         order, so this is a random subset as the paper's sampling), or the centre
         point's own feature for the single-point ablation."""
         if not self.config.region_features:
-            return torch.gather(feats, 2, idx[:, None].expand(-1, feats.shape[1], -1))
+            return gather_points(feats, idx)
         nbr, _ = ops.ball_query(xyz.float().contiguous(), p_a.float().contiguous(), self.config.region_radius,
                                 self.config.region_samples)
-        return ops.group_points(feats.float().contiguous(), nbr).amax(dim=-1)
+        return gather_rows(feats, nbr).amax(dim=2)
 
     def _anchor_r(self, cls: Tensor) -> Tensor | None:
         return self.anchor_dirs[cls] if self.config.use_anchors else None
@@ -183,6 +180,14 @@ class RegNet(nn.Module):
             self.closing_lo, self.closing_hi, self.config.refine_samples,
         )
         return local, idx, count, R
+
+    def _closing_points(self, local: Tensor, idx: Tensor, feats: Tensor) -> Tensor:
+        """RN input per closing-area point: canonical xyz / S [, backbone feature] ``(B, K, P, C)``."""
+        pts = local / self.config.center_scale
+        if self.config.refine_point_features:
+            pf = gather_rows(feats, idx)
+            pts = torch.cat([pts.to(pf.dtype), pf], dim=-1)
+        return pts
 
     # ------------------------------------------------------------------ forward
     def forward(
@@ -209,8 +214,8 @@ class RegNet(nn.Module):
             positive = conf.detach() > cfg.score_threshold
         cidx = self.select_centers(xyz.detach(), positive, k, generator)
         p_a = gather_points(xyz.float(), cidx)
-        region = self.region_features(xyz, feats, p_a, cidx)  # (B, D, K)
-        region_flat = region.transpose(1, 2).reshape(B * k, -1)
+        region = self.region_features(xyz, feats, p_a, cidx)  # (B, K, D)
+        region_flat = region.reshape(B * k, -1)
         logits, res = self.grn(region_flat)
         logits = logits.view(B, k, -1).float() if logits is not None else None
         res = res.view(B, k, -1, 8).float()
@@ -228,10 +233,7 @@ class RegNet(nn.Module):
             if matched is not None:
                 mask = mask & matched.valid  # train on proposals that have a ground truth
             out.refine_mask, out.closing_counts = mask, count
-            pts = (local / cfg.center_scale).permute(0, 1, 3, 2)  # (B, K, 3, P)
-            if cfg.refine_point_features:
-                pf = ops.group_points(feats.float().contiguous(), idx)  # (B, D, K, P)
-                pts = torch.cat([pts, pf.permute(0, 2, 1, 3).to(pts.dtype)], dim=2)
+            pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
             sel = mask.reshape(-1)
             if bool(sel.any()):
                 rl, rr = self.rn(pts.reshape(B * k, *pts.shape[2:])[sel], region_flat[sel])
@@ -340,7 +342,7 @@ class RegNet(nn.Module):
         cidx = self.select_centers(xyz, positive, k, gen)
         p_a = gather_points(xyz, cidx)
         region = self.region_features(xyz, feats, p_a, cidx)
-        region_flat = region.transpose(1, 2).reshape(k, -1)
+        region_flat = region.reshape(k, -1)
         logits, res = self.grn(region_flat)
         logits = logits.view(1, k, -1).float() if logits is not None else None
         stage = self.decode_stage2(logits, res.view(1, k, -1, 8).float(), p_a)
@@ -354,9 +356,7 @@ class RegNet(nn.Module):
             if not bool(sel.any()):
                 stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
                 return GraspSet.empty(self.gripper)
-            pts = (local / cfg.center_scale).permute(0, 1, 3, 2)
-            if cfg.refine_point_features:
-                pts = torch.cat([pts, ops.group_points(feats.float().contiguous(), idx).permute(0, 2, 1, 3).to(pts.dtype)], 2)
+            pts = self._closing_points(local, idx, feats)
             rl, rr = self.rn(pts.reshape(k, *pts.shape[2:])[sel], region_flat[sel])
             c, r, t, s = coding.decode_refine(rr.float(), c[sel], r[sel], t[sel], s[sel], cfg.center_scale)
             keep = (s > thr) & (rl.float().argmax(dim=1) == 1)
