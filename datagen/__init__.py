@@ -1,0 +1,24 @@
+"""Synthetic grasp dataset generator for regnet (REGNet, Zhao et al. ICRA 2021, §IV).
+
+Scenes of YCB / user / procedural objects are dropped on a table in MuJoCo,
+rendered as noisy single-view point clouds, and labelled with collision-free
+grasps (python-fcl), antipodal scores and the point grasp confidence ``c_p``.
+Run ``python -m datagen --help``; the file format is documented in
+``datagen/README_SECTION.md``. Importing this package runs nothing.
+"""
+
+from __future__ import annotations
+
+from .config import CameraConfig, GenConfig, GraspConfig, NoiseConfig, SceneConfig, WorkspaceConfig
+
+__all__ = [
+    "CameraConfig",
+    "GenConfig",
+    "GraspConfig",
+    "NoiseConfig",
+    "SceneConfig",
+    "WorkspaceConfig",
+    "__version__",
+]
+
+__version__ = "1.0.0"

@@ -1,0 +1,185 @@
+"""Drop objects onto the table in MuJoCo (``mujoco.MjSpec``) and record their rest poses.
+
+* table: a ``2h x 2h`` box whose top is the plane ``z = 0``, plus a floor
+  plane at ``z = -0.5`` m that catches objects rolling off;
+* each object: a free-joint body whose frame is the asset frame (centre of
+  mass), with one mesh geom on the cached convex hull;
+* solver: ``implicitfast``, 4 ms steps, elliptic friction cones with
+  ``impratio = 10`` (pyramidal cones let piles creep), ``condim = 6`` with
+  small torsional/rolling friction so balls and cans stop rolling;
+* rest test: every body still above the table moves slower than
+  ``rest_linear`` and turns slower than ``rest_angular`` for
+  ``rest_duration`` seconds, or ``max_time`` of simulated time passes.
+
+Objects whose centre ends below ``z = 0`` have fallen off and are dropped
+from the scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from regnet.geometry import random_rotations
+
+from .config import SCENE_TYPES, SceneConfig
+from .objects import ObjectAsset
+
+__all__ = ["DropResult", "contact_pairs", "drop_objects", "initial_poses"]
+
+
+@dataclass
+class DropResult:
+    """Outcome of one drop simulation."""
+
+    poses: np.ndarray
+    """(K, 4, 4) float64 ``T_world_object`` of every dropped object."""
+    on_table: np.ndarray
+    """(K,) bool, False for objects that fell off the table."""
+    sim_time: float
+    """Simulated seconds until rest (or the cap)."""
+    settled: bool
+    """True if the rest test passed before the time cap."""
+
+
+def initial_poses(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator) -> np.ndarray:
+    """Random, non-overlapping start poses above the table, (K, 4, 4).
+
+    xy is uniform in the scene type's drop square; objects are stacked in
+    z by their bounding spheres so no two start interpenetrating.
+    """
+    _, _, half, h0, step = SCENE_TYPES[cfg.scene_type]
+    K = len(assets)
+    R = random_rotations(K, rng)
+    T = np.tile(np.eye(4), (K, 1, 1))
+    placed: list[tuple[np.ndarray, float, float]] = []
+    for i, a in enumerate(assets):
+        r = float(np.max(np.linalg.norm(a.hull_vertices, axis=1)))
+        xy = rng.uniform(-half, half, size=2)
+        z = h0 + r + step * i * 0.25
+        for pxy, pz, pr in placed:
+            if np.linalg.norm(xy - pxy) < r + pr:
+                z = max(z, pz + pr + r + 0.005)
+        placed.append((xy, z, r))
+        T[i, :3, :3] = R[i]
+        T[i, :2, 3] = xy
+        T[i, 2, 3] = z
+    return T
+
+
+def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, walls: bool = False):
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.option.timestep = cfg.timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = cfg.impratio
+    wb = spec.worldbody
+    h = cfg.table_half_extent
+    fr = list(cfg.friction)
+    wb.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[h, h, 0.5 * cfg.table_thickness],
+        pos=[0.0, 0.0, -0.5 * cfg.table_thickness],
+        condim=6,
+        friction=fr,
+    )
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1], pos=[0.0, 0.0, -0.5], condim=3)
+    if walls:  # geoms 2..5: the temporary bin of the stacked scenes
+        b, t, hz = cfg.stack_bin_half, 0.01, 0.75
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            size = [t, b + t, hz] if sx else [b + t, t, hz]
+            wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=[sx * (b + t), sy * (b + t), hz], condim=3)
+    q = np.zeros(4)
+    for i, a in enumerate(assets):
+        spec.add_mesh(
+            name=f"hull{i}",
+            uservert=a.hull_vertices.astype(np.float32).ravel().tolist(),
+            userface=a.hull_faces.astype(np.int32).ravel().tolist(),
+        )
+        mujoco.mju_mat2Quat(q, T0[i, :3, :3].ravel())
+        body = wb.add_body(name=f"obj{i}", pos=T0[i, :3, 3].tolist(), quat=q.tolist())
+        body.add_freejoint()
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=f"hull{i}",
+            condim=6,
+            friction=fr,
+            density=cfg.density,
+        )
+    return spec.compile()
+
+
+def drop_objects(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator) -> DropResult:
+    """Simulate the drop until rest; see the module docstring.
+
+    Scene type ``stacked`` drops the objects into a temporary square bin
+    (walls ``stack_bin_half`` from the centre) so they pile up; once the
+    pile is calm (or after ``max_time / 2``) the walls stop colliding and the
+    pile settles on the open table. A tower dropped without walls topples
+    and scatters (measured: almost no object ends on another).
+    """
+    import mujoco
+
+    K = len(assets)
+    T0 = initial_poses(assets, cfg, rng)
+    walls = cfg.scene_type == "stacked"
+    model = _build_model(assets, T0, cfg, walls)
+    data = mujoco.MjData(model)
+    bodies = np.arange(1, K + 1)
+    need = max(1, int(round(cfg.rest_duration / cfg.timestep)))
+    max_steps = int(round(cfg.max_time / cfg.timestep))
+    wall_steps = max_steps // 2
+    calm = 0
+    steps = 0
+    settled = False
+    check_every = 5
+    while steps < max_steps + (wall_steps if walls else 0):
+        for _ in range(check_every):
+            mujoco.mj_step(model, data)
+        steps += check_every
+        qv = data.qvel.reshape(K, 6)
+        up = data.xpos[bodies, 2] > 0.0
+        lin = np.linalg.norm(qv[:, :3], axis=1)
+        ang = np.linalg.norm(qv[:, 3:], axis=1)
+        still = (lin < cfg.rest_linear) & (ang < cfg.rest_angular)
+        # a falling body above the table is never still; bodies below z = 0 are ignored
+        if np.all(still | ~up):
+            calm += check_every
+        else:
+            calm = 0
+        if walls and (calm >= need or steps >= wall_steps):
+            model.geom_contype[2:6] = 0
+            model.geom_conaffinity[2:6] = 0
+            walls = False
+            calm = 0
+            continue
+        if not walls and calm >= need:
+            settled = True
+            break
+    poses = np.tile(np.eye(4), (K, 1, 1))
+    poses[:, :3, :3] = data.xmat[bodies].reshape(K, 3, 3)
+    poses[:, :3, 3] = data.xpos[bodies]
+    on_table = poses[:, 2, 3] > 0.0
+    h = cfg.table_half_extent
+    on_table &= np.all(np.abs(poses[:, :2, 3]) < h, axis=1)
+    return DropResult(poses, on_table, steps * cfg.timestep, settled)
+
+
+def contact_pairs(assets: list[ObjectAsset], poses: np.ndarray, cfg: SceneConfig, tol: float = 0.002) -> set[tuple[int, int]]:
+    """Pairs ``(i, j)`` (0-based, ``i < j``) of objects whose hulls touch (within ``tol`` m) at ``poses``."""
+    import mujoco
+
+    if len(assets) < 2:
+        return set()
+    model = _build_model(assets, poses, cfg)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    out = set()
+    for c in data.contact[: data.ncon]:
+        if c.geom1 >= 2 and c.geom2 >= 2 and c.dist < tol:
+            i, j = sorted((int(c.geom1) - 2, int(c.geom2) - 2))
+            out.add((i, j))
+    return out
