@@ -184,7 +184,7 @@ def test_every_table_iii_variant_runs_and_trains(variant):
     assert (model.rn is not None) == (variant in ("w_rn", "xyz_only"))
     assert (out.anchor_logits is not None) == (variant not in ("direct_region", "direct_single"))
     if variant == "xyz_only":
-        assert model.backbone.sa[0].mlp[0].in_channels == 3
+        assert model.backbone.sa[0].mlp[0].weight.shape[1] == 3
 
 
 def test_paper_preset_layer_sizes():
@@ -192,9 +192,9 @@ def test_paper_preset_layer_sizes():
     model = RegNet(cfg)
     sa = model.backbone.sa
     assert [s.npoint for s in sa] == [5120, 1024, 256] and [s.radius for s in sa] == [0.02, 0.08, 0.32]
-    assert [s.mlp[0].in_channels for s in sa] == [6, 259, 515]
-    assert [fp.mlp[0].in_channels for fp in model.backbone.fp] == [1536, 1280, 515]
-    assert model.backbone.fp[-1].mlp[-3].out_channels == 256
+    assert [s.mlp[0].weight.shape[1] for s in sa] == [6, 259, 515]
+    assert [fp.mlp[0].weight.shape[1] for fp in model.backbone.fp] == [1536, 1280, 515]
+    assert model.backbone.fp[-1].mlp[-1].weight.shape[0] == 256
     assert cfg.region_radius == 0.04 and cfg.region_samples == 256 and cfg.num_anchors == 8
     assert model.grn.cls[-1].out_features == 8 and model.grn.reg[-1].out_features == 64
 
