@@ -24,6 +24,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from regnet import ModelConfig, RegNet, load_checkpoint
 from regnet.geometry import rotation_distance
+from regnet.model import backbone
 from regnet.testing import tabletop_cloud
 
 
@@ -87,10 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     res["matmul_fp32_gflops"] = matmul_gflops(torch.float32)
     res["matmul_bf16_gflops"] = matmul_gflops(torch.bfloat16)
     with torch.no_grad():
+        backbone.USE_FUSED = False  # the counter cannot see inside the fused op
         fc = FlopCounterMode(display=False)
         with fc:
             model(xyz, rgb)
         flops = fc.get_total_flops()
+        backbone.USE_FUSED = True
         res["gflop"] = flops / 1e9
         res["forward_fp32_ms"] = timed(lambda: model(xyz, rgb), args.runs)
 

@@ -70,8 +70,9 @@ class Dense(nn.Module):
         W, b = self.affine()
         if b is None:
             return self.finish(F.linear(x, W), None)
-        y = F.linear(x, W, b)  # eval: BN folded, bias fused into the matmul
-        return F.relu(y, inplace=True) if self.relu else y
+        if self.relu:
+            return linear_relu(x, W, b)
+        return F.linear(x, W, b)  # eval: BN folded, bias fused into the matmul
 
     def forward_max(self, x: Tensor, dim: int) -> Tensor:
         """``forward(x).amax(dim)``; in eval the max is taken before bias and
@@ -114,6 +115,31 @@ class MLP(nn.Sequential):
         return layers[-1].forward_max(x, max_dim)
 
 
+_FUSED = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
+USE_FUSED = True
+"""Use the fused oneDNN linear + ReLU at inference (set False to count FLOPs:
+torch's FLOP counter does not see inside the fused op)."""
+
+
+def linear_relu(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
+    """``relu(x W^T + b)`` for inference: oneDNN's fused matmul + bias + ReLU
+    where torch ships it (measured 53 vs 93 ms bf16, 141 vs 153 ms fp32 for
+    327,680 x 128 -> 256), else the plain two-pass version."""
+    if USE_FUSED and _FUSED is not None and not x.requires_grad and x.device.type == "cpu":
+        dt = _compute_dtype() if torch.is_autocast_enabled("cpu") else x.dtype
+        if dt in (torch.float32, torch.bfloat16):
+            try:
+                return _FUSED(x.to(dt).contiguous(), W.to(dt), b.to(dt), "relu", [], "")
+            except RuntimeError:
+                pass
+    return F.relu(F.linear(x, W, b), inplace=True)
+
+
+def _compute_dtype() -> torch.dtype:
+    """bf16 (or fp16) inside CPU autocast, else float32."""
+    return torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else torch.float32
+
+
 def gather_points(xyz: Tensor, idx: Tensor) -> Tensor:
     """``xyz (B, N, C)`` at ``idx (B, M)`` -> ``(B, M, C)``."""
     return torch.gather(xyz, 1, idx[..., None].expand(-1, -1, xyz.shape[-1]))
@@ -140,10 +166,16 @@ class SetAbstraction(nn.Module):
         nbr, _ = ops.ball_query(xyz, new_xyz, self.radius, self.nsample)
         first: Dense = self.mlp[0]
         W, b = first.affine()
-        rel = gather_rows(xyz, nbr) - new_xyz[:, :, None]  # (B, M, K, 3)
-        y = F.linear(rel, W[:, :3], b)  # eval: folded BN bias fused here
+        dt = _compute_dtype()
+        rel = (gather_rows(xyz, nbr) - new_xyz[:, :, None]).to(dt)  # (B, M, K, 3)
         if features is not None:
-            y = y + gather_rows(F.linear(features, W[:, 3:]), nbr)
+            # first layer per source point (bias folded in at eval), gathered, plus
+            # the relative-xyz part accumulated in place: one pass over (M, K, C1)
+            y = gather_rows(F.linear(features, W[:, 3:], b).to(dt), nbr)
+            C1 = y.shape[-1]
+            y.view(-1, C1).addmm_(rel.view(-1, 3), W[:, :3].t().to(dt))
+        else:
+            y = F.linear(rel, W[:, :3].to(dt), None if b is None else b.to(dt))
         y = F.relu(y, inplace=True) if b is not None else first.finish(y, None)
         return new_xyz, self.mlp.rest(y, max_dim=2)
 
@@ -159,11 +191,17 @@ class FeaturePropagation(nn.Module):
         w = ops.three_nn_weights(d2)
         first: Dense = self.mlp[0]
         W, b = first.affine()
-        proj = F.linear(f_sparse, W[:, : self.cs])  # (B, m, C1), then interpolated
-        y = ops.three_interpolate(proj.float().transpose(1, 2).contiguous(), idx, w).transpose(1, 2)
+        proj = F.linear(f_sparse, W[:, : self.cs])  # (B, m, C1): first layer before interpolating
+        up = ops.three_interpolate(proj.float().transpose(1, 2).contiguous(), idx, w).transpose(1, 2)  # (B, n, C1)
         if f_dense is not None:
-            y = F.linear(f_dense, W[:, self.cs :]) + y
-        return self.mlp.rest(first.finish(y, b))
+            y = F.linear(f_dense, W[:, self.cs :], b)
+            y += up.to(y.dtype)
+        else:
+            y = up.to(_compute_dtype()).contiguous()
+            if b is not None:
+                y += b.to(y.dtype)
+        y = F.relu(y, inplace=True) if b is not None else first.finish(y, None)
+        return self.mlp.rest(y)
 
 
 class PointNet2(nn.Module):
