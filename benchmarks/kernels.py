@@ -158,7 +158,10 @@ def peer_fps(pts: list[np.ndarray], npoint: int, repeats: int) -> dict[str, floa
             "fpsample kdtree": lambda p: fpsample.bucket_fps_kdtree_sampling(p, npoint, start_idx=0),
         }
         for name, f in variants.items():
-            out[name] = median_ms(lambda: [f(p) for p in pts], repeats)
+            try:
+                out[name] = median_ms(lambda: [f(p) for p in pts], repeats)
+            except (AssertionError, ValueError, RuntimeError):  # a variant that rejects this size
+                continue
     o3ml = _o3d_ml()
     if o3ml is not None:
         t = torch.from_numpy(np.stack(pts))

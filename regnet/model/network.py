@@ -364,7 +364,10 @@ class RegNet(nn.Module):
         if stages["kept"] == 0:
             stages["reason"] = f"no grasp scored above {thr}"
             return GraspSet.empty(self.gripper)
-        c, r, t, s = c[keep], r[keep], t[keep], s[keep]
+        return self.to_grasp_set(c[keep], r[keep], t[keep], s[keep])
+
+    def to_grasp_set(self, c: Tensor, r: Tensor, t: Tensor, s: Tensor) -> GraspSet:
+        """Grasps ``(c, r, theta, score)`` (closing-area centres) as a GraspSet (finger-base origins), best first."""
         R = coding.rotation_from_r_theta(r.double(), t.double())
         origin = coding.origin_from_center(c.double(), R, self.gripper.depth)
         T = torch.eye(4, dtype=torch.float64).repeat(len(s), 1, 1)
@@ -372,6 +375,20 @@ class RegNet(nn.Module):
         gs = GraspSet.from_poses(T.numpy(), widths=self.gripper.width, scores=s.double().clamp(0, 1).numpy(),
                                  gripper=self.gripper)
         return gs.sort()
+
+    def grasps_from_output(self, out: RegNetOutput, batch: int = 0) -> GraspSet:
+        """All final grasps of one cloud of a :meth:`forward` output, unfiltered:
+        the refined grasps where the RN ran, else the stage-2 proposals."""
+        if self.rn is not None:
+            if out.refined is None or out.refine_mask is None:
+                return GraspSet.empty(self.gripper)
+            K = out.refine_mask.shape[1]
+            owner = torch.nonzero(out.refine_mask.reshape(-1)).squeeze(1) // K
+            sel = owner == batch
+            st = out.refined
+            return self.to_grasp_set(st.center[sel], st.r[sel], st.theta[sel], st.score[sel])
+        st = out.stage2
+        return self.to_grasp_set(st.center[batch], st.r[batch], st.theta[batch], st.score[batch])
 
 
 def prepare_cloud(points, colors, num_points: int, use_rgb: bool, seed: int) -> tuple[Tensor, Tensor | None]:

@@ -1,0 +1,214 @@
+"""The paper's timing table (Table I: forward-passing, processing, total time) on this CPU.
+
+Run ``python -m benchmarks.timing [--data DIR] [--runs 10] [--threads 2] [--points 25600]
+[--preset paper] [--weights W] [--bf16 | --fp32] [--json PATH]``.
+
+The split follows the authors' timing code (official code notes §10.2):
+
+* forward-passing time: ``model(points, colors)`` on one cloud already in
+  memory, every stage inside (sampling, grouping, SN, GRN, RN);
+* processing time: everything else a user pays for a result: pre-processing
+  (sampling the input to N points, building the tensors) and post-processing
+  (decoding to grasp poses, the score threshold, the top 1,000 by score, the
+  view collision check through ``gripper_point_counts``, NMS).
+
+Rows: REGNet (w/ RN), w/o RN, direct-single (S4G-like) and the
+sample-and-evaluate baseline (GPD / PointNetGPD family, all "processing").
+Without trained weights the score threshold is skipped and the grasps are
+tiled to 1,000 before the top-k, so that post-processing does the same work
+as with trained weights and an empty result never flatters the figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import platform
+import statistics
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from regnet import GripperConfig, ModelConfig, RegNet, load_checkpoint
+from regnet.baselines import sample_and_evaluate
+from regnet.geometry.grasp_set import GraspSet
+from regnet.model.network import prepare_cloud
+from regnet.postprocess import postprocess, view_valid
+from regnet.testing import tabletop_cloud
+
+PAPER = {  # Table I of the paper (GPU), ms: forward, processing, total
+    "REGNet (w/ RN)": (224.02, 768.23, 992.25),
+    "S4G (direct-single)": (22.23, 824.20, 846.43),
+    "GPD (sample-and-evaluate)": (1.98, 21128.69, 21130.67),
+}
+
+
+@dataclass
+class Row:
+    method: str
+    precision: str
+    points: int
+    forward_ms: float
+    processing_ms: float
+    total_ms: float
+    grasps: int
+    note: str = ""
+
+
+def load_clouds(data: str | None, n_points: int, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Clouds from the generator's view files in ``data`` (sorted), or a built-in scene."""
+    if data:
+        files = sorted(glob.glob(os.path.join(data, "**", "*_view_*.npz"), recursive=True))
+        if not files:
+            raise SystemExit(f"benchmarks.timing: no *_view_*.npz files under --data {data}")
+        out = []
+        for f in files[:count]:
+            with np.load(f, allow_pickle=False) as d:
+                c = d["colors"]
+                out.append((d["points"].astype(np.float32), (c / 255.0 if c.dtype == np.uint8 else c).astype(np.float32)))
+        return out
+    rng = np.random.default_rng(0)
+    xyz = tabletop_cloud(max(n_points, 4 * n_points // 3), 10, 0)  # more points than N: sampling is real work
+    return [(xyz, rng.uniform(0, 1, xyz.shape).astype(np.float32))]
+
+
+def median(xs: list[float]) -> float:
+    return statistics.median(xs) if xs else float("nan")
+
+
+def time_network(name: str, model: RegNet, clouds, runs: int, bf16: bool, trained: bool, top_k: int = 1000) -> Row:
+    cfg = model.config
+    fw, pr, kept = [], [], []
+    ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if bf16 else torch.no_grad
+    for r in range(runs + 1):  # the first run is a warm-up
+        pts, col = clouds[r % len(clouds)]
+        t0 = time.perf_counter()
+        xyz, rgb = prepare_cloud(pts, col, cfg.num_points, cfg.use_rgb, seed=r)
+        t1 = time.perf_counter()
+        with torch.no_grad(), ctx():
+            out = model(xyz, rgb)
+        t2 = time.perf_counter()
+        gs = model.grasps_from_output(out)
+        if trained:
+            gs = postprocess(gs, xyz[0].numpy(), model.gripper, score_threshold=0.5, top_k=top_k)
+        else:
+            # Same work as a trained model at worst: 1,000 grasps through the view
+            # check, and NMS over all of them (random poses rarely pass the check).
+            if len(gs) == 0:  # untrained RN refined nothing: use the proposals
+                st = out.stage2
+                gs = model.to_grasp_set(st.center[0], st.r[0], st.theta[0], st.score[0])
+            if 0 < len(gs) < top_k:
+                gs = GraspSet.concatenate([gs] * (-(-top_k // len(gs))))
+            gs = gs.top_k(top_k)
+            valid = view_valid(xyz[0].numpy(), gs, model.gripper)
+            gs.nms()
+            gs = gs[valid]
+        t3 = time.perf_counter()
+        if r:
+            fw.append(t2 - t1)
+            pr.append((t1 - t0) + (t3 - t2))
+            kept.append(len(gs))
+    f, p = 1000 * median(fw), 1000 * median(pr)
+    note = "" if trained else "random weights (no trained weights for this preset): top-1000 path forced, NMS over all 1000"
+    return Row(name, "bf16" if bf16 else "fp32", cfg.num_points, f, p, f + p, int(np.median(kept)), note)
+
+
+def time_baseline(clouds, runs: int, n_points: int, gripper: GripperConfig) -> Row:
+    pr, kept = [], []
+    for r in range(runs + 1):
+        pts, _ = clouds[r % len(clouds)]
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(r)
+        sel = rng.choice(len(pts), n_points, replace=len(pts) < n_points)
+        cloud = pts[sel]
+        gs = sample_and_evaluate(cloud, gripper, seed=r)
+        gs = gs.top_k(1000).nms()
+        t1 = time.perf_counter()
+        if r:
+            pr.append(t1 - t0)
+            kept.append(len(gs))
+    p = 1000 * median(pr)
+    return Row("sample-and-evaluate (GPD family)", "fp32", n_points, 0.0, p, p, int(np.median(kept)),
+               "no network: sampling, view collision check and antipodal scoring are all processing")
+
+
+def markdown(rows: list[Row]) -> str:
+    lines = ["| method | precision | points | forward-passing ms | processing ms | total ms | grasps | paper (GPU) fwd / proc / total ms |",
+             "|---|---|---|---|---|---|---|---|"]
+    ref = {"REGNet (w/ RN)": "REGNet (w/ RN)", "direct-single (S4G-like)": "S4G (direct-single)",
+           "sample-and-evaluate (GPD family)": "GPD (sample-and-evaluate)"}
+    for r in rows:
+        pp = PAPER.get(ref.get(r.method, ""), None)
+        paper = f"{pp[0]:.2f} / {pp[1]:.2f} / {pp[2]:.2f}" if pp else "-"
+        lines.append(f"| {r.method} | {r.precision} | {r.points} | {r.forward_ms:.1f} | {r.processing_ms:.1f} | "
+                     f"{r.total_ms:.1f} | {r.grasps} | {paper} |")
+    return "\n".join(lines)
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.timing", description=__doc__.splitlines()[0])
+    p.add_argument("--data", help="a generator output folder (its view files are used); default: a built-in scene")
+    p.add_argument("--runs", type=int, default=10, help="timed runs per row after one warm-up (median reported)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--points", type=int, default=None, help="points per cloud N (default: the preset's)")
+    p.add_argument("--preset", default="paper", choices=["paper", "small"])
+    p.add_argument("--weights", help="checkpoint of the w/ RN model (default: none, random weights)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--bf16", action="store_true", help="time bf16 autocast only")
+    g.add_argument("--fp32", action="store_true", help="time fp32 only")
+    p.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    args = p.parse_args(argv)
+    if args.runs < 1:
+        p.error("--runs must be >= 1")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    overrides = {"num_points": args.points} if args.points else {}
+    if args.points and args.points < 2048:
+        p.error("--points must be at least 2048")
+    if args.points and args.preset == "paper":  # keep the paper's sampling ratios at other sizes
+        n = args.points
+        base = ModelConfig.preset("paper")
+        overrides["sa"] = tuple(type(s)(max(1, s.npoint * n // 25600), s.radius, s.nsample, s.mlp) for s in base.sa)
+        overrides["num_centers_test"] = min(1024, overrides["sa"][-1].npoint * 4)
+    precisions = [True] if args.bf16 else [False] if args.fp32 else [False, True]
+    models: list[tuple[str, RegNet, bool]] = []
+    for name, variant in (("REGNet (w/ RN)", "w_rn"), ("w/o RN", "wo_rn"), ("direct-single (S4G-like)", "direct_single")):
+        if variant == "w_rn" and args.weights:
+            m, _ = load_checkpoint(args.weights)
+            models.append((name, m.eval(), True))
+        else:
+            models.append((name, RegNet(ModelConfig.preset(args.preset, variant=variant, **overrides)).eval(), False))
+    n_points = models[0][1].config.num_points
+    clouds = load_clouds(args.data, n_points, max(1, args.runs))
+    print(f"CPU: {cpu_name()} ({os.cpu_count()} cores), threads: {args.threads}, torch {torch.__version__}, "
+          f"preset {args.preset}, N = {n_points}")
+    if not any(t for _, _, t in models):
+        print("note: no trained weights for this preset: the networks run with random weights; post-processing is "
+              "forced through the full top-1,000 path so the figures are those of a trained model's workload")
+    rows = [time_network(name, m, clouds, args.runs, bf, trained) for name, m, trained in models for bf in precisions]
+    rows.append(time_baseline(clouds, args.runs, n_points, models[0][1].gripper))
+    print()
+    print(markdown(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump([asdict(r) for r in rows], f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
