@@ -235,7 +235,8 @@ class RegNet(nn.Module):
             out.refine_mask, out.closing_counts = mask, count
             pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
             sel = mask.reshape(-1)
-            if bool(sel.any()):
+            # BatchNorm needs two samples in training; a single proposal is skipped then
+            if int(sel.sum()) >= (2 if self.training else 1):
                 rl, rr = self.rn(pts.reshape(B * k, *pts.shape[2:])[sel], region_flat[sel])
                 rl, rr = rl.float(), rr.float()
                 flat = lambda t: t.reshape(B * k, *t.shape[2:])[sel]  # noqa: E731

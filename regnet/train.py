@@ -1,0 +1,212 @@
+"""``python -m regnet.train``: train REGNet on generator data.
+
+All three stages jointly (L1 + L2 + L3), Adam at 1e-3 halved every 5 epochs
+(the paper), the authors' colour augmentation, tqdm progress, a metrics log
+(``metrics.jsonl``), a loss-curve PNG, a checkpoint every epoch
+(``epoch_XXX.pt`` and ``last.pt``, written atomically) and ``--resume`` that
+continues a killed run exactly: model, optimiser, scheduler, data order and
+every random state are restored, so a resumed run gives the same result as an
+uninterrupted one.
+
+Multi-process training uses torch's distributed engine:
+``torchrun --nproc-per-node 2 -m regnet.train ...`` (DDP; gloo on CPU, nccl
+where GPUs exist); each process reads its own shard of every epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import zlib
+import struct
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from .data import ViewDataset, collate, dataset_gripper, view_files
+from .geometry.gripper import GripperConfig
+from .model.config import VARIANTS, ModelConfig
+from .model.network import RegNet
+
+LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
+
+
+def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """A fixed split by scene (all views of a scene on one side)."""
+    scenes = sorted({os.path.basename(f).split("_view_")[0] for f in files})
+    rng = np.random.default_rng(seed)
+    val = set(rng.choice(scenes, size=int(round(val_fraction * len(scenes))), replace=False).tolist()) if val_fraction > 0 else set()
+    tr = [f for f in files if os.path.basename(f).split("_view_")[0] not in val]
+    va = [f for f in files if os.path.basename(f).split("_view_")[0] in val]
+    return tr, va
+
+
+def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], width: int = 640, height: int = 360) -> None:
+    """A headless line plot (log scale, one colour per series) as PNG; no plotting library needed."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    m = 30
+    img[height - m, m : width - m] = 0
+    img[m : height - m, m] = 0
+    colours = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
+    vals = [v for s in series.values() for v in s if v > 0 and math.isfinite(v)]
+    if vals:
+        lo, hi = math.log10(min(vals)), math.log10(max(vals))
+        hi = hi if hi > lo else lo + 1
+        for k, (name, s) in enumerate(series.items()):
+            pts = [(i, math.log10(v)) for i, v in enumerate(s) if v > 0 and math.isfinite(v)]
+            if len(pts) < 1:
+                continue
+            n = max(1, len(s) - 1)
+            xy = [(m + int((width - 2 * m) * i / n), height - m - int((height - 2 * m) * (y - lo) / (hi - lo))) for i, y in pts]
+            c = colours[k % len(colours)]
+            for (x0, y0), (x1, y1) in zip(xy, xy[1:] + xy[-1:]):
+                steps = max(abs(x1 - x0), abs(y1 - y0), 1)
+                for t in range(steps + 1):
+                    x, y = x0 + (x1 - x0) * t // steps, y0 + (y1 - y0) * t // steps
+                    img[max(0, y - 1) : y + 1, max(0, x - 1) : x + 1] = c
+            img[10 + 8 * k : 14 + 8 * k, width - 60 : width - 40] = c  # legend swatch, in series order
+    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(height))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(png)
+    os.replace(tmp, path)
+
+
+def _rng_state() -> dict:
+    return {"torch": torch.get_rng_state()}
+
+
+def _ddp() -> tuple[int, int]:
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def train(args: argparse.Namespace) -> dict:
+    rank, world = _ddp()
+    out = Path(args.out)
+    files = view_files(args.data)
+    if not files:
+        raise SystemExit(f"regnet.train: no generator view files (*_view_*.npz) under --data {args.data}")
+    gripper = dataset_gripper(args.data) or GripperConfig()
+    cfg = ModelConfig.preset(args.preset, variant=args.variant)
+    if args.points:
+        cfg = ModelConfig.preset(args.preset, variant=args.variant, num_points=args.points)
+    torch.manual_seed(args.seed)
+    model = RegNet(cfg, gripper)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=5, gamma=0.5)
+    start_epoch, history = 0, []
+    last = out / "last.pt"
+    if args.resume:
+        if not last.exists():
+            raise SystemExit(f"regnet.train: --resume given but {last} does not exist")
+        try:
+            blob = read_checkpoint(last)
+        except CheckpointError as e:
+            raise SystemExit(f"regnet.train: {e}") from None
+        if ModelConfig.from_json(blob["model_config"]) != cfg:
+            raise SystemExit(f"regnet.train: {last} was trained with another --preset/--variant/--points")
+        model.load_state_dict(blob["state_dict"])
+        ex = blob["extra_state"]
+        opt.load_state_dict(ex["optimizer"])
+        sched.load_state_dict(ex["scheduler"])
+        torch.set_rng_state(ex["rng"]["torch"])
+        start_epoch = int(ex["epoch"]) + 1
+        history = json.loads(blob["meta"]).get("history", [])
+    ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
+    train_files, val_files = split_files(files, args.val_fraction, args.seed)
+    ds = ViewDataset(args.data, cfg.num_points, gripper, augment=not args.no_augment, seed=args.seed, files=train_files)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "metrics.jsonl"
+    for epoch in range(start_epoch, args.epochs):
+        ds.epoch = epoch
+        order = np.random.default_rng([args.seed, epoch]).permutation(len(ds))[rank::world]
+        batches = [order[i : i + args.batch_size] for i in range(0, len(order), args.batch_size)]
+        if args.max_steps:
+            batches = batches[: args.max_steps]
+        gen = torch.Generator().manual_seed(args.seed * 1000 + epoch * 10 + rank)
+        model.train()
+        sums: dict[str, float] = {}
+        t0 = time.time()
+        bar = tqdm(batches, desc=f"epoch {epoch}", disable=rank != 0 or args.quiet, leave=False)
+        for b in bar:
+            xyz, rgb, targets = collate([ds[int(i)] for i in b])
+            res = ddp_model(xyz, rgb if cfg.use_rgb else None, targets, generator=gen)
+            loss = res.losses["total"]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            for k in LOSS_KEYS:
+                if k in res.losses:
+                    sums[k] = sums.get(k, 0.0) + float(res.losses[k].detach())
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
+        sched.step()
+        rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2),
+               "lr": opt.param_groups[0]["lr"], **{k: v / max(1, len(batches)) for k, v in sums.items()}}
+        if world > 1:
+            t = torch.tensor([rec.get(k, 0.0) for k in LOSS_KEYS])
+            dist.all_reduce(t)
+            rec.update({k: float(v) / world for k, v in zip(LOSS_KEYS, t) if k in rec})
+        history.append(rec)
+        if rank == 0:
+            meta = {"history": history, "data": os.path.abspath(args.data), "val_files": len(val_files),
+                    "train_files": len(train_files), "args": {k: v for k, v in vars(args).items() if k != "func"}}
+            extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": _rng_state(), "epoch": epoch}
+            save_checkpoint(out / f"epoch_{epoch:03d}.pt", model, meta=meta)
+            save_checkpoint(last, model, meta=meta, extra_state=extra)
+            with open(log_path, "a") as f:
+                f.write(json.dumps(rec) + "\n")
+            write_curve_png(out / "loss.png", {k: [h.get(k, float("nan")) for h in history] for k in ("total", "score", "grn", "refine")})
+            if not args.quiet:
+                print(json.dumps(rec), flush=True)
+    if dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+    return {"history": history}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m regnet.train", description="Train REGNet on datagen views.")
+    p.add_argument("--data", required=True, help="generator output folder")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, loss.png)")
+    p.add_argument("--preset", default="small", choices=["small", "paper"])
+    p.add_argument("--variant", default="w_rn", choices=list(VARIANTS))
+    p.add_argument("--points", type=int, default=None, help="override the preset's input size")
+    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--val-fraction", type=float, default=0.0, help="scenes held out of training (kept in the meta)")
+    p.add_argument("--max-steps", type=int, default=0, help="cap the steps per epoch (0 = all; for smoke tests)")
+    p.add_argument("--no-augment", action="store_true", help="no colour augmentation")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    if args.epochs < 1 or args.batch_size < 1:
+        p.error("--epochs and --batch-size must be >= 1")
+    if not os.path.isdir(args.data):
+        p.error(f"--data {args.data} is not a folder")
+    train(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Training: loss falls, checkpoints, exact resume, the 2-process DDP run, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from datagen.__main__ import main as datagen_main
+from regnet import load_checkpoint
+from regnet.train import main as train_main
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMON = ["--preset", "small", "--points", "2048", "--batch-size", "2", "--quiet", "--no-augment"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("views")
+    assert datagen_main(["--out", str(out), "--scenes", "2", "--views", "2", "--objects", "procedural",
+                         "--scene-type", "simple", "--seed", "3", "--no-progress"]) == 0
+    return out
+
+
+def _history(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_training_lowers_the_loss_and_writes_checkpoints(data, tmp_path):
+    run = tmp_path / "run"
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "6", "--lr", "2e-3", *COMMON]) == 0
+    h = _history(run)
+    assert [r["epoch"] for r in h] == list(range(6))
+    assert h[-1]["total"] < 0.7 * h[0]["total"], [r["total"] for r in h]
+    assert (run / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    model, meta = load_checkpoint(run / "epoch_005.pt")
+    assert model.config.num_points == 2048 and len(meta["history"]) == 6
+
+
+def test_resume_continues_a_killed_run_exactly(data, tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert train_main(["--data", str(data), "--out", str(full), "--epochs", "2", *COMMON]) == 0
+    assert train_main(["--data", str(data), "--out", str(part), "--epochs", "1", *COMMON]) == 0
+    assert train_main(["--data", str(data), "--out", str(part), "--epochs", "2", "--resume", *COMMON]) == 0
+    a, _ = load_checkpoint(full / "last.pt")
+    b, _ = load_checkpoint(part / "last.pt")
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), k
+    assert _history(full) == [{**r, "seconds": _history(full)[i]["seconds"]} for i, r in enumerate(_history(part))]
+
+
+def test_two_process_ddp_run(data, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+         "-m", "regnet.train", "--data", str(data), "--out", str(run), "--epochs", "1", *COMMON],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    h = _history(run)
+    assert len(h) == 1 and h[0]["steps"] == 1  # 4 views, 2 processes, batch 2: one step each
+    load_checkpoint(run / "last.pt")
+
+
+def test_bad_input(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        train_main(["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r")])
+    assert "is not a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="no generator view files"):
+        train_main(["--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    (tmp_path / "x_view_0.npz").write_bytes(b"")  # a name that matches, nothing inside
+    with pytest.raises(SystemExit, match="--resume given but"):
+        train_main(["--data", str(tmp_path), "--out", str(tmp_path / "r2"), "--resume"])
