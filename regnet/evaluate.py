@@ -1,0 +1,161 @@
+"""``python -m regnet.evaluate``: the paper's grasp metrics on generator test views.
+
+For every view (protocol of the authors' evaluation code, official code notes §9):
+
+1. predictions: the model's grasps with refined score > 0.5 (``detect``);
+2. view-valid: collision-free against the observed cloud (no point inside the
+   palm or fingers) with at least 16 points in the closing area, and the
+   fingertips above the table;
+3. scene check: the view-valid grasps against the complete scene cloud: a
+   grasp is collision-free when no scene point lies in its palm or fingers;
+   its antipodal score is mean |n_y| over the left contact points times mean
+   |n_y| over the right ones, from the scene's exact normals.
+
+Collision-free ratio = sum(scene-valid) / sum(view-valid); antipodal score =
+sum(antipodal of scene-valid) / sum(view-valid) (a colliding grasp counts 0);
+both are ratios of sums over all views, overall and per scene type (simple 1-5
+objects, semi-dense 6-10, dense 11+, stacked). Markdown on stdout, ``--json``
+writes the same figures with ``collision_free_ratio`` and ``antipodal_score``
+of the evaluated model at the top level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .baselines import antipodal_scores
+from .checkpoint import CheckpointError, load_checkpoint
+from .data import view_files
+from .geometry.grasp_set import GraspSet
+from .geometry.gripper import GripperConfig
+from .postprocess import gripper_counts
+
+
+@dataclass
+class Tally:
+    predicted: int = 0
+    view_valid: int = 0
+    scene_valid: int = 0
+    antipodal: float = 0.0
+
+    def add(self, o: "Tally") -> None:
+        self.predicted += o.predicted
+        self.view_valid += o.view_valid
+        self.scene_valid += o.scene_valid
+        self.antipodal += o.antipodal
+
+    def metrics(self) -> dict[str, float]:
+        d = max(1, self.view_valid)
+        return {"collision_free_ratio": self.scene_valid / d, "antipodal_score": self.antipodal / d,
+                "predicted": self.predicted, "view_valid": self.view_valid, "scene_valid": self.scene_valid}
+
+
+def scene_type_of(scene: dict) -> str:
+    t = str(scene.get("scene_type", "mixed"))
+    if t != "mixed":
+        return t
+    n = len(scene.get("object_names", ()))
+    return "simple" if n <= 5 else "semi-dense" if n <= 10 else "dense"
+
+
+def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.ndarray, scene_normals: np.ndarray,
+                    gripper: GripperConfig, table_z: float = 0.0, min_closing_points: int = 16) -> Tally:
+    """The metrics' counts for one view's predictions."""
+    t = Tally(predicted=len(grasps))
+    if len(grasps) == 0:
+        return t
+    counts = gripper_counts(view_points, grasps, gripper)
+    tips = grasps.centers + grasps.approach * gripper.depth  # fingertip line centre
+    above = tips[:, 2] - gripper.height / 2 > table_z - 0.005  # the authors' fingertip table rule
+    ok = (counts[:, :3].sum(1) == 0) & (counts[:, 3] >= min_closing_points) & above
+    vv = grasps[ok]
+    t.view_valid = len(vv)
+    if len(vv) == 0:
+        return t
+    sc = gripper_counts(scene_points, vv, gripper)
+    free = sc[:, :3].sum(1) == 0
+    t.scene_valid = int(free.sum())
+    if free.any():
+        t.antipodal = float(antipodal_scores(scene_points, scene_normals, vv[free], gripper).sum())
+    return t
+
+
+def _load_view(path: str) -> tuple[dict, dict]:
+    with np.load(path, allow_pickle=False) as d:
+        view = {k: d[k] for k in d.files}
+    sf = os.path.join(os.path.dirname(path), str(view["scene_file"]))
+    with np.load(sf, allow_pickle=False) as d:
+        scene = {k: d[k] for k in d.files}
+    return view, scene
+
+
+def run(files: list[str], predict, gripper: GripperConfig) -> dict:
+    """Evaluates ``predict(points, colors) -> GraspSet`` on view files."""
+    total, per_type = Tally(), defaultdict(Tally)
+    for f in files:
+        view, scene = _load_view(f)
+        col = view["colors"]
+        col = col / 255.0 if col.dtype == np.uint8 else col
+        gs = predict(view["points"].astype(np.float32), col.astype(np.float32))
+        t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper)
+        total.add(t)
+        per_type[scene_type_of(scene)].add(t)
+    return {**total.metrics(), "views": len(files), "per_scene_type": {k: v.metrics() for k, v in sorted(per_type.items())}}
+
+
+def markdown(results: dict[str, dict]) -> str:
+    types = sorted({t for r in results.values() for t in r["per_scene_type"]})
+    head = "| method | collision-free ratio | antipodal score | " + " | ".join(f"{t} CF / AS" for t in types) + " |"
+    lines = [head, "|" + "---|" * (3 + len(types))]
+    for name, r in results.items():
+        cells = [f"{100 * r['collision_free_ratio']:.2f}% | {r['antipodal_score']:.4f}"]
+        for t in types:
+            m = r["per_scene_type"].get(t)
+            cells.append(f"{100 * m['collision_free_ratio']:.1f}% / {m['antipodal_score']:.3f}" if m else "-")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m regnet.evaluate", description="REGNet metrics on generator views.")
+    p.add_argument("--data", required=True, help="generator output folder (the test split)")
+    p.add_argument("--weights", help="checkpoint to evaluate")
+    p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
+    p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
+    p.add_argument("--json", metavar="PATH")
+    args = p.parse_args(argv)
+    files = view_files(args.data)
+    if not files:
+        p.error(f"no generator view files (*_view_*.npz) under --data {args.data}")
+    if args.max_views:
+        files = files[: args.max_views]
+    if not args.weights:
+        p.error("--weights is required until shipped weights exist (train with python -m regnet.train)")
+    try:
+        model, _ = load_checkpoint(args.weights)
+    except CheckpointError as e:
+        print(f"regnet.evaluate: {e}", file=sys.stderr)
+        return 2
+    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col), model.gripper)}
+    if args.baseline:
+        from .baselines import sample_and_evaluate
+
+        results["sample-and-evaluate"] = run(files, lambda pts, col: sample_and_evaluate(pts, model.gripper), model.gripper)
+    print(markdown(results))
+    if args.json:
+        first = next(iter(results.values()))
+        with open(args.json, "w") as f:
+            json.dump({"collision_free_ratio": first["collision_free_ratio"], "antipodal_score": first["antipodal_score"],
+                       "methods": results}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,66 @@
+"""Evaluation metrics on a hand-made scene and the evaluate command end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
+from regnet.evaluate import evaluate_grasps, main as evaluate_main
+
+
+def plane(x0: float, y: float, normal_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """A vertical 6 x 5 cm plate at y, x in (x0-3, x0+3) cm, z in (1, 6) cm, 2 mm grid."""
+    xs, zs = np.meshgrid(np.arange(-0.029, 0.0291, 0.002) + x0, np.arange(0.011, 0.0591, 0.002))
+    p = np.column_stack([xs.ravel(), np.full(xs.size, y), zs.ravel()])
+    return p, np.tile([0.0, normal_y, 0.0], (len(p), 1))
+
+
+def top_down(x: float) -> np.ndarray:
+    """A grasp approaching straight down, closing along y, finger base at z = 7 cm."""
+    T = np.eye(4)
+    a, yv = np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0])
+    T[:3, :3] = np.column_stack([a, yv, np.cross(a, yv)])
+    T[:3, 3] = [x, 0.0, 0.07]
+    return T
+
+
+def test_metrics_on_a_hand_made_scene():
+    g = GripperConfig()
+    parts = [plane(0.0, 0.02, 1.0), plane(0.0, -0.02, -1.0), plane(0.3, 0.02, 1.0), plane(0.3, -0.02, -1.0)]
+    hidden = plane(0.3, -0.045, 1.0)  # inside object 2's right finger; seen only in the complete scene
+    view = np.concatenate([p for p, _ in parts])
+    scene = np.concatenate([view, hidden[0]])
+    normals = np.concatenate([n for _, n in parts] + [hidden[1]])
+    grasps = GraspSet.from_poses(np.stack([top_down(0.0), top_down(0.3), top_down(0.6)]), scores=[0.9, 0.8, 0.7], gripper=g)
+    t = evaluate_grasps(grasps, view, scene, normals, g)
+    # A: valid everywhere, antipodal 1; B: view-valid, collides in the scene; C: empty closing area
+    assert (t.predicted, t.view_valid, t.scene_valid) == (3, 2, 1)
+    assert t.antipodal == pytest.approx(1.0)
+    m = t.metrics()
+    assert m["collision_free_ratio"] == pytest.approx(0.5) and m["antipodal_score"] == pytest.approx(0.5)
+    # the fingertip table rule: the same grasp pushed 3 cm down puts its fingertips under the table
+    low = top_down(0.0)
+    low[2, 3] -= 0.03
+    t2 = evaluate_grasps(GraspSet.from_poses(low[None], gripper=g), view, scene, normals, g)
+    assert t2.view_valid == 0
+
+
+def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
+    from datagen.__main__ import main as datagen_main
+
+    data = tmp_path / "views"
+    assert datagen_main(["--out", str(data), "--scenes", "1", "--views", "2", "--objects", "procedural",
+                         "--scene-type", "simple", "--seed", "5", "--no-progress"]) == 0
+    cfg = ModelConfig.preset("small", num_points=2048)
+    ck = save_checkpoint(tmp_path / "m.pt", RegNet(cfg).eval())
+    out = tmp_path / "e.json"
+    assert evaluate_main(["--data", str(data), "--weights", str(ck), "--baseline", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert 0.0 <= r["collision_free_ratio"] <= 1.0 and 0.0 <= r["antipodal_score"] <= 1.0
+    base = r["methods"]["sample-and-evaluate"]
+    assert base["views"] == 2 and base["view_valid"] > 0  # the baseline finds view-valid grasps on these objects
+    assert "| sample-and-evaluate |" in capsys.readouterr().out
+    assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
