@@ -11,29 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import struct
 import sys
-import zlib
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from regnet.render import write_png
+
 __all__ = ["confidence_colors", "main", "render_png", "write_png"]
-
-
-def write_png(path: str | Path, img: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as PNG."""
-    img = np.ascontiguousarray(img, np.uint8)
-    H, W, _ = img.shape
-    raw = b"".join(b"\x00" + img[y].tobytes() for y in range(H))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    Path(path).write_bytes(png)
 
 
 def confidence_colors(c: np.ndarray) -> np.ndarray:

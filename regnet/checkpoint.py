@@ -66,7 +66,8 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable file
-        raise CheckpointError(f"{path} is not a readable regnet checkpoint (corrupted or another format): {e}") from None
+        first = (str(e).strip().splitlines() or [""])[0][:200]
+        raise CheckpointError(f"{path} is not a readable regnet checkpoint (corrupted or another format): {first}") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a regnet checkpoint (no '{FORMAT}' marker)")
     if blob.get("version") != VERSION:

@@ -21,8 +21,6 @@ import math
 import os
 import sys
 import time
-import zlib
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +33,7 @@ from .data import ViewDataset, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
 from .model.config import VARIANTS, ModelConfig
 from .model.network import RegNet
+from .render import write_png
 
 LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
 
@@ -73,17 +72,7 @@ def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], wid
                     x, y = x0 + (x1 - x0) * t // steps, y0 + (y1 - y0) * t // steps
                     img[max(0, y - 1) : y + 1, max(0, x - 1) : x + 1] = c
             img[10 + 8 * k : 14 + 8 * k, width - 60 : width - 40] = c  # legend swatch, in series order
-    raw = b"".join(b"\x00" + img[r].tobytes() for r in range(height))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(png)
-    os.replace(tmp, path)
+    write_png(path, img)
 
 
 def _rng_state() -> dict:
