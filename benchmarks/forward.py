@@ -27,6 +27,8 @@ from regnet.geometry import rotation_distance
 from regnet.model import backbone
 from regnet.testing import tabletop_cloud
 
+from .kernels import median_ms
+
 
 def matmul_gflops(dtype: torch.dtype, n: int = 2048, runs: int = 10) -> float:
     a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
@@ -37,16 +39,6 @@ def matmul_gflops(dtype: torch.dtype, n: int = 2048, runs: int = 10) -> float:
         a @ b
         times.append(time.perf_counter() - t)
     return 2 * n**3 / statistics.median(times) / 1e9
-
-
-def timed(fn, runs: int) -> float:
-    fn()
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1000 * statistics.median(times)
 
 
 def grasp_agreement(a, b, top: int = 50, dist: float = 0.01, angle_deg: float = 10.0) -> float:
@@ -95,13 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         flops = fc.get_total_flops()
         backbone.USE_FUSED = True
         res["gflop"] = flops / 1e9
-        res["forward_fp32_ms"] = timed(lambda: model(xyz, rgb), args.runs)
+        res["forward_fp32_ms"] = median_ms(lambda: model(xyz, rgb), args.runs)
 
         def bf16():
             with torch.autocast("cpu", dtype=torch.bfloat16):
                 return model(xyz, rgb)
 
-        res["forward_bf16_ms"] = timed(bf16, args.runs)
+        res["forward_bf16_ms"] = median_ms(bf16, args.runs)
         out32, out16 = model(xyz, rgb), bf16()
     res["floor_fp32_ms"] = 1000 * flops / (res["matmul_fp32_gflops"] * 1e9)
     res["floor_bf16_ms"] = 1000 * flops / (res["matmul_bf16_gflops"] * 1e9)
@@ -110,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     with torch.autocast("cpu", dtype=torch.bfloat16):
         g16 = model.detect(xyz[0].numpy(), rgb[0].numpy(), score_threshold=0.0)
     res["bf16_top50_agreement"] = grasp_agreement(g32, g16)
-    print(f"| preset | points | GFLOP | fp32 ms (floor) | bf16 ms (floor) | matmul fp32 / bf16 GFLOP/s | bf16 top-50 agreement |")
+    print("| preset | points | GFLOP | fp32 ms (floor) | bf16 ms (floor) | matmul fp32 / bf16 GFLOP/s | bf16 top-50 agreement |")
     print("|---|---|---|---|---|---|---|")
     print(f"| {args.preset} | {n} | {res['gflop']:.1f} | {res['forward_fp32_ms']:.0f} ({res['floor_fp32_ms']:.0f}) | "
           f"{res['forward_bf16_ms']:.0f} ({res['floor_bf16_ms']:.0f}) | {res['matmul_fp32_gflops']:.0f} / "

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
-from regnet.cloud_io import InputError, read_cloud, table_frame
+from regnet.cloud_io import table_frame
 from regnet.infer import GraspDetector, main, write_output
 from regnet.render import export_scene, render_grasps, write_png
 from regnet.testing import known_grasp_scene
