@@ -14,7 +14,9 @@ For every view (protocol of the authors' evaluation code, official code notes §
 Collision-free ratio = sum(scene-valid) / sum(view-valid); antipodal score =
 sum(antipodal of scene-valid) / sum(view-valid) (a colliding grasp counts 0);
 both are ratios of sums over all views, overall and per scene type (simple 1-5
-objects, semi-dense 6-10, dense 11+, stacked). Markdown on stdout, ``--json``
+objects, semi-dense 6-10, dense 11+, stacked). A stricter second metric checks
+the palm and fingers of every view-valid grasp against the scene's object
+meshes and the table with python-fcl (mesh collision-free ratio). Markdown on stdout, ``--json``
 writes the same figures with ``collision_free_ratio`` and ``antipodal_score``
 of the evaluated model at the top level.
 """
@@ -44,17 +46,20 @@ class Tally:
     view_valid: int = 0
     scene_valid: int = 0
     antipodal: float = 0.0
+    mesh_valid: int = 0
+    mesh_checked: int = 0  # view-valid grasps that went through the mesh check
 
     def add(self, o: "Tally") -> None:
-        self.predicted += o.predicted
-        self.view_valid += o.view_valid
-        self.scene_valid += o.scene_valid
-        self.antipodal += o.antipodal
+        for k in ("predicted", "view_valid", "scene_valid", "antipodal", "mesh_valid", "mesh_checked"):
+            setattr(self, k, getattr(self, k) + getattr(o, k))
 
     def metrics(self) -> dict[str, float]:
         d = max(1, self.view_valid)
-        return {"collision_free_ratio": self.scene_valid / d, "antipodal_score": self.antipodal / d,
-                "predicted": self.predicted, "view_valid": self.view_valid, "scene_valid": self.scene_valid}
+        out = {"collision_free_ratio": self.scene_valid / d, "antipodal_score": self.antipodal / d,
+               "predicted": self.predicted, "view_valid": self.view_valid, "scene_valid": self.scene_valid}
+        if self.mesh_checked:
+            out["mesh_collision_free_ratio"] = self.mesh_valid / max(1, self.mesh_checked)
+        return out
 
 
 def scene_type_of(scene: dict) -> str:
@@ -66,7 +71,7 @@ def scene_type_of(scene: dict) -> str:
 
 
 def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.ndarray, scene_normals: np.ndarray,
-                    gripper: GripperConfig, table_z: float = 0.0, min_closing_points: int = 16) -> Tally:
+                    gripper: GripperConfig, table_z: float = 0.0, min_closing_points: int = 16, collider=None) -> Tally:
     """The metrics' counts for one view's predictions."""
     t = Tally(predicted=len(grasps))
     if len(grasps) == 0:
@@ -79,6 +84,9 @@ def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.
     t.view_valid = len(vv)
     if len(vv) == 0:
         return t
+    if collider is not None:  # the stricter metric: palm and fingers against the object meshes and table (fcl)
+        t.mesh_checked = len(vv)
+        t.mesh_valid = int(sum(not collider.collides(vv.centers[i], vv.rotations[i]) for i in range(len(vv))))
     sc = gripper_counts(scene_points, vv, gripper)
     free = sc[:, :3].sum(1) == 0
     t.scene_valid = int(free.sum())
@@ -96,7 +104,34 @@ def _load_view(path: str) -> tuple[dict, dict]:
     return view, scene
 
 
-def run(files: list[str], predict, gripper: GripperConfig) -> dict:
+def mesh_collider_factory(data_root: str, gripper: GripperConfig):
+    """``scene dict -> collider`` using the generator's meshes (python-fcl), or None when unavailable."""
+    try:
+        from datagen.grasps import SceneCollider
+        from datagen.objects import make_object_set
+    except ImportError:
+        return None
+    man = os.path.join(data_root, "manifest.json")
+    if not os.path.exists(man):
+        return None
+    with open(man) as f:
+        m = json.load(f)
+    objs = m.get("objects", {})
+    kind = objs.get("kind")
+    if kind not in ("ycb", "ycb-novel", "procedural"):
+        return None
+    oset = make_object_set(kind, float(objs.get("scale", 1.0)))
+    ws = m.get("config", {}).get("scene", {})
+
+    def build(scene: dict):
+        assets = [oset.get(str(n)) for n in scene["object_names"]]
+        return SceneCollider(assets, scene["object_poses"].astype(np.float64), float(ws.get("table_half_extent", 0.4)),
+                             float(ws.get("table_thickness", 0.05)), gripper)
+
+    return build
+
+
+def run(files: list[str], predict, gripper: GripperConfig, collider_for=None) -> dict:
     """Evaluates ``predict(points, colors) -> GraspSet`` on view files."""
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
@@ -104,7 +139,8 @@ def run(files: list[str], predict, gripper: GripperConfig) -> dict:
         col = view["colors"]
         col = col / 255.0 if col.dtype == np.uint8 else col
         gs = predict(view["points"].astype(np.float32), col.astype(np.float32))
-        t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper)
+        collider = collider_for(scene) if collider_for is not None else None
+        t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper, collider=collider)
         total.add(t)
         per_type[scene_type_of(scene)].add(t)
     return {**total.metrics(), "views": len(files), "per_scene_type": {k: v.metrics() for k, v in sorted(per_type.items())}}
@@ -112,10 +148,12 @@ def run(files: list[str], predict, gripper: GripperConfig) -> dict:
 
 def markdown(results: dict[str, dict]) -> str:
     types = sorted({t for r in results.values() for t in r["per_scene_type"]})
-    head = "| method | collision-free ratio | antipodal score | " + " | ".join(f"{t} CF / AS" for t in types) + " |"
-    lines = [head, "|" + "---|" * (3 + len(types))]
+    head = ("| method | collision-free ratio | antipodal score | mesh collision-free | "
+            + " | ".join(f"{t} CF / AS" for t in types) + " |")
+    lines = [head, "|" + "---|" * (4 + len(types))]
     for name, r in results.items():
-        cells = [f"{100 * r['collision_free_ratio']:.2f}% | {r['antipodal_score']:.4f}"]
+        mesh = f"{100 * r['mesh_collision_free_ratio']:.2f}%" if "mesh_collision_free_ratio" in r else "-"
+        cells = [f"{100 * r['collision_free_ratio']:.2f}% | {r['antipodal_score']:.4f} | {mesh}"]
         for t in types:
             m = r["per_scene_type"].get(t)
             cells.append(f"{100 * m['collision_free_ratio']:.1f}% / {m['antipodal_score']:.3f}" if m else "-")
@@ -129,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--weights", help="checkpoint to evaluate")
     p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
     p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
+    p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
     files = view_files(args.data)
@@ -143,11 +182,13 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as e:
         print(f"regnet.evaluate: {e}", file=sys.stderr)
         return 2
-    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col), model.gripper)}
+    coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
+    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col), model.gripper, coll)}
     if args.baseline:
         from .baselines import sample_and_evaluate
 
-        results["sample-and-evaluate"] = run(files, lambda pts, col: sample_and_evaluate(pts, model.gripper), model.gripper)
+        results["sample-and-evaluate"] = run(files, lambda pts, col: sample_and_evaluate(pts, model.gripper),
+                                             model.gripper, coll)
     print(markdown(results))
     if args.json:
         first = next(iter(results.values()))
