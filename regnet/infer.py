@@ -93,7 +93,9 @@ class GraspDetector:
         ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else torch.autocast("cpu", enabled=False)
         with ctx:
             gs = self.model.detect(pw, col, seed=seed, score_threshold=score_threshold)
-        st.update(self.model.last_stages)
+        ms = dict(self.model.last_stages)
+        ms["network_points"] = ms.pop("input_points", None)
+        st.update(ms)
         before = len(gs)
         gs = postprocess(gs, pw, self.gripper, score_threshold=None, top_k=top_k, nms=nms)
         st["after_view_check_and_nms"] = len(gs)

@@ -125,7 +125,9 @@ def linear_relu(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
     """``relu(x W^T + b)`` for inference: oneDNN's fused matmul + bias + ReLU
     where torch ships it (measured 53 vs 93 ms bf16, 141 vs 153 ms fp32 for
     327,680 x 128 -> 256), else the plain two-pass version."""
-    if USE_FUSED and _FUSED is not None and not x.requires_grad and x.device.type == "cpu":
+    rows = x.numel() // max(1, x.shape[-1])
+    # the fused op pays off on large activations only (measured: slower on the small preset's layers)
+    if USE_FUSED and _FUSED is not None and rows >= 65536 and not x.requires_grad and x.device.type == "cpu":
         dt = _compute_dtype() if torch.is_autocast_enabled("cpu") else x.dtype
         if dt in (torch.float32, torch.bfloat16):
             try:
