@@ -80,6 +80,20 @@ def _threads() -> int:
     return max(1, torch.get_num_threads())
 
 
+def _eager(*tensors: Tensor) -> bool:
+    """True when a call can skip the dispatcher and run the kernel directly:
+    plain CPU tensors, no autograd needed, not inside torch.compile tracing.
+    (Same implementation either way; the dispatcher path would import
+    torch._dynamo on the first call of a custom op, about a second.)"""
+    if torch.compiler.is_compiling():
+        return False
+    need_grad = torch.is_grad_enabled()
+    for t in tensors:
+        if type(t) is not Tensor or t.device.type != "cpu" or (need_grad and t.requires_grad):
+            return False
+    return True
+
+
 # --------------------------------------------------------------------------- FPS
 
 
@@ -92,13 +106,14 @@ def _check_fps(xyz: Tensor, npoint: int) -> None:
         raise ValueError(f"npoint ({npoint}) must not exceed the number of points N = {xyz.shape[1]} of xyz")
 
 
-@torch.library.custom_op("regnet::furthest_point_sample", mutates_args=())
-def _fps(xyz: Tensor, npoint: int) -> Tensor:
+def _fps_impl(xyz: Tensor, npoint: int) -> Tensor:
     _check_fps(xyz, npoint)
     out = torch.empty((xyz.shape[0], npoint), dtype=torch.int64)
     C.furthest_point_sample(_np(xyz), out.numpy(), _threads())
     return out
 
+
+_fps = torch.library.custom_op("regnet::furthest_point_sample", mutates_args=())(_fps_impl)
 
 @_fps.register_fake
 def _(xyz: Tensor, npoint: int) -> Tensor:
@@ -121,6 +136,8 @@ def furthest_point_sample(xyz: Tensor, npoint: int) -> Tensor:
         repeat the last chosen index (the authors' CUDA kernel does the same).
     """
     _check_fps(xyz, npoint)
+    if _eager(xyz):
+        return _fps_impl(xyz, npoint)
     return torch.ops.regnet.furthest_point_sample(xyz, npoint)
 
 
@@ -142,8 +159,7 @@ def _check_ball(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> No
         raise ValueError("xyz must hold at least one point")
 
 
-@torch.library.custom_op("regnet::ball_query", mutates_args=())
-def _ball_query(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tuple[Tensor, Tensor]:
+def _ball_query_impl(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tuple[Tensor, Tensor]:
     _check_ball(xyz, new_xyz, radius, nsample)
     B, M = new_xyz.shape[0], new_xyz.shape[1]
     idx = torch.empty((B, M, nsample), dtype=torch.int64)
@@ -151,6 +167,8 @@ def _ball_query(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tu
     C.ball_query(_np(xyz), _np(new_xyz), float(radius), idx.numpy(), count.numpy(), _threads())
     return idx, count
 
+
+_ball_query = torch.library.custom_op("regnet::ball_query", mutates_args=())(_ball_query_impl)
 
 @_ball_query.register_fake
 def _(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tuple[Tensor, Tensor]:
@@ -177,6 +195,8 @@ def ball_query(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tup
         ``count (B, M)`` int64: the number of hits, capped at ``nsample``.
     """
     _check_ball(xyz, new_xyz, radius, nsample)
+    if _eager(xyz, new_xyz):
+        return _ball_query_impl(xyz, new_xyz, float(radius), nsample)
     return torch.ops.regnet.ball_query(xyz, new_xyz, float(radius), nsample)
 
 
@@ -191,8 +211,7 @@ def _check_three_nn(unknown: Tensor, known: Tensor) -> None:
         raise ValueError(f"known must hold at least 3 points (m >= 3), got m = {known.shape[1]}")
 
 
-@torch.library.custom_op("regnet::three_nn", mutates_args=())
-def _three_nn(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
+def _three_nn_impl(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
     _check_three_nn(unknown, known)
     B, n = unknown.shape[0], unknown.shape[1]
     dist2 = torch.empty((B, n, 3), dtype=torch.float32)
@@ -200,6 +219,8 @@ def _three_nn(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
     C.three_nn(_np(unknown), _np(known), dist2.numpy(), idx.numpy(), _threads())
     return dist2, idx
 
+
+_three_nn = torch.library.custom_op("regnet::three_nn", mutates_args=())(_three_nn_impl)
 
 @_three_nn.register_fake
 def _(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
@@ -221,6 +242,8 @@ def three_nn(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
         the lower index comes first.
     """
     _check_three_nn(unknown, known)
+    if _eager(unknown, known):
+        return _three_nn_impl(unknown, known)
     return torch.ops.regnet.three_nn(unknown, known)
 
 
@@ -253,14 +276,15 @@ def _check_interp(features: Tensor, idx: Tensor, weight: Tensor) -> None:
         raise ValueError(f"weight must have the shape of idx {tuple(idx.shape)}, got {tuple(weight.shape)}")
 
 
-@torch.library.custom_op("regnet::three_interpolate", mutates_args=())
-def _three_interpolate(features: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
+def _three_interpolate_impl(features: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
     _check_interp(features, idx, weight)
     B, Cc, n = features.shape[0], features.shape[1], idx.shape[1]
     out = torch.empty((B, Cc, n), dtype=torch.float32)
     C.three_interpolate(_np(features), _np(idx), _np(weight), out.numpy(), _threads())
     return out
 
+
+_three_interpolate = torch.library.custom_op("regnet::three_interpolate", mutates_args=())(_three_interpolate_impl)
 
 @_three_interpolate.register_fake
 def _(features: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
@@ -317,6 +341,8 @@ def three_interpolate(features: Tensor, idx: Tensor, weight: Tensor) -> Tensor:
         ``features`` (scatter-add kernel) and ``weight``.
     """
     _check_interp(features, idx, weight)
+    if _eager(features, idx, weight):
+        return _three_interpolate_impl(features, idx, weight)
     return torch.ops.regnet.three_interpolate(features, idx, weight)
 
 
@@ -329,14 +355,15 @@ def _check_group(features: Tensor, idx: Tensor) -> None:
     _same_batch(features, "features", idx, "idx")
 
 
-@torch.library.custom_op("regnet::group_points", mutates_args=())
-def _group_points(features: Tensor, idx: Tensor) -> Tensor:
+def _group_points_impl(features: Tensor, idx: Tensor) -> Tensor:
     _check_group(features, idx)
     B, Cc, M, K = features.shape[0], features.shape[1], idx.shape[1], idx.shape[2]
     out = torch.empty((B, Cc, M, K), dtype=torch.float32)
     C.group_points(_np(features), _np(idx), out.numpy(), _threads())
     return out
 
+
+_group_points = torch.library.custom_op("regnet::group_points", mutates_args=())(_group_points_impl)
 
 @_group_points.register_fake
 def _(features: Tensor, idx: Tensor) -> Tensor:
@@ -383,6 +410,8 @@ def group_points(features: Tensor, idx: Tensor) -> Tensor:
         Differentiable with respect to ``features`` (scatter-add backward).
     """
     _check_group(features, idx)
+    if _eager(features, idx):
+        return _group_points_impl(features, idx)
     return torch.ops.regnet.group_points(features, idx)
 
 
@@ -406,8 +435,7 @@ def _check_box(box_min: Tensor, box_max: Tensor) -> None:
     _tensor(box_max, "box_max", torch.float32, 1, 3)
 
 
-@torch.library.custom_op("regnet::crop_closing_area", mutates_args=())
-def _crop(
+def _crop_impl(
     xyz: Tensor, center: Tensor, rotation: Tensor, box_min: Tensor, box_max: Tensor, max_points: int
 ) -> tuple[Tensor, Tensor, Tensor]:
     _check_frames(xyz, center, rotation)
@@ -424,6 +452,8 @@ def _crop(
     )
     return local, idx, count
 
+
+_crop = torch.library.custom_op("regnet::crop_closing_area", mutates_args=())(_crop_impl)
 
 @_crop.register_fake
 def _(xyz, center, rotation, box_min, box_max, max_points):
@@ -481,6 +511,8 @@ def crop_closing_area(
     box_min, box_max = _vec3(box_min, "box_min"), _vec3(box_max, "box_max")
     _check_frames(xyz, center, rotation)
     _check_box(box_min, box_max)
+    if _eager(xyz, center, rotation, box_min, box_max):
+        return _crop_impl(xyz, center, rotation, box_min, box_max, max_points)
     return torch.ops.regnet.crop_closing_area(xyz, center, rotation, box_min, box_max, max_points)
 
 
@@ -491,13 +523,14 @@ def _check_counts(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: Tensor) 
         raise ValueError(f"boxes must have shape (P, 2, 3) holding [min, max] rows, got {tuple(boxes.shape)}")
 
 
-@torch.library.custom_op("regnet::gripper_point_counts", mutates_args=())
-def _counts(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: Tensor) -> Tensor:
+def _counts_impl(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: Tensor) -> Tensor:
     _check_counts(xyz, center, rotation, boxes)
     counts = torch.empty((center.shape[0], center.shape[1], boxes.shape[0]), dtype=torch.int64)
     C.gripper_point_counts(_np(xyz), _np(center), _np(rotation), _np(boxes), counts.numpy(), _threads())
     return counts
 
+
+_counts = torch.library.custom_op("regnet::gripper_point_counts", mutates_args=())(_counts_impl)
 
 @_counts.register_fake
 def _(xyz, center, rotation, boxes):
@@ -522,4 +555,6 @@ def gripper_point_counts(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: T
         ``(B, K, P)`` int64 counts.
     """
     _check_counts(xyz, center, rotation, boxes)
+    if _eager(xyz, center, rotation, boxes):
+        return _counts_impl(xyz, center, rotation, boxes)
     return torch.ops.regnet.gripper_point_counts(xyz, center, rotation, boxes)

@@ -426,3 +426,29 @@ def test_fps_two_thread_path_stays_exact_when_the_other_core_is_busy():
     finally:
         hog.kill()
         hog.wait()
+
+
+def test_eager_fast_path_equals_the_dispatcher_path():
+    # The public wrappers run the kernel directly for plain eager tensors; the
+    # registered op (torch.ops.regnet.*) must give the same result.
+    wrappers = [ops.furthest_point_sample, ops.ball_query, ops.three_nn, ops.three_interpolate, ops.group_points,
+                ops.crop_closing_area, ops.gripper_point_counts]
+    with torch.no_grad():
+        for (op, args), fn in zip(_samples(), wrappers):
+            a, b = op(*args), fn(*args)
+            a, b = (a if isinstance(a, tuple) else (a,)), (b if isinstance(b, tuple) else (b,))
+            for x, y in zip(a, b):
+                assert torch.equal(x, y), fn.__name__
+
+
+def test_ops_do_not_import_dynamo_in_eager_inference():
+    import subprocess
+    import sys
+
+    code = ("import sys, torch, regnet.ops as o\n"
+            "x = torch.rand(1, 200, 3)\n"
+            "i = o.furthest_point_sample(x, 20); o.ball_query(x, x[:, :5].contiguous(), 0.3, 8); o.three_nn(x, x[:, :9].contiguous())\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
