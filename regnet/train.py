@@ -103,6 +103,18 @@ def train(args: argparse.Namespace) -> dict:
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=5, gamma=0.5)
     start_epoch, history = 0, []
     last = out / "last.pt"
+    if args.init:
+        try:
+            blob = read_checkpoint(args.init)
+        except CheckpointError as e:
+            raise SystemExit(f"regnet.train: --init: {e}") from None
+        try:
+            missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+        except RuntimeError as e:  # shape mismatches
+            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model: {str(e).splitlines()[0]}") from None
+        if unexpected or any(not k.startswith("rn.") for k in missing):
+            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model (missing {missing[:3]}, "
+                             f"unexpected {unexpected[:3]})")
     if args.resume:
         if not last.exists():
             raise SystemExit(f"regnet.train: --resume given but {last} does not exist")
@@ -187,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=0, help="cap the steps per epoch (0 = all; for smoke tests)")
     p.add_argument("--no-augment", action="store_true", help="no colour augmentation")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    p.add_argument("--init", help="start from the weights of this checkpoint (fine-tuning; a fresh optimiser)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     if args.epochs < 1 or args.batch_size < 1:

@@ -329,3 +329,15 @@ def test_model_config_round_trip_and_validation():
         ModelConfig(num_anchors=5)
     with pytest.raises(ValueError, match="unknown ModelConfig fields"):
         ModelConfig.from_dict({"bogus": 1})
+
+
+def test_balanced_refine_ce_weighs_both_classes_equally():
+    import torch.nn.functional as F
+
+    logits = torch.randn(10, 2, generator=torch.Generator().manual_seed(0))
+    y = torch.zeros(10, dtype=torch.bool)
+    y[3] = True
+    w = torch.tensor([0.5 / 9, 0.5 / 1])
+    got = F.cross_entropy(logits, y.long(), weight=w, reduction="sum")
+    ce = F.cross_entropy(logits, y.long(), reduction="none")
+    torch.testing.assert_close(got, 0.5 * ce[y].mean() + 0.5 * ce[~y].mean())

@@ -77,3 +77,14 @@ def test_bad_input(tmp_path, capsys):
     (tmp_path / "x_view_0.npz").write_bytes(b"")  # a name that matches, nothing inside
     with pytest.raises(SystemExit, match="--resume given but"):
         train_main(["--data", str(tmp_path), "--out", str(tmp_path / "r2"), "--resume"])
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path):
+    base = tmp_path / "base"
+    assert train_main(["--data", str(data), "--out", str(base), "--epochs", "1", *COMMON]) == 0
+    ft = tmp_path / "ft"
+    assert train_main(["--data", str(data), "--out", str(ft), "--epochs", "1", "--init", str(base / "last.pt"), *COMMON]) == 0
+    assert _history(ft)[0]["total"] < _history(base)[0]["total"]  # it starts from the trained weights
+    with pytest.raises(SystemExit, match="does not fit this model"):
+        train_main(["--data", str(data), "--out", str(tmp_path / "bad"), "--epochs", "1", "--variant", "direct_single",
+                    "--init", str(base / "last.pt"), *COMMON])

@@ -115,6 +115,10 @@ class ModelConfig:
     """y = 1 needs the orientation within this angle of the ground truth (paper: 2*pi/9)."""
     refine_theta_threshold: float = math.pi / 3
     """... and the approach angle within this (paper: pi/3)."""
+    refine_balanced_ce: bool = True
+    """Class-balanced cross-entropy for y (as the authors' code: the loss weights
+    positives and negatives equally). The paper writes a plain CE over the k2
+    proposals; with ~16% positives that CE drives P(y=1) below 0.5 everywhere."""
     refine_center_threshold: float = 0.025
     """... and the centre within this distance, metres (paper silent; code: 0.025)."""
     train_centers_from_labels: bool = True

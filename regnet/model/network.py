@@ -287,7 +287,12 @@ class RegNet(nn.Module):
         gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
         y = refine_labels(c2, r2, t2, gc, gr, gt_, cfg.refine_angle_threshold, cfg.refine_theta_threshold,
                           cfg.refine_center_threshold)
-        l_cls = F.cross_entropy(logits, y.long())  # (1/k2) sum, eq. 6
+        if cfg.refine_balanced_ce and 0 < int(y.sum()) < len(y):
+            # equal total weight for y = 1 and y = 0 (the authors' balanced sampling, in expectation)
+            w = torch.tensor([0.5 / float((~y).sum()), 0.5 / float(y.sum())])
+            l_cls = F.cross_entropy(logits, y.long(), weight=w, reduction="sum")
+        else:
+            l_cls = F.cross_entropy(logits, y.long())  # (1/k2) sum, eq. 6
         k3 = int(y.sum())
         if k3 == 0:
             l_reg = res.sum() * 0.0
