@@ -168,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
     p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
+    p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
     files = view_files(args.data)
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"regnet.evaluate: {e}", file=sys.stderr)
         return 2
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
-    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col), model.gripper, coll)}
+    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col, score_threshold=args.score_threshold), model.gripper, coll)}
     if args.baseline:
         from .baselines import sample_and_evaluate
 
