@@ -51,6 +51,7 @@ def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any]
     os.close(fd)
     try:
         torch.save(blob, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600 files
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

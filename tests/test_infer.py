@@ -164,3 +164,26 @@ def test_cli_errors(case, words, tmp_path, capsys, weights):
     assert code == 2
     assert words in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path):
+    # Generator views of YCB objects, moved into their camera's frame: no extrinsics
+    # given, so the table frame comes from RANSAC; grasps come back in camera
+    # coordinates and must lie on the objects.
+    from datagen.__main__ import main as datagen_main
+
+    out = tmp_path / "ycb"
+    assert datagen_main(["--out", str(out), "--scenes", "3", "--objects", "ycb", "--seed", "2", "--no-progress"]) == 0
+    det = GraspDetector.from_pretrained()  # the shipped weights
+    found = 0
+    for f in sorted(out.glob("*_view_*.npz")):
+        d = np.load(f)
+        T_cw = np.linalg.inv(d["camera_pose"].astype(np.float64))
+        pc = d["points"] @ T_cw[:3, :3].T + T_cw[:3, 3]
+        gs = det(pc, d["colors"] / 255.0)
+        if len(gs):
+            obj = pc[d["object_id"] > 0]
+            dist = np.linalg.norm(gs.closing_centers[:, None] - obj[None], axis=-1).min(axis=1)
+            assert (dist < 0.02).all(), dist
+            found += len(gs)
+    assert found > 0
