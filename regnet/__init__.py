@@ -13,7 +13,19 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .geometry import GraspSet, GripperConfig
 from .model import ModelConfig, RegNet, SceneTargets
 
+
+
+def __getattr__(name: str):
+    # lazy, so that `python -m regnet.infer` does not import regnet.infer twice
+    if name == "GraspDetector":
+        from .infer import GraspDetector
+
+        return GraspDetector
+    raise AttributeError(f"module 'regnet' has no attribute {name!r}")
+
+
 __all__ = [
+    "GraspDetector",
     "GraspSet",
     "GripperConfig",
     "ModelConfig",

@@ -187,3 +187,11 @@ def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path
             assert (dist < 0.02).all(), dist
             found += len(gs)
     assert found > 0
+
+
+def test_top_level_api():
+    import regnet
+
+    assert regnet.GraspDetector is GraspDetector
+    det = regnet.GraspDetector.from_pretrained()
+    assert det.model.config.variant == "w_rn"
