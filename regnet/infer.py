@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gripper", help="GripperConfig JSON; warns when it differs from the checkpoint's")
     p.add_argument("--top-k", type=int, default=1000)
     p.add_argument("--score-threshold", type=float, default=0.5)
+    p.add_argument("--nms", dest="nms", action="store_true", default=True, help="non-maximum suppression (default)")
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")
     p.add_argument("--render", help="write a PNG picture of the cloud and grippers")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
-from regnet.cloud_io import table_frame
+from regnet.cloud_io import InputError, table_frame
 from regnet.infer import GraspDetector, main, write_output
 from regnet.render import export_scene, render_grasps, write_png
 from regnet.testing import known_grasp_scene
@@ -195,3 +195,23 @@ def test_top_level_api():
     assert regnet.GraspDetector is GraspDetector
     det = regnet.GraspDetector.from_pretrained()
     assert det.model.config.variant == "w_rn"
+
+
+def test_depth_image_input(tmp_path):
+    import open3d as o3d
+
+    from regnet.cloud_io import cloud_from_depth
+
+    depth = np.zeros((40, 50), np.uint16)
+    depth[10:20, 5:15] = 800  # 0.8 m in millimetres
+    o3d.io.write_image(str(tmp_path / "d.png"), o3d.geometry.Image(depth))
+    rgb = np.zeros((40, 50, 3), np.uint8)
+    rgb[..., 1] = 200
+    o3d.io.write_image(str(tmp_path / "c.png"), o3d.geometry.Image(rgb))
+    pts, cols = cloud_from_depth(str(tmp_path / "d.png"), (100.0, 100.0, 25.0, 20.0), 1000.0, str(tmp_path / "c.png"))
+    assert pts.shape == (100, 3) and np.allclose(pts[:, 2], 0.8)
+    # pixel (u=5, v=10) back-projects to ((5 - 25) * 0.8 / 100, (10 - 20) * 0.8 / 100, 0.8)
+    assert np.allclose(pts[0], [-0.16, -0.08, 0.8])
+    assert np.allclose(cols[:, 1], 200 / 255)
+    with pytest.raises(InputError, match="no such file"):
+        cloud_from_depth(str(tmp_path / "none.png"), (1, 1, 0, 0))
