@@ -164,7 +164,7 @@ def markdown(results: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m regnet.evaluate", description="REGNet metrics on generator views.")
     p.add_argument("--data", required=True, help="generator output folder (the test split)")
-    p.add_argument("--weights", help="checkpoint to evaluate")
+    p.add_argument("--weights", help="checkpoint to evaluate (default: the shipped weights)")
     p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
     p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
@@ -177,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_views:
         files = files[: args.max_views]
     if not args.weights:
-        p.error("--weights is required until shipped weights exist (train with python -m regnet.train)")
+        from .infer import DEFAULT_WEIGHTS
+
+        args.weights = str(DEFAULT_WEIGHTS)  # the shipped weights
     try:
         model, _ = load_checkpoint(args.weights)
     except CheckpointError as e:

@@ -65,3 +65,5 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert 0.0 <= base["mesh_collision_free_ratio"] <= 1.0  # the fcl metric ran on the procedural meshes
     assert "| sample-and-evaluate |" in capsys.readouterr().out
     assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
+    assert evaluate_main(["--data", str(data), "--no-mesh-check"]) == 0  # the shipped weights by default
+    assert "REGNet (w_rn)" in capsys.readouterr().out
