@@ -20,7 +20,7 @@ import torch
 from . import ops
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .postprocess import view_valid
+from .postprocess import kernel_inputs, view_valid
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,7 @@ def sample_and_evaluate(points: np.ndarray, gripper: GripperConfig, cfg: SampleC
 def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
                      max_points: int = 256) -> np.ndarray:
     """The authors' antipodal score of each grasp from point normals (in [0, 1])."""
-    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
-    c = torch.from_numpy(np.ascontiguousarray(grasps.centers, dtype=np.float32))[None]
-    R = torch.from_numpy(np.ascontiguousarray(grasps.rotations, dtype=np.float32))[None]
+    xyz, c, R = kernel_inputs(points, grasps)
     box = gripper.boxes()["closing"].astype(np.float32)
     local, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], max_points)
     local, idx, count = local[0].numpy(), idx[0].numpy(), count[0].numpy()

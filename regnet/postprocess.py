@@ -19,14 +19,18 @@ from .geometry.gripper import GripperConfig
 VIEW_BOXES = ("palm", "left_finger", "right_finger", "closing")
 
 
+def kernel_inputs(points: np.ndarray, grasps: GraspSet) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(xyz (1, N, 3), origins (1, n, 3), rotations (1, n, 3, 3))`` float32 tensors for the gripper kernels."""
+    f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None]  # noqa: E731
+    return f32(points), f32(grasps.centers), f32(grasps.rotations)
+
+
 def gripper_counts(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
                    names: tuple[str, ...] = VIEW_BOXES) -> np.ndarray:
     """``(n, len(names))`` int64: observed points inside each gripper box of every grasp."""
     if len(grasps) == 0:
         return np.zeros((0, len(names)), dtype=np.int64)
-    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
-    c = torch.from_numpy(np.ascontiguousarray(grasps.centers, dtype=np.float32))[None]
-    R = torch.from_numpy(np.ascontiguousarray(grasps.rotations, dtype=np.float32))[None]
+    xyz, c, R = kernel_inputs(points, grasps)
     boxes = torch.from_numpy(gripper.boxes_array(names))
     return ops.gripper_point_counts(xyz, c, R, boxes)[0].numpy()
 
