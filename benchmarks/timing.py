@@ -25,7 +25,6 @@ import argparse
 import glob
 import json
 import os
-import platform
 import statistics
 import time
 from dataclasses import asdict, dataclass
@@ -39,6 +38,8 @@ from regnet.geometry.grasp_set import GraspSet
 from regnet.model.network import prepare_cloud
 from regnet.postprocess import postprocess, view_valid
 from regnet.testing import tabletop_cloud
+
+from .kernels import environment
 
 PAPER = {  # Table I of the paper (GPU), ms: forward, processing, total
     "REGNet (w/ RN)": (224.02, 768.23, 992.25),
@@ -149,17 +150,6 @@ def markdown(rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.timing", description=__doc__.splitlines()[0])
     p.add_argument("--data", help="a generator output folder (its view files are used); default: a built-in scene")
@@ -195,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             models.append((name, RegNet(ModelConfig.preset(args.preset, variant=variant, **overrides)).eval(), False))
     n_points = models[0][1].config.num_points
     clouds = load_clouds(args.data, n_points, max(1, args.runs))
-    print(f"CPU: {cpu_name()} ({os.cpu_count()} cores), threads: {args.threads}, torch {torch.__version__}, "
+    print(f"CPU: {environment(args.threads)['cpu']} ({os.cpu_count()} cores), threads: {args.threads}, torch {torch.__version__}, "
           f"preset {args.preset}, N = {n_points}")
     if not any(t for _, _, t in models):
         print("note: no trained weights for this preset: the networks run with random weights; post-processing is "

@@ -73,7 +73,8 @@ class GraspDetector:
         st["frame"] = "given extrinsics" if T_world_input is not None else "RANSAC table plane"
         pw = pts @ T[:3, :3].T + T[:3, 3]
         keep = (pw[:, 2] > -0.01) & (pw[:, 2] < self.workspace_height)
-        keep &= np.linalg.norm(pw[:, :2] - np.median(pw[keep, :2], axis=0) if keep.any() else pw[:, :2], axis=1) < self.workspace_radius
+        if keep.any():  # and within the radius of the workspace's middle
+            keep &= np.linalg.norm(pw[:, :2] - np.median(pw[keep, :2], axis=0), axis=1) < self.workspace_radius
         pw = pw[keep]
         col = None if col is None else col[keep]
         if self.remove_outliers and len(pw) > 100:

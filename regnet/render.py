@@ -55,14 +55,13 @@ def score_colors(scores: np.ndarray) -> np.ndarray:
     return (np.array([220, 40, 40]) * (1 - s) + np.array([40, 200, 60]) * s).astype(np.uint8)
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Rows: camera x (right), y (down), z (forward) for a camera at ``eye`` looking at ``target``."""
     f = target - eye
     f /= np.linalg.norm(f)
-    up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
     r = np.cross(f, up)
     r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    return np.stack([r, -u, f])  # rows: camera x (right), y (down), z (forward)
+    return np.stack([r, -np.cross(r, f), f])
 
 
 def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet, gripper: GripperConfig,
@@ -77,12 +76,7 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
     side = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     side /= np.linalg.norm(side)
     eye = centre + up * 1.6 * ext - side * 1.6 * ext
-    M = _look_at(eye, centre)
-    if up is not None and abs(up[2]) < 0.99:  # re-derive the camera basis around the given up
-        f = M[2]
-        r = np.cross(f, up)
-        r /= np.linalg.norm(r)
-        M = np.stack([r, -np.cross(r, f), f])
+    M = _look_at(eye, centre, up)  # the eye sits 45 degrees off the up axis, never on it
     fpx = 0.9 * width
 
     def project(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
