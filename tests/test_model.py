@@ -341,3 +341,118 @@ def test_balanced_refine_ce_weighs_both_classes_equally():
     got = F.cross_entropy(logits, y.long(), weight=w, reduction="sum")
     ce = F.cross_entropy(logits, y.long(), reduction="none")
     torch.testing.assert_close(got, 0.5 * ce[y].mean() + 0.5 * ce[~y].mean())
+
+
+# --------------------------------------------------------------------------- ground-truth assignment
+
+
+def _two_grasp_targets():
+    """Two ground-truth grasps 1 cm and 2 cm from a centre at the origin, with different closing axes."""
+    r = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    return SceneTargets(
+        confidence=torch.ones(4), centers=torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.02, 0.0]]), r=r,
+        theta=torch.tensor([0.3, -1.2]), scores=torch.tensor([0.9, 0.4]),
+    )
+
+
+@pytest.mark.parametrize("use_anchors", [True, False])
+def test_min_loss_assignment_picks_the_grasp_the_prediction_is_closest_to(use_anchors):
+    from regnet.model.targets import match_centers, match_min_loss
+
+    t = _two_grasp_targets()
+    p_a = torch.zeros(1, 1, 3)
+    dirs = coding.anchors(8) if use_anchors else None
+    M = 8 if use_anchors else 1
+    S = 0.08
+    lambdas = (0.2, 10.0, 5.0, 1.0)
+
+    def prediction_of(j: int):
+        """GRN output that is exactly ground truth j under its own anchor."""
+        res = torch.zeros(1, 1, M, 8)
+        a = int(coding.assign_anchor(t.r[j], dirs)) if use_anchors else 0
+        res[0, 0, a] = coding.encode_grn(t.centers[j], t.r[j], t.theta[j], t.scores[j], p_a[0, 0],
+                                         dirs[a] if use_anchors else None, S)
+        logits = torch.zeros(1, 1, M)
+        return logits, res
+
+    # nearest-centre assignment ignores the prediction: always the 1 cm grasp
+    assert torch.equal(match_centers(p_a, [t], 0.04).r[0, 0], t.r[0])
+    for j in (0, 1):
+        m = match_min_loss(p_a, *prediction_of(j), [t], 0.04, dirs, S, lambdas)
+        assert bool(m.valid[0, 0])
+        torch.testing.assert_close(m.r[0, 0], t.r[j])
+        torch.testing.assert_close(m.center[0, 0], t.centers[j])
+        assert float(m.score[0, 0]) == pytest.approx(float(t.scores[j]))
+    # outside the radius nothing matches, whatever the prediction
+    m = match_min_loss(p_a, *prediction_of(1), [t], 0.015, dirs, S, lambdas)
+    torch.testing.assert_close(m.r[0, 0], t.r[0])  # the 2 cm grasp is out of reach
+    assert not bool(match_min_loss(p_a, *prediction_of(0), [t], 0.005, dirs, S, lambdas).valid[0, 0])
+
+
+def test_min_loss_assignment_equals_brute_force_loss_minimum():
+    """The chosen grasp minimises the eq. 4 loss computed one candidate at a time by the model itself."""
+    from regnet.model.targets import match_min_loss
+
+    g = torch.Generator().manual_seed(3)
+    G, K = 30, 6
+    r = torch.nn.functional.normalize(torch.randn(G, 3, generator=g), dim=-1)
+    r, th = coding.canonicalize(r, (torch.rand(G, generator=g) * 2 - 1) * math.pi)
+    t = SceneTargets(torch.ones(8), torch.rand(G, 3, generator=g) * 0.06, r, th, torch.rand(G, generator=g))
+    p_a = torch.rand(1, K, 3, generator=g) * 0.06
+    res = torch.randn(1, K, 8, 8, generator=g) * 0.5
+    logits = torch.randn(1, K, 8, generator=g)
+    model = RegNet(tiny())
+    cfg = model.config
+    m = match_min_loss(p_a, logits, res, [t], cfg.match_radius, model.anchor_dirs, cfg.center_scale,
+                       (cfg.lambda_cls, cfg.lambda_center, cfg.lambda_r, cfg.lambda_theta))
+    for k in range(K):
+        d = (t.centers - p_a[0, k]).norm(dim=-1)
+        best, arg = math.inf, None
+        for j in torch.nonzero(d <= cfg.match_radius).squeeze(1).tolist():
+            one = SceneTargets(t.confidence, t.centers[j : j + 1], t.r[j : j + 1], t.theta[j : j + 1], t.scores[j : j + 1])
+            mm = match_centers_all(p_a[:, k : k + 1], one)
+            loss = model._grn_loss(logits[:, k : k + 1], res[:, k : k + 1], p_a[:, k : k + 1], mm)
+            # the choice leaves the score term out
+            v = float(loss["grn"]) - cfg.lambda_score * float(loss["grn_score"])
+            if v < best:
+                best, arg = v, j
+        assert bool(m.valid[0, k]) == (arg is not None)
+        if arg is not None:
+            torch.testing.assert_close(m.center[0, k], t.centers[arg])
+
+
+def match_centers_all(p_a, t):
+    from regnet.model.targets import match_centers
+
+    return match_centers(p_a, [t], 1.0)
+
+
+def test_refine_labels_against_the_whole_ground_truth_set():
+    from regnet.model.targets import match_refine
+
+    t = _two_grasp_targets()
+    cfg = ModelConfig.preset("small")
+    thr = (cfg.refine_angle_threshold, cfg.refine_theta_threshold, cfg.refine_center_threshold)
+    # proposal 0: grasp 1 exactly; 1: grasp 0 moved 1 cm and turned 10 deg about z; 2: far away;
+    # 3: at grasp 0's centre with grasp 1's axis (close in centre, wrong in orientation to 0, > 2.5 cm from 1)
+    a = math.radians(10)
+    r_turned = torch.tensor([math.cos(a), math.sin(a), 0.0])
+    c2 = torch.stack([t.centers[1], t.centers[0] + torch.tensor([0.0, 0.0, 0.01]), torch.tensor([0.5, 0.5, 0.5]),
+                      t.centers[0] + torch.tensor([0.0, -0.02, 0.0])])
+    r2 = torch.stack([t.r[1], r_turned, t.r[0], t.r[1]])
+    t2 = torch.stack([t.theta[1], t.theta[0], t.theta[0], t.theta[1]])
+    y, m = match_refine(c2, r2, t2, torch.zeros(4, dtype=torch.int64), [t], *thr)
+    assert y.tolist() == [True, True, False, False]
+    torch.testing.assert_close(m.center[:2], torch.stack([t.centers[1], t.centers[0]]))
+    # the same proposals in cloud 1 of a batch whose cloud 1 has no grasps: all negative
+    empty = SceneTargets(torch.ones(4), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0))
+    y, _ = match_refine(c2, r2, t2, torch.ones(4, dtype=torch.int64), [t, empty], *thr)
+    assert not y.any()
+    # a flipped closing axis with pi - theta is the same grasp
+    y, _ = match_refine(c2[:1], -r2[:1], math.pi - t2[:1], torch.zeros(1, dtype=torch.int64), [t], *thr)
+    assert bool(y[0])
+
+
+def test_config_rejects_unknown_target_assignment():
+    with pytest.raises(ValueError, match="target_assignment"):
+        ModelConfig.preset("small", target_assignment="random")

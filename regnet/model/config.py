@@ -90,6 +90,17 @@ class ModelConfig:
     is nearest, if within this distance (metres). The paper is silent; the
     code used 0.0707 m from the finger-base origin. 0.04 = phi: the grasp must
     lie in the grasp region."""
+    target_assignment: str = "min_loss"
+    """How a centre p_a gets its ground-truth grasp. ``"nearest"``: the grasp of
+    G whose closing-area centre is nearest (within ``match_radius``), as the
+    paper and the authors' code (nearest finger-base origin) do.
+    ``"min_loss"`` (departure): among the grasps within ``match_radius``, the
+    one with the smallest eq. 4 loss for the current prediction (multiple-choice
+    learning), and for the RN y = 1 when any grasp of G lies within the three
+    thresholds of the proposal (its residual target is the closest such grasp).
+    A region holds many valid grasps; "nearest" picks one of them arbitrarily,
+    and regressing onto arbitrary picks averages the modes into grasps that
+    exist nowhere (in our "nearest" runs the anchor CE stayed at chance, ln 4)."""
     lambda_cls: float = 0.2
     lambda_center: float = 10.0
     lambda_r: float = 5.0
@@ -160,6 +171,8 @@ class ModelConfig:
             prev = s.npoint
         if self.num_anchors not in (4, 8):
             raise ValueError(f"num_anchors must be 4 or 8, got {self.num_anchors}")
+        if self.target_assignment not in ("nearest", "min_loss"):
+            raise ValueError(f"target_assignment must be 'nearest' or 'min_loss', got {self.target_assignment!r}")
         if not 0.0 < self.score_threshold < 1.0:
             raise ValueError("score_threshold must be in (0, 1)")
 

@@ -27,7 +27,7 @@ from ..geometry.gripper import GripperConfig
 from . import coding
 from .backbone import MLP, PointNet2, gather_points, gather_rows
 from .config import ModelConfig
-from .targets import SceneTargets, match_centers, refine_labels
+from .targets import SceneTargets, match_centers, match_min_loss, match_refine, refine_labels
 
 
 def _fc(channels: list[int]) -> MLP:
@@ -222,7 +222,7 @@ class RegNet(nn.Module):
         stage2 = self.decode_stage2(logits, res, p_a)
         out = RegNetOutput(conf, cidx, p_a, logits, res, stage2)
 
-        matched = match_centers(p_a, targets, cfg.match_radius) if targets is not None else None
+        matched = self.match(p_a, logits, res, targets) if targets is not None else None
         if targets is not None:
             out.losses.update(self._score_loss(conf, targets))
             out.losses.update(self._grn_loss(logits, res, p_a, matched))
@@ -230,7 +230,7 @@ class RegNet(nn.Module):
         if self.rn is not None:
             local, idx, count, _ = self.crop(xyz, stage2)
             mask = count > cfg.refine_min_points
-            if matched is not None:
+            if matched is not None and cfg.target_assignment == "nearest":
                 mask = mask & matched.valid  # train on proposals that have a ground truth
             out.refine_mask, out.closing_counts = mask, count
             pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
@@ -244,7 +244,7 @@ class RegNet(nn.Module):
                 c, r, t, s = coding.decode_refine(rr, c2.detach(), r2.detach(), t2.detach(), s2.detach(), cfg.center_scale)
                 out.refine_logits, out.refine_residuals, out.refined = rl, rr, Stage(c, r, t, s)
                 if matched is not None:
-                    out.losses.update(self._rn_loss(rl, rr, (c2, r2, t2, s2), matched, sel))
+                    out.losses.update(self._rn_loss(rl, rr, (c2, r2, t2, s2), matched, sel, targets, k))
             if targets is not None and "refine" not in out.losses:
                 out.losses["refine"] = res.sum() * 0.0
         if out.losses:
@@ -252,6 +252,15 @@ class RegNet(nn.Module):
         return out
 
     # ------------------------------------------------------------------ losses
+    def match(self, p_a: Tensor, logits: Tensor | None, res: Tensor, targets: list[SceneTargets]):
+        """Ground truth of every centre, by ``config.target_assignment``."""
+        cfg = self.config
+        if cfg.target_assignment == "nearest":
+            return match_centers(p_a, targets, cfg.match_radius)
+        return match_min_loss(p_a, logits, res, targets, cfg.match_radius,
+                              self.anchor_dirs if cfg.use_anchors else None, cfg.center_scale,
+                              (cfg.lambda_cls, cfg.lambda_center, cfg.lambda_r, cfg.lambda_theta))
+
     def _score_loss(self, conf: Tensor, targets: list[SceneTargets]) -> dict[str, Tensor]:
         gt = torch.stack([t.confidence for t in targets])
         return {"score": F.mse_loss(conf, gt)}  # eq. 2
@@ -281,12 +290,18 @@ class RegNet(nn.Module):
         return {"grn": total, "grn_cls": l_cls / n, "grn_center": l_c / n, "grn_r": l_r / n,
                 "grn_theta": l_t / n, "grn_score": l_s / n}
 
-    def _rn_loss(self, logits: Tensor, res: Tensor, stage2, m, sel: Tensor) -> dict[str, Tensor]:
+    def _rn_loss(self, logits: Tensor, res: Tensor, stage2, m, sel: Tensor, targets: list[SceneTargets],
+                 k: int) -> dict[str, Tensor]:
         cfg = self.config
         c2, r2, t2, s2 = (x.detach() for x in stage2)
-        gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
-        y = refine_labels(c2, r2, t2, gc, gr, gt_, cfg.refine_angle_threshold, cfg.refine_theta_threshold,
-                          cfg.refine_center_threshold)
+        thr = (cfg.refine_angle_threshold, cfg.refine_theta_threshold, cfg.refine_center_threshold)
+        if cfg.target_assignment == "nearest":
+            gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
+            y = refine_labels(c2, r2, t2, gc, gr, gt_, *thr)
+        else:
+            batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
+            y, mr = match_refine(c2, r2, t2, batch, targets, *thr)
+            gc, gr, gt_, gs = mr.center, mr.r, mr.theta, mr.score
         if cfg.refine_balanced_ce and 0 < int(y.sum()) < len(y):
             # equal total weight for y = 1 and y = 0 (the authors' balanced sampling, in expectation)
             w = torch.tensor([0.5 / float((~y).sum()), 0.5 / float(y.sum())])

@@ -95,3 +95,84 @@ def refine_labels(c2: Tensor, r2: Tensor, theta2: Tensor, gt_center: Tensor, gt_
     ok_t = coding.wrap(t_al - theta2).abs() < theta_thr
     ok_c = (c2 - gt_center).norm(dim=-1) < center_thr
     return ok_r & ok_t & ok_c
+
+
+def _sl1(a: Tensor, b: Tensor) -> Tensor:
+    return torch.nn.functional.smooth_l1_loss(a, b, reduction="none")
+
+
+def match_min_loss(p_a: Tensor, logits: Tensor | None, res: Tensor, targets: list[SceneTargets], radius: float,
+                   anchor_dirs: Tensor | None, scale: float, lambdas: tuple[float, float, float, float]) -> Matched:
+    """For every centre ``p_a (B, K, 3)``, the grasp within ``radius`` whose eq. 4 loss is smallest.
+
+    ``res (B, K, M, 8)`` and ``logits (B, K, M)`` (None without anchors) are the
+    GRN outputs (detached here: the choice is not differentiated);
+    ``lambdas = (cls, center, r, theta)``. Every grasp is coded with its own
+    anchor (eq. 3), so the cost of a pair is exactly the loss it would give.
+    The score term is left out of the choice: it ranks grasps, it does not
+    say where they are.
+    """
+    B, K = p_a.shape[:2]
+    l_cls, l_c, l_r, l_t = lambdas
+    valid = torch.zeros(B, K, dtype=torch.bool)
+    center, r, theta, score = torch.zeros(B, K, 3), torch.zeros(B, K, 3), torch.zeros(B, K), torch.zeros(B, K)
+    r[..., 0] = 1.0
+    res = res.detach().float()
+    for b, t in enumerate(targets):
+        G = t.centers.shape[0]
+        if G == 0:
+            continue
+        pa = p_a[b].detach().float()
+        near = torch.cdist(pa, t.centers) <= radius  # (K, G)
+        if anchor_dirs is not None:
+            a = coding.assign_anchor(t.r, anchor_dirs)  # (G,)
+            pred = res[b][:, a]  # (K, G, 8)
+            r_tgt = t.r - anchor_dirs[a]
+            cost = -l_cls * torch.log_softmax(logits[b].detach().float(), dim=-1)[:, a]
+        else:
+            pred = res[b][:, :1].expand(K, G, 8)
+            r_tgt = t.r
+            cost = torch.zeros(K, G)
+        c_tgt = (t.centers[None] - pa[:, None]) / scale
+        cost = cost + l_c * _sl1(pred[..., 0:3], c_tgt).sum(-1)
+        cost = cost + l_r * _sl1(pred[..., 3:6], r_tgt[None].expand(K, G, 3)).sum(-1)
+        cost = cost + l_t * _sl1(pred[..., 6], t.theta[None].expand(K, G))
+        cost = torch.where(near, cost, torch.full_like(cost, float("inf")))
+        best, j = cost.min(dim=1)
+        valid[b] = torch.isfinite(best)
+        center[b], r[b], theta[b], score[b] = t.centers[j], t.r[j], t.theta[j], t.scores[j]
+    return Matched(valid, center, r, theta, score)
+
+
+def match_refine(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets: list[SceneTargets],
+                 angle_thr: float, theta_thr: float, center_thr: float) -> tuple[Tensor, Matched]:
+    """RN labels against the whole ground-truth set: ``y (k2,)`` and the target grasp of each proposal.
+
+    A proposal ``(c2 (k2, 3), r2, theta2)`` of cloud ``batch (k2,)`` is
+    positive when some grasp of G is within the three thresholds of eq. 6's y;
+    its target is the one with the smallest sum of normalised distances
+    (centre / center_thr + angle / angle_thr + |dtheta| / theta_thr). Negative
+    proposals keep their own grasp as the (unused) target.
+    """
+    n = c2.shape[0]
+    y = torch.zeros(n, dtype=torch.bool)
+    center, r, theta, score = c2.detach().float().clone(), r2.detach().float().clone(), theta2.detach().float().clone(), torch.zeros(n)
+    for b, t in enumerate(targets):
+        rows = torch.nonzero(batch == b).squeeze(1)
+        if rows.numel() == 0 or t.centers.shape[0] == 0:
+            continue
+        c, rr, th = c2[rows].detach().float(), r2[rows].detach().float(), theta2[rows].detach().float()
+        d = torch.cdist(c, t.centers)  # (n_b, G)
+        G = t.centers.shape[0]
+        gr = t.r[None].expand(len(rows), G, 3)
+        r_al, t_al = coding.align_sign(gr, t.theta[None].expand(len(rows), G), rr[:, None].expand(-1, G, 3))
+        ang = coding.angle_between(rr[:, None].expand(-1, G, 3), r_al)
+        dt = coding.wrap(t_al - th[:, None]).abs()
+        ok = (d < center_thr) & (ang < angle_thr) & (dt < theta_thr)
+        cost = torch.where(ok, d / center_thr + ang / angle_thr + dt / theta_thr, torch.full_like(d, float("inf")))
+        best, j = cost.min(dim=1)
+        pos = torch.isfinite(best)
+        y[rows] = pos
+        rp, jp = rows[pos], j[pos]
+        center[rp], r[rp], theta[rp], score[rp] = t.centers[jp], t.r[jp], t.theta[jp], t.scores[jp]
+    return y, Matched(y, center, r, theta, score)
