@@ -164,7 +164,9 @@ def markdown(results: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m regnet.evaluate", description="REGNet metrics on generator views.")
     p.add_argument("--data", required=True, help="generator output folder (the test split)")
-    p.add_argument("--weights", help="checkpoint to evaluate (default: the shipped weights)")
+    p.add_argument("--weights", nargs="+", metavar="W",
+                   help="checkpoints to evaluate on the same views, one row each; the first is the JSON's top level "
+                        "(default: the shipped weights)")
     p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
     p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
@@ -179,14 +181,21 @@ def main(argv: list[str] | None = None) -> int:
     if not args.weights:
         from .infer import DEFAULT_WEIGHTS
 
-        args.weights = str(DEFAULT_WEIGHTS)  # the shipped weights
-    try:
-        model, _ = load_checkpoint(args.weights)
-    except CheckpointError as e:
-        print(f"regnet.evaluate: {e}", file=sys.stderr)
-        return 2
+        args.weights = [str(DEFAULT_WEIGHTS)]  # the shipped weights
+    models = []
+    for w in args.weights:
+        try:
+            models.append((w, load_checkpoint(w)[0]))
+        except CheckpointError as e:
+            print(f"regnet.evaluate: {e}", file=sys.stderr)
+            return 2
+    model = models[0][1]
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
-    results = {f"REGNet ({model.config.variant})": run(files, lambda pts, col: model.detect(pts, col, score_threshold=args.score_threshold), model.gripper, coll)}
+    results = {}
+    for w, m in models:
+        name = f"REGNet ({m.config.variant})" + (f" {w}" if len(models) > 1 else "")
+        results[name] = run(files, lambda pts, col, m=m: m.detect(pts, col, score_threshold=args.score_threshold),
+                            m.gripper, coll)
     if args.baseline:
         from .baselines import sample_and_evaluate
 

@@ -94,9 +94,10 @@ def train(args: argparse.Namespace) -> dict:
     if not files:
         raise SystemExit(f"regnet.train: no generator view files (*_view_*.npz) under --data {args.data}")
     gripper = dataset_gripper(args.data) or GripperConfig()
-    cfg = ModelConfig.preset(args.preset, variant=args.variant)
+    overrides = {"target_assignment": args.assignment}
     if args.points:
-        cfg = ModelConfig.preset(args.preset, variant=args.variant, num_points=args.points)
+        overrides["num_points"] = args.points
+    cfg = ModelConfig.preset(args.preset, variant=args.variant, **overrides)
     torch.manual_seed(args.seed)
     model = RegNet(cfg, gripper)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
@@ -108,13 +109,14 @@ def train(args: argparse.Namespace) -> dict:
             blob = read_checkpoint(args.init)
         except CheckpointError as e:
             raise SystemExit(f"regnet.train: --init: {e}") from None
-        try:
-            missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
-        except RuntimeError as e:  # shape mismatches
-            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model: {str(e).splitlines()[0]}") from None
-        if unexpected or any(not k.startswith("rn.") for k in missing):
-            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model (missing {missing[:3]}, "
-                             f"unexpected {unexpected[:3]})")
+        loaded, fresh = init_from(model, blob["state_dict"])
+        n_bb = sum(k.startswith("backbone.") for k in model.state_dict())
+        if sum(k.startswith("backbone.") for k in loaded) < n_bb / 2:
+            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model (fewer than half of the "
+                             "backbone tensors have the same name and shape)")
+        if fresh and rank == 0 and not args.quiet:
+            print(f"regnet.train: --init left {len(fresh)} tensors at their initial values (not in {args.init} "
+                  f"with this shape): {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''}", flush=True)
     if args.resume:
         if not last.exists():
             raise SystemExit(f"regnet.train: --resume given but {last} does not exist")
@@ -123,7 +125,7 @@ def train(args: argparse.Namespace) -> dict:
         except CheckpointError as e:
             raise SystemExit(f"regnet.train: {e}") from None
         if ModelConfig.from_json(blob["model_config"]) != cfg:
-            raise SystemExit(f"regnet.train: {last} was trained with another --preset/--variant/--points")
+            raise SystemExit(f"regnet.train: {last} was trained with another --preset/--variant/--points/--assignment")
         model.load_state_dict(blob["state_dict"])
         ex = blob["extra_state"]
         opt.load_state_dict(ex["optimizer"])
@@ -146,7 +148,7 @@ def train(args: argparse.Namespace) -> dict:
         gen = torch.Generator().manual_seed(args.seed * 1000 + epoch * 10 + rank)
         model.train()
         sums: dict[str, float] = {}
-        t0 = time.time()
+        t0, step = time.time(), 0
         bar = tqdm(batches, desc=f"epoch {epoch}", disable=rank != 0 or args.quiet, leave=False)
         for b in bar:
             xyz, rgb, targets = collate([ds[int(i)] for i in b])
@@ -159,6 +161,11 @@ def train(args: argparse.Namespace) -> dict:
                 if k in res.losses:
                     sums[k] = sums.get(k, 0.0) + float(res.losses[k].detach())
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
+            step += 1
+            if args.save_every and step % args.save_every == 0 and rank == 0:
+                # weights only (no optimiser state): for metric-versus-training curves, not for --resume
+                save_checkpoint(out / f"epoch_{epoch:03d}_step_{step:05d}.pt", model,
+                                meta={"epoch": epoch, "step": step, "views_seen": step * args.batch_size * world})
         sched.step()
         rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2),
                "lr": opt.param_groups[0]["lr"], **{k: v / max(1, len(batches)) for k, v in sums.items()}}
@@ -184,6 +191,17 @@ def train(args: argparse.Namespace) -> dict:
     return {"history": history}
 
 
+def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:
+    """Copies every tensor of ``state`` whose name and shape match into ``model``.
+
+    Returns ``(loaded, fresh)`` names; ``fresh`` keep their initial values
+    (another variant's heads, or the first layer of an xyz-only model)."""
+    own = model.state_dict()
+    take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(take, strict=False)
+    return sorted(take), sorted(k for k in own if k not in take)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m regnet.train", description="Train REGNet on datagen views.")
     p.add_argument("--data", required=True, help="generator output folder")
@@ -191,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="small", choices=["small", "paper"])
     p.add_argument("--variant", default="w_rn", choices=list(VARIANTS))
     p.add_argument("--points", type=int, default=None, help="override the preset's input size")
+    p.add_argument("--assignment", default="min_loss", choices=["min_loss", "nearest"],
+                   help="ground truth of each centre (ModelConfig.target_assignment; 'nearest' = the paper's)")
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -200,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-augment", action="store_true", help="no colour augmentation")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     p.add_argument("--init", help="start from the weights of this checkpoint (fine-tuning; a fresh optimiser)")
+    p.add_argument("--save-every", type=int, default=0, metavar="STEPS",
+                   help="also save the weights every STEPS steps of an epoch (epoch_XXX_step_YYYYY.pt)")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     if args.epochs < 1 or args.batch_size < 1:

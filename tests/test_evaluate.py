@@ -67,3 +67,10 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
     assert evaluate_main(["--data", str(data), "--no-mesh-check"]) == 0  # the shipped weights by default
     assert "REGNet (w_rn)" in capsys.readouterr().out
+    # several checkpoints: one row each on the same views, the first at the JSON's top level
+    ck2 = save_checkpoint(tmp_path / "m2.pt", RegNet(ModelConfig.preset("small", "direct_single", num_points=2048)).eval())
+    assert evaluate_main(["--data", str(data), "--weights", str(ck), str(ck2), "--no-mesh-check", "--json", str(out)]) == 0
+    r2 = json.loads(out.read_text())
+    assert list(r2["methods"]) == [f"REGNet (w_rn) {ck}", f"REGNet (direct_single) {ck2}"]
+    assert r2["collision_free_ratio"] == r2["methods"][f"REGNet (w_rn) {ck}"]["collision_free_ratio"]
+    assert r2["methods"][f"REGNet (w_rn) {ck}"]["predicted"] == r["methods"]["REGNet (w_rn)"]["predicted"]

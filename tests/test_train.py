@@ -85,6 +85,24 @@ def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path):
     ft = tmp_path / "ft"
     assert train_main(["--data", str(data), "--out", str(ft), "--epochs", "1", "--init", str(base / "last.pt"), *COMMON]) == 0
     assert _history(ft)[0]["total"] < _history(base)[0]["total"]  # it starts from the trained weights
-    with pytest.raises(SystemExit, match="does not fit this model"):
-        train_main(["--data", str(data), "--out", str(tmp_path / "bad"), "--epochs", "1", "--variant", "direct_single",
-                    "--init", str(base / "last.pt"), *COMMON])
+    # another variant takes the backbone and keeps its own heads fresh
+    ds = tmp_path / "ds"
+    assert train_main(["--data", str(data), "--out", str(ds), "--epochs", "1", "--variant", "direct_single",
+                       "--init", str(base / "last.pt"), "--max-steps", "1", *COMMON]) == 0
+    src = load_checkpoint(base / "last.pt")[0].state_dict()
+    got = load_checkpoint(ds / "last.pt")[0].state_dict()
+    assert "rn.cls.1.weight" not in got and got["grn.reg.1.weight"].shape != src["grn.reg.1.weight"].shape
+    with pytest.raises(SystemExit, match="does not fit this model"):  # another preset: nothing of the backbone fits
+        train_main(["--data", str(data), "--out", str(tmp_path / "bad"), "--epochs", "1", "--init", str(base / "last.pt"),
+                    *COMMON, "--preset", "paper", "--points", "8192"])
+
+
+def test_save_every_writes_intermediate_weights(data, tmp_path):
+    run = tmp_path / "run"
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "1", "--save-every", "1", *COMMON]) == 0
+    steps = sorted(run.glob("epoch_000_step_*.pt"))
+    assert [p.name for p in steps] == ["epoch_000_step_00001.pt", "epoch_000_step_00002.pt"]  # 4 views / batch 2
+    (a, _), (b, meta) = (load_checkpoint(p) for p in steps)
+    a, b = a.state_dict(), b.state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)  # weights after step 1 differ from those after step 2
+    assert meta["views_seen"] == 4 and meta["step"] == 2
