@@ -66,6 +66,13 @@ class ViewDataset(torch.utils.data.Dataset):
         with np.load(self.files[i], allow_pickle=False) as d:
             pts, col, obj = d["points"], d["colors"], d["object_id"]
             conf, poses, scores = d["confidence"], d["grasp_poses"], d["grasp_scores"]
+            scene_file = str(d["scene_file"]) if "scene_file" in d.files else None
+        scene_points = None
+        if scene_file is not None:  # the complete scene cloud, for the RN's collision label
+            sf = os.path.join(os.path.dirname(self.files[i]), scene_file)
+            if os.path.exists(sf):
+                with np.load(sf, allow_pickle=False) as d:
+                    scene_points = d["scene_points"].astype(np.float32)
         n = len(pts)
         sel = rng.choice(n, self.num_points, replace=n < self.num_points)
         rgb = col[sel].astype(np.float32)
@@ -75,7 +82,7 @@ class ViewDataset(torch.utils.data.Dataset):
             table = obj[sel] == 0
             rgb[table] *= rng.uniform(0, 1, 3).astype(np.float32)
             rgb[~table] *= (1 - rng.uniform(0, 1, 3) / 5).astype(np.float32)
-        t = SceneTargets.from_poses(conf[sel].astype(np.float32), poses, scores, self.gripper)
+        t = SceneTargets.from_poses(conf[sel].astype(np.float32), poses, scores, self.gripper, scene_points)
         return torch.from_numpy(pts[sel].astype(np.float32)), torch.from_numpy(rgb), t
 
 

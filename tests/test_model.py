@@ -456,3 +456,37 @@ def test_refine_labels_against_the_whole_ground_truth_set():
 def test_config_rejects_unknown_target_assignment():
     with pytest.raises(ValueError, match="target_assignment"):
         ModelConfig.preset("small", target_assignment="random")
+
+
+def test_scene_free_label_is_the_scene_check_of_the_evaluation():
+    from regnet.model.targets import scene_free
+
+    g = GripperConfig()
+    # a 4 cm cube of points centred 10 cm above the table
+    u = torch.linspace(-0.02, 0.02, 9)
+    cube = torch.cartesian_prod(u, u, u) + torch.tensor([0.0, 0.0, 0.1])
+    a, y = torch.tensor([0.0, 0.0, -1.0]), torch.tensor([1.0, 0.0, 0.0])
+    R = torch.stack([a, y, torch.linalg.cross(a, y)], dim=-1)
+    r, th = coding.r_theta_from_rotation(R)
+    c2 = torch.tensor([[0.0, 0.0, 0.1],     # top-down around the cube: free
+                       [0.03, 0.0, 0.1],    # moved 3 cm along the closing axis: a finger inside the cube
+                       [0.0, 0.3, 0.02]])   # away from the cube, fingertips 1.5 cm below the table
+    rr, tt = r.expand(3, 3), th.expand(3)
+    t = SceneTargets(torch.ones(1), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0), cube)
+    free = scene_free(c2, rr, tt, torch.zeros(3, dtype=torch.int64), [t], g)
+    assert free.tolist() == [True, False, False]
+    # the evaluation agrees on the first two, seen from above where only the +x half of the top is visible
+    from regnet.evaluate import evaluate_grasps
+    from regnet.geometry.grasp_set import GraspSet
+
+    Rn = R.numpy().astype(np.float64)
+    poses = np.stack([np.eye(4)] * 2)
+    poses[:, :3, :3] = Rn
+    poses[:, :3, 3] = c2[:2].numpy() - Rn[:, 0] * g.depth / 2
+    pts = cube.numpy()
+    tally = evaluate_grasps(GraspSet.from_poses(poses, gripper=g), pts[(pts[:, 2] > 0.115) & (pts[:, 0] > 0)], pts, np.zeros_like(pts), g,
+                            min_closing_points=1)
+    assert (tally.view_valid, tally.scene_valid) == (2, 1)
+    # no scene cloud: only the table rule applies
+    t0 = SceneTargets(torch.ones(1), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0))
+    assert scene_free(c2, rr, tt, torch.zeros(3, dtype=torch.int64), [t0], g).tolist() == [True, True, False]

@@ -130,6 +130,14 @@ class ModelConfig:
     """Class-balanced cross-entropy for y (as the authors' code: the loss weights
     positives and negatives equally). The paper writes a plain CE over the k2
     proposals; with ~16% positives that CE drives P(y=1) below 0.5 everywhere."""
+    refine_scene_collision: bool = True
+    """y = 1 also needs the proposal itself to be collision-free against the
+    complete scene cloud (palm and fingers) with its fingertips above the table,
+    when the training views carry it (departure: the paper's y only asks for
+    closeness to a ground-truth grasp, and in our runs ~35% of proposals within
+    2 cm / 30 deg of a collision-free grasp still hit a hidden surface). A close
+    but colliding proposal still gets the residual targets of its ground truth,
+    with a score target of 0 (the evaluation's value for a colliding grasp)."""
     refine_center_threshold: float = 0.025
     """... and the centre within this distance, metres (paper silent; code: 0.025)."""
     train_centers_from_labels: bool = True

@@ -27,7 +27,7 @@ from ..geometry.gripper import GripperConfig
 from . import coding
 from .backbone import MLP, PointNet2, gather_points, gather_rows
 from .config import ModelConfig
-from .targets import SceneTargets, match_centers, match_min_loss, match_refine, refine_labels
+from .targets import SceneTargets, match_centers, match_min_loss, match_refine, refine_labels, scene_free
 
 
 def _fc(channels: list[int]) -> MLP:
@@ -302,18 +302,28 @@ class RegNet(nn.Module):
             batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
             y, mr = match_refine(c2, r2, t2, batch, targets, *thr)
             gc, gr, gt_, gs = mr.center, mr.r, mr.theta, mr.score
+        near = y  # close to a ground-truth grasp: these get the residual targets
+        if cfg.refine_scene_collision:
+            # y also needs the proposal itself collision-free in the complete scene; a near but colliding
+            # proposal is refined towards its (collision-free) ground truth with a score target of 0, the
+            # value the evaluation gives a colliding grasp
+            batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
+            free = scene_free(c2, r2, t2, batch, targets, self.gripper)
+            y = near & free
+            gs = torch.where(free, gs, torch.zeros_like(gs))
         if cfg.refine_balanced_ce and 0 < int(y.sum()) < len(y):
             # equal total weight for y = 1 and y = 0 (the authors' balanced sampling, in expectation)
             w = torch.tensor([0.5 / float((~y).sum()), 0.5 / float(y.sum())])
             l_cls = F.cross_entropy(logits, y.long(), weight=w, reduction="sum")
         else:
             l_cls = F.cross_entropy(logits, y.long())  # (1/k2) sum, eq. 6
-        k3 = int(y.sum())
+        k3 = int(near.sum())
         if k3 == 0:
             l_reg = res.sum() * 0.0
         else:
-            tgt = coding.encode_refine(gc[y], gr[y], gt_[y], gs[y], c2[y], r2[y], t2[y], s2[y], cfg.center_scale)
-            l_reg = F.smooth_l1_loss(res[y], tgt, reduction="none").sum() / k3
+            n_ = near
+            tgt = coding.encode_refine(gc[n_], gr[n_], gt_[n_], gs[n_], c2[n_], r2[n_], t2[n_], s2[n_], cfg.center_scale)
+            l_reg = F.smooth_l1_loss(res[n_], tgt, reduction="none").sum() / k3
         return {"refine": l_cls + l_reg, "refine_cls": l_cls, "refine_reg": l_reg,
                 "refine_pos_frac": y.float().mean().detach()}
 

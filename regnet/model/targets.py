@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .. import ops
 from ..geometry.frames import r_theta_from_rotation
 from ..geometry.gripper import GripperConfig
 from . import coding
@@ -38,9 +39,12 @@ class SceneTargets:
     """``(G,)`` approach angles, radians in (-pi, pi]."""
     scores: Tensor
     """``(G,)`` antipodal scores in [0, 1]."""
+    scene_points: Tensor | None = None
+    """``(P, 3)`` the complete scene cloud (every object, metres, same frame), for
+    the RN's collision label (:func:`scene_free`); None leaves that label out."""
 
     @classmethod
-    def from_poses(cls, confidence, poses, scores, gripper: GripperConfig) -> "SceneTargets":
+    def from_poses(cls, confidence, poses, scores, gripper: GripperConfig, scene_points=None) -> "SceneTargets":
         """From ``T_world_grasp (G, 4, 4)`` (finger-base origins) and scores."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         if len(poses):
@@ -54,6 +58,7 @@ class SceneTargets:
             torch.as_tensor(r, dtype=torch.float32),
             torch.as_tensor(theta, dtype=torch.float32),
             torch.as_tensor(np.asarray(scores), dtype=torch.float32),
+            None if scene_points is None else torch.as_tensor(np.asarray(scene_points), dtype=torch.float32),
         )
 
 
@@ -176,3 +181,28 @@ def match_refine(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets:
         rp, jp = rows[pos], j[pos]
         center[rp], r[rp], theta[rp], score[rp] = t.centers[jp], t.r[jp], t.theta[jp], t.scores[jp]
     return y, Matched(y, center, r, theta, score)
+
+
+def scene_free(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets: list[SceneTargets],
+               gripper: GripperConfig, table_z: float = 0.0) -> Tensor:
+    """``(k2,)`` bool: proposals whose palm and fingers hold no point of their
+    cloud's complete scene cloud and whose fingertips stay above the table
+    (the evaluation's scene check and tip rule). Clouds without
+    ``scene_points`` count as free."""
+    free = torch.ones(c2.shape[0], dtype=torch.bool)
+    if c2.shape[0] == 0:
+        return free
+    R = coding.rotation_from_r_theta(r2.detach().float(), theta2.detach().float())
+    a = R[..., :, 0]
+    origin = coding.origin_from_center(c2.detach().float(), R, gripper.depth)
+    tips = c2.detach().float() + a * (gripper.depth / 2)
+    free &= tips[:, 2] - gripper.height / 2 > table_z - 0.005
+    boxes = torch.from_numpy(gripper.boxes_array(("palm", "left_finger", "right_finger")))
+    for b, t in enumerate(targets):
+        rows = torch.nonzero(batch == b).squeeze(1)
+        if rows.numel() == 0 or t.scene_points is None or t.scene_points.shape[0] == 0:
+            continue
+        counts = ops.gripper_point_counts(t.scene_points[None].contiguous(), origin[rows][None].contiguous(),
+                                          R[rows][None].contiguous(), boxes)[0]
+        free[rows] &= counts.sum(-1) == 0
+    return free
