@@ -48,8 +48,35 @@ def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[
     return tr, va
 
 
+_GLYPHS = {  # 3 x 5 capitals for the loss-curve legend (no font library headless)
+    "T": ("###", ".#.", ".#.", ".#.", ".#."), "O": ("###", "#.#", "#.#", "#.#", "###"),
+    "A": (".#.", "#.#", "###", "#.#", "#.#"), "L": ("#..", "#..", "#..", "#..", "###"),
+    "S": ("###", "#..", "###", "..#", "###"), "C": ("###", "#..", "#..", "#..", "###"),
+    "R": ("##.", "#.#", "##.", "#.#", "#.#"), "E": ("###", "#..", "##.", "#..", "###"),
+    "G": ("###", "#..", "#.#", "#.#", "###"), "N": ("##.", "#.#", "#.#", "#.#", "#.#"),
+    "F": ("###", "#..", "##.", "#..", "#.."), "I": ("###", ".#.", ".#.", ".#.", "###"),
+}
+
+
+def draw_text(img: np.ndarray, text: str, x: int, y: int, scale: int = 2) -> None:
+    """Black capitals from :data:`_GLYPHS` with the top-left corner at ``(x, y)``;
+    other characters are left blank; clipped at the image border."""
+    for k, ch in enumerate(text.upper()):
+        for row, bits in enumerate(_GLYPHS.get(ch, ("...",) * 5)):
+            for col, bit in enumerate(bits):
+                if bit == "#":
+                    x0, y0 = x + (4 * k + col) * scale, y + row * scale
+                    img[max(0, y0) : max(0, y0 + scale), max(0, x0) : max(0, x0 + scale)] = 0
+
+
 def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], width: int = 640, height: int = 360) -> None:
-    """A headless line plot (log scale, one colour per series) as PNG; no plotting library needed."""
+    """:func:`curve_image` written as PNG."""
+    write_png(path, curve_image(series, width, height))
+
+
+def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 360) -> np.ndarray:
+    """A headless line plot ``(height, width, 3) uint8`` (log scale, one colour per
+    series, legend with the names top right); no plotting library needed."""
     img = np.full((height, width, 3), 255, np.uint8)
     m = 30
     img[height - m, m : width - m] = 0
@@ -71,8 +98,9 @@ def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], wid
                 for t in range(steps + 1):
                     x, y = x0 + (x1 - x0) * t // steps, y0 + (y1 - y0) * t // steps
                     img[max(0, y - 1) : y + 1, max(0, x - 1) : x + 1] = c
-            img[10 + 8 * k : 14 + 8 * k, width - 60 : width - 40] = c  # legend swatch, in series order
-    write_png(path, img)
+            img[12 + 14 * k : 16 + 14 * k, width - 130 : width - 110] = c  # legend: swatch and name
+            draw_text(img, name, width - 104, 9 + 14 * k)
+    return img
 
 
 def _rng_state() -> dict:

@@ -106,3 +106,14 @@ def test_save_every_writes_intermediate_weights(data, tmp_path):
     a, b = a.state_dict(), b.state_dict()
     assert any(not torch.equal(a[k], b[k]) for k in a)  # weights after step 1 differ from those after step 2
     assert meta["views_seen"] == 4 and meta["step"] == 2
+
+
+def test_loss_curve_has_a_written_legend():
+    from regnet.train import curve_image
+
+    img = curve_image({"total": [3.0, 2.0, 1.0], "refine": [1.0, 0.8, 0.5]})
+    W = img.shape[1]
+    for k in range(2):  # black letters right of each swatch, nothing right of a third (absent) entry
+        box = img[9 + 14 * k : 19 + 14 * k, W - 104 : W - 50]
+        assert (box.sum(-1) == 0).sum() >= 20
+    assert (img[9 + 28 : 19 + 28, W - 104 : W - 50].sum(-1) == 0).sum() == 0
