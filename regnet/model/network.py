@@ -189,6 +189,31 @@ class RegNet(nn.Module):
             pts = torch.cat([pts.to(pf.dtype), pf], dim=-1)
         return pts
 
+    def propose(self, xyz: Tensor, feats: Tensor, positive: Tensor, k: int, generator: torch.Generator):
+        """Stage 2 for ``k`` centres per cloud: ``(cidx (B, k), p_a (B, k, 3),
+        region (B*k, D), logits (B, k, M) or None, res (B, k, M, 8), Stage (B, k))``."""
+        B = xyz.shape[0]
+        cidx = self.select_centers(xyz.detach(), positive, k, generator)
+        p_a = gather_points(xyz.float(), cidx)
+        region = self.region_features(xyz, feats, p_a, cidx).reshape(B * k, -1)
+        logits, res = self.grn(region)
+        logits = logits.view(B, k, -1).float() if logits is not None else None
+        res = res.view(B, k, -1, 8).float()
+        return cidx, p_a, region, logits, res, self.decode_stage2(logits, res, p_a)
+
+    def refine(self, feats: Tensor, stage2: Stage, region: Tensor, local: Tensor, idx: Tensor,
+               sel: Tensor) -> tuple[Tensor, Tensor, Stage, tuple[Tensor, Tensor, Tensor, Tensor]]:
+        """The RN on the proposals ``sel (B*K,)``: ``(y logits (k2, 2), residuals
+        (k2, 8), refined Stage (k2,), the selected stage-2 (c, r, theta, s))``."""
+        B, K = stage2.center.shape[:2]
+        pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
+        rl, rr = self.rn(pts.reshape(B * K, *pts.shape[2:])[sel], region[sel])
+        rl, rr = rl.float(), rr.float()
+        flat = lambda t: t.reshape(B * K, *t.shape[2:])[sel]  # noqa: E731
+        before = (flat(stage2.center), flat(stage2.r), flat(stage2.theta), flat(stage2.score))
+        c, r, t, s = coding.decode_refine(rr, *(x.detach() for x in before), self.config.center_scale)
+        return rl, rr, Stage(c, r, t, s), before
+
     # ------------------------------------------------------------------ forward
     def forward(
         self,
@@ -212,14 +237,7 @@ class RegNet(nn.Module):
             positive = torch.stack([t.confidence > cfg.score_threshold for t in targets])
         else:
             positive = conf.detach() > cfg.score_threshold
-        cidx = self.select_centers(xyz.detach(), positive, k, generator)
-        p_a = gather_points(xyz.float(), cidx)
-        region = self.region_features(xyz, feats, p_a, cidx)  # (B, K, D)
-        region_flat = region.reshape(B * k, -1)
-        logits, res = self.grn(region_flat)
-        logits = logits.view(B, k, -1).float() if logits is not None else None
-        res = res.view(B, k, -1, 8).float()
-        stage2 = self.decode_stage2(logits, res, p_a)
+        cidx, p_a, region_flat, logits, res, stage2 = self.propose(xyz, feats, positive, k, generator)
         out = RegNetOutput(conf, cidx, p_a, logits, res, stage2)
 
         matched = self.match(p_a, logits, res, targets) if targets is not None else None
@@ -233,18 +251,13 @@ class RegNet(nn.Module):
             if matched is not None and cfg.target_assignment == "nearest":
                 mask = mask & matched.valid  # train on proposals that have a ground truth
             out.refine_mask, out.closing_counts = mask, count
-            pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
             sel = mask.reshape(-1)
             # BatchNorm needs two samples in training; a single proposal is skipped then
             if int(sel.sum()) >= (2 if self.training else 1):
-                rl, rr = self.rn(pts.reshape(B * k, *pts.shape[2:])[sel], region_flat[sel])
-                rl, rr = rl.float(), rr.float()
-                flat = lambda t: t.reshape(B * k, *t.shape[2:])[sel]  # noqa: E731
-                c2, r2, t2, s2 = flat(stage2.center), flat(stage2.r), flat(stage2.theta), flat(stage2.score)
-                c, r, t, s = coding.decode_refine(rr, c2.detach(), r2.detach(), t2.detach(), s2.detach(), cfg.center_scale)
-                out.refine_logits, out.refine_residuals, out.refined = rl, rr, Stage(c, r, t, s)
+                rl, rr, refined, before = self.refine(feats, stage2, region_flat, local, idx, sel)
+                out.refine_logits, out.refine_residuals, out.refined = rl, rr, refined
                 if matched is not None:
-                    out.losses.update(self._rn_loss(rl, rr, (c2, r2, t2, s2), matched, sel, targets, k))
+                    out.losses.update(self._rn_loss(rl, rr, before, matched, sel, targets, k))
             if targets is not None and "refine" not in out.losses:
                 out.losses["refine"] = res.sum() * 0.0
         if out.losses:
@@ -369,14 +382,8 @@ class RegNet(nn.Module):
         if n_pos == 0:
             stages["reason"] = "no point scored above c_th"
             return GraspSet.empty(self.gripper)
-        k = min(num_centers or cfg.num_centers_test, n_pos)
-        cidx = self.select_centers(xyz, positive, k, gen)
-        p_a = gather_points(xyz, cidx)
-        region = self.region_features(xyz, feats, p_a, cidx)
-        region_flat = region.reshape(k, -1)
-        logits, res = self.grn(region_flat)
-        logits = logits.view(1, k, -1).float() if logits is not None else None
-        stage = self.decode_stage2(logits, res.view(1, k, -1, 8).float(), p_a)
+        k = min(num_centers or cfg.num_centers_test, n_pos)  # never more centres than positives
+        _, _, region, _, _, stage = self.propose(xyz, feats, positive, k, gen)
         stages["proposals"] = k
         c, r, t, s = (x.reshape(k, *x.shape[2:]) for x in (stage.center, stage.r, stage.theta, stage.score))
         keep = s > thr
@@ -387,10 +394,9 @@ class RegNet(nn.Module):
             if not bool(sel.any()):
                 stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
                 return GraspSet.empty(self.gripper)
-            pts = self._closing_points(local, idx, feats)
-            rl, rr = self.rn(pts.reshape(k, *pts.shape[2:])[sel], region_flat[sel])
-            c, r, t, s = coding.decode_refine(rr.float(), c[sel], r[sel], t[sel], s[sel], cfg.center_scale)
-            keep = (s > thr) & (rl.float().argmax(dim=1) == 1)
+            rl, _, refined, _ = self.refine(feats, stage, region, local, idx, sel)
+            c, r, t, s = refined.center, refined.r, refined.theta, refined.score
+            keep = (s > thr) & (rl.argmax(dim=1) == 1)  # the y-class must say "good grasp" too
         stages["kept"] = int(keep.sum())
         if stages["kept"] == 0:
             stages["reason"] = f"no grasp scored above {thr}"
