@@ -136,8 +136,10 @@ class ModelConfig:
     when the training views carry it (departure: the paper's y only asks for
     closeness to a ground-truth grasp, and in our runs ~35% of proposals within
     2 cm / 30 deg of a collision-free grasp still hit a hidden surface). A close
-    but colliding proposal still gets the residual targets of its ground truth,
-    with a score target of 0 (the evaluation's value for a colliding grasp)."""
+    but colliding proposal still gets the residual targets (and score) of its
+    ground truth, so the regression set is the paper's y. (Tried: a score target
+    of 0 for colliding proposals; with most proposals colliding, no refined score
+    reached the 0.5 threshold.)"""
     refine_center_threshold: float = 0.025
     """... and the centre within this distance, metres (paper silent; code: 0.025)."""
     train_centers_from_labels: bool = True

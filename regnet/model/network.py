@@ -318,12 +318,9 @@ class RegNet(nn.Module):
         near = y  # close to a ground-truth grasp: these get the residual targets
         if cfg.refine_scene_collision:
             # y also needs the proposal itself collision-free in the complete scene; a near but colliding
-            # proposal is refined towards its (collision-free) ground truth with a score target of 0, the
-            # value the evaluation gives a colliding grasp
+            # proposal is still refined towards its (collision-free) ground truth and its score
             batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
-            free = scene_free(c2, r2, t2, batch, targets, self.gripper)
-            y = near & free
-            gs = torch.where(free, gs, torch.zeros_like(gs))
+            y = near & scene_free(c2, r2, t2, batch, targets, self.gripper)
         if cfg.refine_balanced_ce and 0 < int(y.sum()) < len(y):
             # equal total weight for y = 1 and y = 0 (the authors' balanced sampling, in expectation)
             w = torch.tensor([0.5 / float((~y).sum()), 0.5 / float(y.sum())])
