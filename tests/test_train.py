@@ -117,3 +117,23 @@ def test_loss_curve_has_a_written_legend():
         box = img[9 + 14 * k : 19 + 14 * k, W - 104 : W - 50]
         assert (box.sum(-1) == 0).sum() >= 20
     assert (img[9 + 28 : 19 + 28, W - 104 : W - 50].sum(-1) == 0).sum() == 0
+
+
+def test_views_carry_the_complete_scene_cloud_for_the_collision_label(data, tmp_path):
+    import numpy as np
+
+    from regnet.data import ViewDataset, view_files
+    from regnet.geometry.gripper import GripperConfig
+
+    ds = ViewDataset(data, 512, GripperConfig())
+    _, _, t = ds[0]
+    with np.load(view_files(data)[0]) as v, np.load(data / str(v["scene_file"])) as s:
+        np.testing.assert_array_equal(t.scene_points.numpy(), s["scene_points"])
+    # a view whose scene file is gone trains without the label instead of failing
+    import shutil
+
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(view_files(data)[0], copy)
+    _, _, t2 = ViewDataset(copy, 512, GripperConfig())[0]
+    assert t2.scene_points is None
