@@ -100,7 +100,9 @@ class ModelConfig:
     thresholds of the proposal (its residual target is the closest such grasp).
     A region holds many valid grasps; "nearest" picks one of them arbitrarily,
     and regressing onto arbitrary picks averages the modes into grasps that
-    exist nowhere (in our "nearest" runs the anchor CE stayed at chance, ln 4)."""
+    exist nowhere (measured: r / theta losses 0.05 / 0.15 against 0.12 / 0.71 for
+    "nearest", and 65.6% against 26.5% collision-free on held-out scenes of the
+    training objects after the same 150 steps; see the README)."""
     lambda_cls: float = 0.2
     lambda_center: float = 10.0
     lambda_r: float = 5.0
