@@ -185,8 +185,8 @@ def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path
             obj = pc[d["object_id"] > 0]
             dist = np.linalg.norm(gs.closing_centers[:, None] - obj[None], axis=-1).min(axis=1)
             assert (dist < 0.02).all(), dist
-            found += len(gs)
-    assert found > 0
+            found += 1
+    assert found >= 9  # of the 12 views (the shipped weights find grasps in all 12)
 
 
 def test_top_level_api():
