@@ -308,18 +308,17 @@ class RegNet(nn.Module):
         cfg = self.config
         c2, r2, t2, s2 = (x.detach() for x in stage2)
         thr = (cfg.refine_angle_threshold, cfg.refine_theta_threshold, cfg.refine_center_threshold)
+        batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")  # cloud of each proposal
         if cfg.target_assignment == "nearest":
             gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
             y = refine_labels(c2, r2, t2, gc, gr, gt_, *thr)
         else:
-            batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
             y, mr = match_refine(c2, r2, t2, batch, targets, *thr)
             gc, gr, gt_, gs = mr.center, mr.r, mr.theta, mr.score
         near = y  # close to a ground-truth grasp: these get the residual targets
         if cfg.refine_scene_collision:
             # y also needs the proposal itself collision-free in the complete scene; a near but colliding
             # proposal is still refined towards its (collision-free) ground truth and its score
-            batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")
             y = near & scene_free(c2, r2, t2, batch, targets, self.gripper)
         if cfg.refine_balanced_ce and 0 < int(y.sum()) < len(y):
             # equal total weight for y = 1 and y = 0 (the authors' balanced sampling, in expectation)
@@ -331,9 +330,9 @@ class RegNet(nn.Module):
         if k3 == 0:
             l_reg = res.sum() * 0.0
         else:
-            n_ = near
-            tgt = coding.encode_refine(gc[n_], gr[n_], gt_[n_], gs[n_], c2[n_], r2[n_], t2[n_], s2[n_], cfg.center_scale)
-            l_reg = F.smooth_l1_loss(res[n_], tgt, reduction="none").sum() / k3
+            tgt = coding.encode_refine(gc[near], gr[near], gt_[near], gs[near], c2[near], r2[near], t2[near],
+                                       s2[near], cfg.center_scale)
+            l_reg = F.smooth_l1_loss(res[near], tgt, reduction="none").sum() / k3
         return {"refine": l_cls + l_reg, "refine_cls": l_cls, "refine_reg": l_reg,
                 "refine_pos_frac": y.float().mean().detach()}
 
