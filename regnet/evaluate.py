@@ -37,7 +37,7 @@ from .checkpoint import CheckpointError, load_checkpoint
 from .data import view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .postprocess import gripper_counts
+from .postprocess import gripper_counts, tips_above_table
 
 
 @dataclass
@@ -78,7 +78,7 @@ def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.
         return t
     counts = gripper_counts(view_points, grasps, gripper)
     tips = grasps.centers + grasps.approach * gripper.depth  # fingertip line centre
-    above = tips[:, 2] - gripper.height / 2 > table_z - 0.005  # the authors' fingertip table rule
+    above = tips_above_table(tips[:, 2], gripper, table_z)
     ok = (counts[:, :3].sum(1) == 0) & (counts[:, 3] >= min_closing_points) & above
     vv = grasps[ok]
     t.view_valid = len(vv)

@@ -17,6 +17,16 @@ from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 
 VIEW_BOXES = ("palm", "left_finger", "right_finger", "closing")
+COLLISION_BOXES = VIEW_BOXES[:3]
+"""The gripper boxes that must hold no point (palm and fingers)."""
+TABLE_TIP_MARGIN = 0.005
+"""The fingertips' lower face may reach this far below the table plane, metres (authors' evaluation)."""
+
+
+def tips_above_table(tip_z, gripper: GripperConfig, table_z: float = 0.0):
+    """The authors' fingertip table rule for fingertip-line heights ``tip_z``
+    (``origin + approach * depth``; numpy array or tensor): bool of the same shape."""
+    return tip_z - gripper.height / 2 > table_z - TABLE_TIP_MARGIN
 
 
 def kernel_inputs(points: np.ndarray, grasps: GraspSet) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

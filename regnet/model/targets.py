@@ -22,6 +22,7 @@ from torch import Tensor
 from .. import ops
 from ..geometry.frames import r_theta_from_rotation
 from ..geometry.gripper import GripperConfig
+from ..postprocess import COLLISION_BOXES, tips_above_table
 from . import coding
 
 
@@ -73,15 +74,17 @@ class Matched:
     score: Tensor  # (B, K)
 
 
+def _unmatched(B: int, K: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """``(valid, center, r, theta, score)`` of ``(B, K)`` centres with no ground truth yet (r = +x)."""
+    r = torch.zeros(B, K, 3)
+    r[..., 0] = 1.0
+    return torch.zeros(B, K, dtype=torch.bool), torch.zeros(B, K, 3), r, torch.zeros(B, K), torch.zeros(B, K)
+
+
 def match_centers(p_a: Tensor, targets: list[SceneTargets], radius: float) -> Matched:
     """Nearest ground-truth closing-area centre within ``radius`` of each ``p_a (B, K, 3)``."""
     B, K = p_a.shape[:2]
-    valid = torch.zeros(B, K, dtype=torch.bool)
-    center = torch.zeros(B, K, 3)
-    r = torch.zeros(B, K, 3)
-    r[..., 0] = 1.0
-    theta = torch.zeros(B, K)
-    score = torch.zeros(B, K)
+    valid, center, r, theta, score = _unmatched(B, K)
     for b, t in enumerate(targets):
         if t.centers.shape[0] == 0:
             continue
@@ -92,14 +95,20 @@ def match_centers(p_a: Tensor, targets: list[SceneTargets], radius: float) -> Ma
     return Matched(valid, center, r, theta, score)
 
 
+def refine_errors(c2: Tensor, r2: Tensor, theta2: Tensor, gt_center: Tensor, gt_r: Tensor,
+                  gt_theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(centre distance, closing-axis angle, |approach-angle difference|)`` of
+    proposals against ground truths (any broadcastable shapes), the ground truth
+    taken in the sign of r closest to the proposal."""
+    r_al, t_al = coding.align_sign(gt_r, gt_theta, r2)
+    return (c2 - gt_center).norm(dim=-1), coding.angle_between(r2, r_al), coding.wrap(t_al - theta2).abs()
+
+
 def refine_labels(c2: Tensor, r2: Tensor, theta2: Tensor, gt_center: Tensor, gt_r: Tensor, gt_theta: Tensor,
                   angle_thr: float, theta_thr: float, center_thr: float) -> Tensor:
     """y of eq. 6: proposal close to its ground truth in orientation, angle and centre."""
-    r_al, t_al = coding.align_sign(gt_r, gt_theta, r2)
-    ok_r = coding.angle_between(r2, r_al) < angle_thr
-    ok_t = coding.wrap(t_al - theta2).abs() < theta_thr
-    ok_c = (c2 - gt_center).norm(dim=-1) < center_thr
-    return ok_r & ok_t & ok_c
+    d, ang, dt = refine_errors(c2, r2, theta2, gt_center, gt_r, gt_theta)
+    return (ang < angle_thr) & (dt < theta_thr) & (d < center_thr)
 
 
 def _sl1(a: Tensor, b: Tensor) -> Tensor:
@@ -119,9 +128,7 @@ def match_min_loss(p_a: Tensor, logits: Tensor | None, res: Tensor, targets: lis
     """
     B, K = p_a.shape[:2]
     l_cls, l_c, l_r, l_t = lambdas
-    valid = torch.zeros(B, K, dtype=torch.bool)
-    center, r, theta, score = torch.zeros(B, K, 3), torch.zeros(B, K, 3), torch.zeros(B, K), torch.zeros(B, K)
-    r[..., 0] = 1.0
+    valid, center, r, theta, score = _unmatched(B, K)
     res = res.detach().float()
     for b, t in enumerate(targets):
         G = t.centers.shape[0]
@@ -167,13 +174,8 @@ def match_refine(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets:
         if rows.numel() == 0 or t.centers.shape[0] == 0:
             continue
         c, rr, th = c2[rows].detach().float(), r2[rows].detach().float(), theta2[rows].detach().float()
-        d = torch.cdist(c, t.centers)  # (n_b, G)
-        G = t.centers.shape[0]
-        gr = t.r[None].expand(len(rows), G, 3)
-        r_al, t_al = coding.align_sign(gr, t.theta[None].expand(len(rows), G), rr[:, None].expand(-1, G, 3))
-        ang = coding.angle_between(rr[:, None].expand(-1, G, 3), r_al)
-        dt = coding.wrap(t_al - th[:, None]).abs()
-        ok = (d < center_thr) & (ang < angle_thr) & (dt < theta_thr)
+        d, ang, dt = refine_errors(c[:, None], rr[:, None], th[:, None], t.centers[None], t.r[None], t.theta[None])
+        ok = (d < center_thr) & (ang < angle_thr) & (dt < theta_thr)  # (n_b, G)
         cost = torch.where(ok, d / center_thr + ang / angle_thr + dt / theta_thr, torch.full_like(d, float("inf")))
         best, j = cost.min(dim=1)
         pos = torch.isfinite(best)
@@ -196,8 +198,8 @@ def scene_free(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets: l
     a = R[..., :, 0]
     origin = coding.origin_from_center(c2.detach().float(), R, gripper.depth)
     tips = c2.detach().float() + a * (gripper.depth / 2)
-    free &= tips[:, 2] - gripper.height / 2 > table_z - 0.005
-    boxes = torch.from_numpy(gripper.boxes_array(("palm", "left_finger", "right_finger")))
+    free &= tips_above_table(tips[:, 2], gripper, table_z)
+    boxes = torch.from_numpy(gripper.boxes_array(COLLISION_BOXES))
     for b, t in enumerate(targets):
         rows = torch.nonzero(batch == b).squeeze(1)
         if rows.numel() == 0 or t.scene_points is None or t.scene_points.shape[0] == 0:
