@@ -125,6 +125,10 @@ def train(args: argparse.Namespace) -> dict:
     overrides = {"target_assignment": args.assignment}
     if args.points:
         overrides["num_points"] = args.points
+    if args.crop_margin is not None:
+        overrides["refine_crop_margin"] = args.crop_margin
+    if args.refine_samples:
+        overrides["refine_samples"] = args.refine_samples
     cfg = ModelConfig.preset(args.preset, variant=args.variant, **overrides)
     torch.manual_seed(args.seed)
     model = RegNet(cfg, gripper)
@@ -153,7 +157,8 @@ def train(args: argparse.Namespace) -> dict:
         except CheckpointError as e:
             raise SystemExit(f"regnet.train: {e}") from None
         if ModelConfig.from_json(blob["model_config"]) != cfg:
-            raise SystemExit(f"regnet.train: {last} was trained with another --preset/--variant/--points/--assignment")
+            raise SystemExit(f"regnet.train: {last} was trained with another model configuration "
+                             "(--preset/--variant/--points/--assignment/--crop-margin/--refine-samples)")
         model.load_state_dict(blob["state_dict"])
         ex = blob["extra_state"]
         opt.load_state_dict(ex["optimizer"])
@@ -239,6 +244,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--points", type=int, default=None, help="override the preset's input size")
     p.add_argument("--assignment", default="min_loss", choices=["min_loss", "nearest"],
                    help="ground truth of each centre (ModelConfig.target_assignment; 'nearest' = the paper's)")
+    p.add_argument("--crop-margin", type=float, default=None, metavar="M",
+                   help="grow the RN's crop past the closing area by M metres (ModelConfig.refine_crop_margin)")
+    p.add_argument("--refine-samples", type=int, default=None, help="override the preset's RN points per proposal")
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=1e-3)

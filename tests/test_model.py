@@ -490,3 +490,33 @@ def test_scene_free_label_is_the_scene_check_of_the_evaluation():
     # no scene cloud: only the table rule applies
     t0 = SceneTargets(torch.ones(1), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0))
     assert scene_free(c2, rr, tt, torch.zeros(3, dtype=torch.int64), [t0], g).tolist() == [True, True, False]
+
+
+def test_wider_refine_crop_keeps_the_closing_count_and_adds_the_finger_surroundings():
+    xyz, rgb, targets, _ = scene_batch(1, 2048)
+    narrow = RegNet(tiny(refine_samples=64)).eval()
+    wide = RegNet(tiny(refine_samples=64, refine_crop_margin=0.02)).eval()
+    g = wide.gripper
+    stage = gt_stage(targets[0], xyz.shape[0])
+    l0, i0, c0, _ = narrow.crop(xyz, stage)
+    l1, i1, c1, _ = wide.crop(xyz, stage)
+    assert torch.equal(c0, c1)  # the >refine_min_points rule still counts the closing area
+    lo = torch.tensor([-g.depth / 2 - 0.02, -g.width / 2 - g.finger_thickness - 0.02, -g.height / 2 - 0.02])
+    hi = -lo
+    inside = (l1 > lo - 1e-6).all(-1) & (l1 < hi + 1e-6).all(-1)
+    assert bool(inside.all())
+    in_closing = (l1.abs() <= torch.tensor([g.depth / 2, g.width / 2, g.height / 2]) + 1e-6).all(-1)
+    assert int((~in_closing).sum()) > 0  # it sees past the closing area
+    with pytest.raises(ValueError, match="refine_crop_margin"):
+        tiny(refine_crop_margin=-0.01)
+
+
+def gt_stage(t: SceneTargets, B: int):
+    """The ground-truth grasps of one scene as a stage-2 proposal set ``(B, K)``."""
+    from regnet.model.network import Stage
+
+    k = min(16, t.centers.shape[0])
+    c = t.centers[:k].float()[None].expand(B, -1, -1)
+    r = t.r[:k].float()[None].expand(B, -1, -1)
+    th = t.theta[:k].float()[None].expand(B, -1)
+    return Stage(c, r, th, torch.ones(B, k))

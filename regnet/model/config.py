@@ -116,6 +116,13 @@ class ModelConfig:
     """Proposals need more than this many points in the gripper closing area (paper: 50)."""
     refine_samples: int = 64
     """Closing-area points kept per proposal for the RN (official code)."""
+    refine_crop_margin: float = 0.0
+    """Metres by which the RN's crop grows past the closing area on every side
+    (and by the finger thickness more along the closing axis, so that it covers
+    both fingers). 0 = the closing area, as the paper. The >refine_min_points
+    rule always counts the closing area itself. (Departure when > 0: the RN then
+    also sees the surfaces around and under the fingers and in front of the
+    palm, where the collisions of view-valid grasps are decided.)"""
     refine_point_features: bool = True
     """Concatenate the backbone feature of each closing-area point to its
     canonical xyz. The paper feeds the transformed points; the code fed only
@@ -185,6 +192,8 @@ class ModelConfig:
             raise ValueError(f"num_anchors must be 4 or 8, got {self.num_anchors}")
         if self.target_assignment not in ("nearest", "min_loss"):
             raise ValueError(f"target_assignment must be 'nearest' or 'min_loss', got {self.target_assignment!r}")
+        if not 0.0 <= self.refine_crop_margin <= 0.1:
+            raise ValueError(f"refine_crop_margin must be in [0, 0.1] metres, got {self.refine_crop_margin}")
         if not 0.0 < self.score_threshold < 1.0:
             raise ValueError("score_threshold must be in (0, 1)")
 

@@ -118,6 +118,11 @@ class RegNet(nn.Module):
         # the gripper closing area in the frame centred at c (the paper's O_G)
         self.register_buffer("closing_lo", torch.tensor([-half, -g.width / 2, -g.height / 2]), persistent=False)
         self.register_buffer("closing_hi", torch.tensor([half, g.width / 2, g.height / 2]), persistent=False)
+        # the RN's crop: the closing area grown by the margin (and the fingers along y)
+        m = cfg.refine_crop_margin
+        grow = torch.tensor([m, m + g.finger_thickness, m]) if m > 0 else torch.zeros(3)
+        self.register_buffer("crop_lo", self.closing_lo - grow, persistent=False)
+        self.register_buffer("crop_hi", self.closing_hi + grow, persistent=False)
 
     # ------------------------------------------------------------------ stages
     def encode(self, xyz: Tensor, colors: Tensor | None) -> tuple[Tensor, Tensor]:
@@ -172,13 +177,17 @@ class RegNet(nn.Module):
         return Stage(c, rr, t, s)
 
     def crop(self, xyz: Tensor, stage: Stage) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Canonical transform of the gripper closing areas of ``stage``:
-        ``local (B, K, P, 3)``, ``idx (B, K, P)``, ``count (B, K)``, ``R (B, K, 3, 3)``."""
+        """Canonical transform of the RN crops of ``stage`` (the closing areas,
+        grown by ``refine_crop_margin``): ``local (B, K, P, 3)``, ``idx (B, K, P)``,
+        ``count (B, K)`` (points in the closing area itself), ``R (B, K, 3, 3)``."""
         R = coding.rotation_from_r_theta(stage.r.detach(), stage.theta.detach()).float()
-        local, idx, count = ops.crop_closing_area(
-            xyz.float().contiguous(), stage.center.detach().float().contiguous(), R.contiguous(),
-            self.closing_lo, self.closing_hi, self.config.refine_samples,
-        )
+        pts = xyz.float().contiguous()
+        c = stage.center.detach().float().contiguous()
+        R = R.contiguous()
+        P = self.config.refine_samples
+        local, idx, count = ops.crop_closing_area(pts, c, R, self.closing_lo, self.closing_hi, P)
+        if self.config.refine_crop_margin > 0:
+            local, idx, _ = ops.crop_closing_area(pts, c, R, self.crop_lo, self.crop_hi, P)
         return local, idx, count, R
 
     def _closing_points(self, local: Tensor, idx: Tensor, feats: Tensor) -> Tensor:
