@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--objects",
         default="ycb",
-        help="ycb (YCB training split), ycb-novel (held-out split), procedural, or a folder of .obj/.stl/.ply meshes in metres",
+        help="ycb (YCB training split), ycb-novel (held-out split), procedural (12 fixed shapes), random "
+        "(200 seeded random boxes, cylinders and superquadrics), or a folder of .obj/.stl/.ply meshes in metres",
     )
     p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (e.g. 0.001 for mm)")
     p.add_argument("--scene-type", default="mixed", choices=sorted(SCENE_TYPES), help="scene composition (default mixed, 5-20 objects)")

@@ -118,7 +118,7 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
         m = json.load(f)
     objs = m.get("objects", {})
     kind = objs.get("kind")
-    if kind not in ("ycb", "ycb-novel", "procedural"):
+    if kind not in ("ycb", "ycb-novel", "procedural", "random"):
         return None
     oset = make_object_set(kind, float(objs.get("scale", 1.0)))
     ws = m.get("config", {}).get("scene", {})

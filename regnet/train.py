@@ -118,10 +118,17 @@ def _ddp() -> tuple[int, int]:
 def train(args: argparse.Namespace) -> dict:
     rank, world = _ddp()
     out = Path(args.out)
-    files = view_files(args.data)
-    if not files:
-        raise SystemExit(f"regnet.train: no generator view files (*_view_*.npz) under --data {args.data}")
-    gripper = dataset_gripper(args.data) or GripperConfig()
+    files, grippers = [], []
+    for root in args.data:
+        found = view_files(root)
+        if not found:
+            raise SystemExit(f"regnet.train: no generator view files (*_view_*.npz) under --data {root}")
+        files += found
+        grippers.append(dataset_gripper(root) or GripperConfig())
+    gripper = grippers[0]
+    if any(g != gripper for g in grippers[1:]):
+        raise SystemExit("regnet.train: the --data folders were generated with different grippers "
+                         f"({', '.join(str(g) for g in grippers)}); train on one gripper at a time")
     overrides = {"target_assignment": args.assignment}
     if args.points:
         overrides["num_points"] = args.points
@@ -168,7 +175,7 @@ def train(args: argparse.Namespace) -> dict:
         history = json.loads(blob["meta"]).get("history", [])
     ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     train_files, val_files = split_files(files, args.val_fraction, args.seed)
-    ds = ViewDataset(args.data, cfg.num_points, gripper, augment=not args.no_augment, seed=args.seed, files=train_files)
+    ds = ViewDataset(args.data[0], cfg.num_points, gripper, augment=not args.no_augment, seed=args.seed, files=train_files)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
     log_path = out / "metrics.jsonl"
@@ -208,7 +215,7 @@ def train(args: argparse.Namespace) -> dict:
             rec.update({k: float(v) / world for k, v in zip(LOSS_KEYS, t) if k in rec})
         history.append(rec)
         if rank == 0:
-            meta = {"history": history, "data": os.path.abspath(args.data), "val_files": len(val_files),
+            meta = {"history": history, "data": [os.path.abspath(d) for d in args.data], "val_files": len(val_files),
                     "train_files": len(train_files), "args": {k: v for k, v in vars(args).items() if k != "func"}}
             extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": _rng_state(), "epoch": epoch}
             save_checkpoint(out / f"epoch_{epoch:03d}.pt", model, meta=meta)
@@ -237,7 +244,8 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[l
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m regnet.train", description="Train REGNet on datagen views.")
-    p.add_argument("--data", required=True, help="generator output folder")
+    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="generator output folder(s); several are trained on together (same gripper)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, loss.png)")
     p.add_argument("--preset", default="small", choices=["small", "paper"])
     p.add_argument("--variant", default="w_rn", choices=list(VARIANTS))
@@ -262,8 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.epochs < 1 or args.batch_size < 1:
         p.error("--epochs and --batch-size must be >= 1")
-    if not os.path.isdir(args.data):
-        p.error(f"--data {args.data} is not a folder")
+    for d in args.data:
+        if not os.path.isdir(d):
+            p.error(f"--data {d} is not a folder")
     train(args)
     return 0
 

@@ -364,3 +364,24 @@ def test_show_draws_png(dataset: Path, tmp_path: Path) -> None:
     green = (raw[..., 1] == 160) & (raw[..., 0] == 20)
     assert red.sum() > 20 and green.sum() > 20
     assert os.path.getsize(png) > 1000
+
+
+def test_random_shapes_are_seeded_watertight_and_graspable():
+    from datagen.objects import RANDOM_SHAPES, random_shape
+
+    oset = make_object_set("random")
+    assert len(oset.names) == RANDOM_SHAPES and oset.names[0] == "rand_0000"
+    assert random_shape(17) == random_shape(17) and random_shape(17) != random_shape(20)  # same index, same shape
+    kinds = {random_shape(i)[0] for i in range(RANDOM_SHAPES)}
+    assert kinds == {"box", "cylinder", "superquadric"}
+    for name in oset.names[:12]:
+        a = oset.get(name)
+        m = trimesh.Trimesh(a.vertices, a.faces, process=False)
+        assert m.is_watertight, name
+        ext = np.sort(m.extents)
+        assert 0.02 <= ext[0] <= 0.08, (name, ext)  # the thinnest side fits the 8 cm opening
+        assert ext[-1] <= 0.16 + 1e-9, (name, ext)
+    with pytest.raises(ValueError, match="index"):
+        random_shape(RANDOM_SHAPES)
+    with pytest.raises(ValueError, match="unknown procedural shape"):
+        procedural_asset("rand_x")

@@ -137,3 +137,19 @@ def test_views_carry_the_complete_scene_cloud_for_the_collision_label(data, tmp_
     shutil.copy(view_files(data)[0], copy)
     _, _, t2 = ViewDataset(copy, 512, GripperConfig())[0]
     assert t2.scene_points is None
+
+
+def test_several_data_folders_train_together_and_must_share_a_gripper(data, tmp_path):
+    run = tmp_path / "two"
+    assert train_main(["--data", str(data), str(data), "--out", str(run), "--epochs", "1", *COMMON]) == 0
+    _, meta = load_checkpoint(run / "last.pt")
+    assert meta["data"] == [str(data.resolve())] * 2
+    assert _history(run)[0]["steps"] == 4  # 2 x 4 views at batch 2
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "x_view_0.npz").write_bytes(b"")
+    m = json.loads((data / "manifest.json").read_text())
+    m["gripper"]["width"] = 0.1
+    (other / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(SystemExit, match="different grippers"):
+        train_main(["--data", str(data), str(other), "--out", str(tmp_path / "bad"), "--epochs", "1", *COMMON])
