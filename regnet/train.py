@@ -205,7 +205,8 @@ def train(args: argparse.Namespace) -> dict:
             if args.save_every and step % args.save_every == 0 and rank == 0:
                 # weights only (no optimiser state): for metric-versus-training curves, not for --resume
                 save_checkpoint(out / f"epoch_{epoch:03d}_step_{step:05d}.pt", model,
-                                meta={"epoch": epoch, "step": step, "views_seen": step * args.batch_size * world})
+                                meta={"epoch": epoch, "step": step, "views_seen": step * args.batch_size * world,
+                                      "seconds": round(time.time() - t0, 2), "args": _args_meta(args)})
         sched.step()
         rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2),
                "lr": opt.param_groups[0]["lr"], **{k: v / max(1, len(batches)) for k, v in sums.items()}}
@@ -216,7 +217,7 @@ def train(args: argparse.Namespace) -> dict:
         history.append(rec)
         if rank == 0:
             meta = {"history": history, "data": [os.path.abspath(d) for d in args.data], "val_files": len(val_files),
-                    "train_files": len(train_files), "args": {k: v for k, v in vars(args).items() if k != "func"}}
+                    "train_files": len(train_files), "args": _args_meta(args)}
             extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": _rng_state(), "epoch": epoch}
             save_checkpoint(out / f"epoch_{epoch:03d}.pt", model, meta=meta)
             save_checkpoint(last, model, meta=meta, extra_state=extra)
@@ -240,6 +241,11 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[l
     take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
     model.load_state_dict(take, strict=False)
     return sorted(take), sorted(k for k in own if k not in take)
+
+
+def _args_meta(args: argparse.Namespace) -> dict:
+    """The command line of a run, as stored in its checkpoints' meta."""
+    return {k: v for k, v in vars(args).items() if k != "func"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -105,7 +105,7 @@ def test_save_every_writes_intermediate_weights(data, tmp_path):
     (a, _), (b, meta) = (load_checkpoint(p) for p in steps)
     a, b = a.state_dict(), b.state_dict()
     assert any(not torch.equal(a[k], b[k]) for k in a)  # weights after step 1 differ from those after step 2
-    assert meta["views_seen"] == 4 and meta["step"] == 2
+    assert meta["views_seen"] == 4 and meta["step"] == 2 and meta["args"]["save_every"] == 1
 
 
 def test_loss_curve_has_a_written_legend():
