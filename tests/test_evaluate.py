@@ -66,7 +66,7 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert "| sample-and-evaluate |" in capsys.readouterr().out
     assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
     assert evaluate_main(["--data", str(data), "--no-mesh-check"]) == 0  # the shipped weights by default
-    assert "REGNet (w_rn)" in capsys.readouterr().out
+    assert "REGNet (xyz_only)" in capsys.readouterr().out  # the shipped variant (model card)
     # several checkpoints: one row each on the same views, the first at the JSON's top level
     ck2 = save_checkpoint(tmp_path / "m2.pt", RegNet(ModelConfig.preset("small", "direct_single", num_points=2048)).eval())
     assert evaluate_main(["--data", str(data), "--weights", str(ck), str(ck2), "--no-mesh-check", "--json", str(out)]) == 0
