@@ -29,6 +29,7 @@ __all__ = [
     "CACHE_VERSION",
     "MESH_SUFFIXES",
     "MIN_COMPONENT_FACES",
+    "NAMED_SETS",
     "ObjectAsset",
     "ObjectError",
     "ObjectSet",
@@ -257,6 +258,10 @@ PROCEDURAL_SHAPES: dict[str, tuple[str, tuple[float, ...]]] = {
 }
 
 
+#: The ``--objects`` names of the built-in sets (anything else is a folder);
+#: their objects are rebuilt from the names a scene file stores.
+NAMED_SETS = ("ycb", "ycb-novel", "procedural", "random")
+
 #: Number of shapes of ``--objects random`` (names ``rand_0000`` ... ``rand_0199``).
 RANDOM_SHAPES = 200
 
@@ -408,7 +413,7 @@ def make_object_set(spec: str, scale: float = 1.0, cache_dir: str | os.PathLike 
         return ObjectSet("random", tuple(f"rand_{i:04d}" for i in range(RANDOM_SHAPES)), None, 1.0, None)
     root = Path(spec)
     if not root.is_dir():
-        raise ObjectError(f"--objects {spec}: not 'ycb', 'ycb-novel', 'procedural', 'random' or an existing folder")
+        raise ObjectError(f"--objects {spec}: not {', '.join(repr(n) for n in NAMED_SETS)} or an existing folder")
     files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
     if not files:
         raise ObjectError(f"--objects {spec}: no objects found (no {'/'.join(MESH_SUFFIXES)} files in the folder)")

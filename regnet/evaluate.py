@@ -108,7 +108,7 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
     """``scene dict -> collider`` using the generator's meshes (python-fcl), or None when unavailable."""
     try:
         from datagen.grasps import SceneCollider
-        from datagen.objects import make_object_set
+        from datagen.objects import NAMED_SETS, make_object_set
     except ImportError:
         return None
     man = os.path.join(data_root, "manifest.json")
@@ -118,7 +118,7 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
         m = json.load(f)
     objs = m.get("objects", {})
     kind = objs.get("kind")
-    if kind not in ("ycb", "ycb-novel", "procedural", "random"):
+    if kind not in NAMED_SETS:
         return None
     oset = make_object_set(kind, float(objs.get("scale", 1.0)))
     ws = m.get("config", {}).get("scene", {})

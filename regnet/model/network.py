@@ -185,9 +185,12 @@ class RegNet(nn.Module):
         c = stage.center.detach().float().contiguous()
         R = R.contiguous()
         P = self.config.refine_samples
-        local, idx, count = ops.crop_closing_area(pts, c, R, self.closing_lo, self.closing_hi, P)
-        if self.config.refine_crop_margin > 0:
-            local, idx, _ = ops.crop_closing_area(pts, c, R, self.crop_lo, self.crop_hi, P)
+        if self.config.refine_crop_margin == 0:
+            local, idx, count = ops.crop_closing_area(pts, c, R, self.closing_lo, self.closing_hi, P)
+            return local, idx, count, R
+        # the RN's points come from the grown box; the closing area is scanned for its count only
+        _, _, count = ops.crop_closing_area(pts, c, R, self.closing_lo, self.closing_hi, 1)
+        local, idx, _ = ops.crop_closing_area(pts, c, R, self.crop_lo, self.crop_hi, P)
         return local, idx, count, R
 
     def _closing_points(self, local: Tensor, idx: Tensor, feats: Tensor) -> Tensor:
