@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from regnet._open3d import import_open3d
+
 from .config import CameraConfig, NoiseConfig, WorkspaceConfig
 
 __all__ = [
@@ -89,7 +91,7 @@ class SceneMeshes:
     """Table thickness, metres."""
 
     def __post_init__(self) -> None:
-        import open3d as o3d
+        o3d = import_open3d()
 
         self._rc = o3d.t.geometry.RaycastingScene(nthreads=_RAY_THREADS)
         tv, tf = table_mesh(self.table_half, self.table_thickness)
@@ -104,7 +106,7 @@ class SceneMeshes:
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast rays; returns ``t`` (N,) (inf on miss, in units of ``|dir|``),
         object id (N,) int32 (-1 on miss) and the unit face normal (N, 3)."""
-        import open3d as o3d
+        o3d = import_open3d()
 
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
         ans = self._rc.cast_rays(o3d.core.Tensor(rays), nthreads=_RAY_THREADS)

@@ -18,6 +18,8 @@ import os
 
 import numpy as np
 
+from ._open3d import import_open3d
+
 
 class InputError(ValueError):
     """Bad user input; the message is meant for the user as is."""
@@ -25,11 +27,9 @@ class InputError(ValueError):
 
 def _o3d():
     try:
-        import open3d as o3d
-    except Exception as e:  # noqa: BLE001
-        raise InputError(f"reading this format needs open3d, which failed to import ({e}); install libusb-1.0 "
-                         "(apt-get install libusb-1.0-0) or pass a .npy/.npz file") from None
-    return o3d
+        return import_open3d()
+    except ImportError as e:
+        raise InputError(f"reading this format needs open3d: {e}; or pass a .npy/.npz file") from None
 
 
 def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | None]:

@@ -78,8 +78,9 @@ class GraspDetector:
         pw = pw[keep]
         col = None if col is None else col[keep]
         if self.remove_outliers and len(pw) > 100:
-            import open3d as o3d
+            from ._open3d import import_open3d
 
+            o3d = import_open3d()
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pw))
             _, ok = pc.remove_statistical_outlier(nb_neighbors=16, std_ratio=3.0)
             pw = pw[ok]

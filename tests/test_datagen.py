@@ -12,10 +12,12 @@ import pytest
 
 pytest.importorskip("mujoco")
 pytest.importorskip("fcl")
-pytest.importorskip("open3d")
 trimesh = pytest.importorskip("trimesh")
 
+from regnet._open3d import import_open3d  # noqa: E402
 from regnet.geometry import GripperConfig, closing_center_from_origin, points_in_box  # noqa: E402
+
+import_open3d()  # a failure here is a failure, not a skip: pip install . must make open3d importable
 
 from datagen.__main__ import main  # noqa: E402
 from datagen.config import NoiseConfig, SceneConfig, WorkspaceConfig, CameraConfig  # noqa: E402

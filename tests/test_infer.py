@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
+from regnet._open3d import import_open3d
 from regnet.cloud_io import InputError, table_frame
 from regnet.infer import GraspDetector, main, write_output
 from regnet.render import export_scene, render_grasps, write_png
@@ -99,7 +100,7 @@ def test_render_and_export(tmp_path):
     export_scene(tmp_path / "s.ply", s["points"], s["colors"], gs, g)
     head = (tmp_path / "s.ply").read_bytes()[:400].decode(errors="ignore")
     assert f"element vertex {3000 + 5 * 3 * 8}" in head and f"element face {5 * 3 * 12}" in head
-    import open3d as o3d
+    o3d = import_open3d()
 
     assert len(o3d.io.read_point_cloud(str(tmp_path / "s.ply")).points) == 3000 + 120
 
@@ -201,7 +202,7 @@ def test_top_level_api():
 
 
 def test_depth_image_input(tmp_path):
-    import open3d as o3d
+    o3d = import_open3d()
 
     from regnet.cloud_io import cloud_from_depth
 
