@@ -63,7 +63,7 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Depth-sensor noise model (see ``render.py`` and the README section).
+    """Depth-sensor noise model (see ``sensor.py``).
 
     Axial noise follows Nguyen, Izadi & Lovell (2012):
     ``sigma_z(z, theta) = a0 + a1 (z - z0)^2 + a2 / sqrt(z) * theta^2 / (pi/2 - theta)^2``.

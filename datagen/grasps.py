@@ -41,7 +41,7 @@ from regnet.geometry import GripperConfig
 
 from .config import GraspConfig
 from .objects import ObjectAsset
-from .render import SceneMeshes, sample_surface
+from .sensor import SceneMeshes, sample_surface
 
 __all__ = [
     "GraspResult",

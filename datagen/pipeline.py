@@ -14,7 +14,7 @@ from .config import GenConfig
 from .grasps import generate_grasps
 from .labels import point_confidence
 from .objects import ObjectSet
-from .render import SceneMeshes, render_view, sample_camera_poses, sample_scene_cloud
+from .sensor import SceneMeshes, render_view, sample_camera_poses, sample_scene_cloud
 from .scene import drop_objects
 from .writer import scene_file_name, view_file_name, write_npz
 
@@ -74,7 +74,7 @@ def generate_scene(job: Job, index: int) -> dict:
     assets = [assets[i] for i in on]
     poses = drop.poses[on]
     verts = [_world_mesh(a, T) for a, T in zip(assets, poses)]
-    from .render import TABLE_COLOR
+    from .sensor import TABLE_COLOR
 
     colors = np.vstack([TABLE_COLOR] + [a.color for a in assets]) if assets else TABLE_COLOR[None]
     sc = cfg.scene

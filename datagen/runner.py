@@ -16,7 +16,7 @@ def set_job(job) -> None:
 def init_worker(job) -> None:
     """Pool initializer: store the job; one torch and one open3d thread per worker process."""
     set_job(job)
-    from .render import set_ray_threads
+    from .sensor import set_ray_threads
 
     set_ray_threads(1)
     try:

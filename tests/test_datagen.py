@@ -25,7 +25,7 @@ from datagen.format import SCENE_KEYS, VIEW_KEYS  # noqa: E402
 from datagen.grasps import SceneCollider, antipodal_scores  # noqa: E402
 from datagen.labels import point_confidence, point_confidence_bruteforce  # noqa: E402
 from datagen.objects import YCB_NOVEL, make_object_set, procedural_asset, ycb_names  # noqa: E402
-from datagen.render import SceneMeshes, look_at_pose, render_view  # noqa: E402
+from datagen.sensor import SceneMeshes, look_at_pose, render_view  # noqa: E402
 from datagen.scene import contact_pairs, drop_objects  # noqa: E402
 from datagen.writer import scene_file_name, view_file_name  # noqa: E402
 
