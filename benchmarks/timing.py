@@ -3,7 +3,7 @@
 Run ``python -m benchmarks.timing [--data DIR] [--runs 10] [--threads 2] [--points 25600]
 [--preset paper] [--weights W] [--bf16 | --fp32] [--json PATH]``.
 
-The split follows the authors' timing code (official code notes §10.2):
+The split follows the authors' timing code (REGNet-V2's; V1 has none):
 
 * forward-passing time: ``model(points, colors)`` on one cloud already in
   memory, every stage inside (sampling, grouping, SN, GRN, RN);

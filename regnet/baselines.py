@@ -7,7 +7,7 @@ along the approach), reject those that collide with the observed cloud
 (:func:`regnet.postprocess.view_valid`), and score the survivors with the
 antipodal score of the authors' evaluation computed from the estimated
 normals of the closing-area points: mean |n_y| on the left contact set times
-mean |n_y| on the right one (official code notes §9.3).
+mean |n_y| on the right one (sets within min(y-span/3, 5 mm) of each jaw).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Small pure functions over :class:`~regnet.geometry.GraspSet`, shared by the
 timing benchmark, evaluation and inference. The view collision check follows
-the authors' evaluation (official code notes §9): a grasp is view-valid when
+the authors' evaluation (``dataset_utils/eval_score``): a grasp is view-valid when
 no observed point lies inside the palm or either finger, and its closing area
 holds at least ``min_closing_points`` points.
 """

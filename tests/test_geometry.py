@@ -145,7 +145,7 @@ class TestGripperConfig:
 
     def test_boxes_interiors_are_disjoint_and_match_authors_hand(self) -> None:
         """Sampled points: at most one box each; palm ∪ fingers equals the
-        authors' back + finger collision regions (notes §9.2)."""
+        authors' back (x < 0) and finger (width/2 < |y|) regions, |y| < width/2 + 0.01."""
         g = GripperConfig()
         rng = np.random.default_rng(1)
         lo = np.array([-g.palm_depth - 0.01, -(g.width / 2 + g.finger_thickness) - 0.01, -g.height])
@@ -263,7 +263,7 @@ class TestRThetaConversions:
         assert _angle_diff(t, t_authors).max() < 1e-9
 
     def test_forward_construction_matches_notes(self) -> None:
-        """x0 horizontal, z0_z >= 0, a = cos x0 + sin z0, z = a × y (notes §5.1)."""
+        """x0 horizontal, z0_z >= 0, a = cos x0 + sin z0, z = a × y (the authors' RN / evaluation frame)."""
         rng = np.random.default_rng(3)
         r = rng.standard_normal((500, 3))
         theta = rng.uniform(-np.pi, np.pi, 500)

@@ -18,8 +18,8 @@ Which point is ``c``
 --------------------
 The paper calls ``c`` the *grasp centre* and Fig. 3(B) places the grasp-frame
 origin ``O_G`` at it. The authors' code stores, labels, regresses and crops
-around the **frame origin at the finger base / palm front face** (notes
-§4.5, §6, §7): the fingers extend from ``x = 0`` to ``x = depth``. This
+around the **frame origin at the finger base / palm front face** (the
+translation of their 4x4 label frames): the fingers extend from ``x = 0`` to ``x = depth``. This
 package follows the code: ``GraspSet`` stores the origin, and the centre of
 the closing area, ``origin + a * depth / 2``, is available through
 :func:`closing_center_from_origin` and ``GraspSet.closing_centers``.
@@ -29,7 +29,7 @@ the closing area, ``origin + a * depth / 2``, is available through
 From the closing axis ``y = r / |r|`` build the horizontal unit vector
 ``x0 = (y_y, -y_x, 0) / |(y_x, y_y)|`` (orthogonal to ``y``) and
 ``z0 = x0 × y`` (unit, ``z0_z >= 0``). The approach is ``x0`` rotated about
-``y`` by ``theta``: ``a = cos(theta) x0 + sin(theta) z0`` (notes §5.1). So
+``y`` by ``theta``: ``a = cos(theta) x0 + sin(theta) z0`` (the authors' RN and evaluation). So
 ``theta = 0`` is a horizontal approach and ``theta = -pi/2`` approaches along
 ``-z0`` (straight down when ``r`` is horizontal).
 
@@ -224,7 +224,7 @@ def rotation_from_r_theta(r: np.ndarray, theta: np.ndarray | float) -> np.ndarra
 
     ``y = r/|r|``, ``(x0, z0) = horizontal_basis(y)``,
     ``a = cos(theta) x0 + sin(theta) z0`` and ``R = [a | y | a × y]``
-    (columns), exactly as the authors' code (notes §5.1).
+    (columns), exactly as the authors' refine and evaluation code.
 
     Args:
         r: ``(..., 3)`` closing-axis direction in the world frame (any
@@ -254,7 +254,7 @@ def canonicalize_r_theta(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Canonical form ``r_x >= 0``, ``theta in (-pi, pi]`` of a grasp orientation.
 
-    Where ``r_x < 0`` (the authors' rule, notes §4.5), ``r <- -r`` and
+    Where ``r_x < 0`` (the authors' label rule), ``r <- -r`` and
     ``theta <- pi - theta``; both describe the same parallel-jaw grasp (same
     approach, same closing line, opposite minor axis). In the degenerate branch
     (``r`` parallel to gravity, see module docstring) the equivalent angle is

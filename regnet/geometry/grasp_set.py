@@ -466,8 +466,8 @@ class GraspSet:
         kept grasp lies within ``translation_threshold`` (distance between
         frame origins, strict ``<``) **and** ``rotation_threshold`` (symmetric
         geodesic angle, strict ``<``, so a grasp flipped 180 degrees about its
-        approach counts as identical). REGNet V1 itself applies no NMS (notes
-        §0); the defaults are graspnetAPI's.
+        approach counts as identical). REGNet V1 itself applies no NMS
+        (nor top-k); the defaults are graspnetAPI's.
 
         Args:
             translation_threshold: metres, ``>= 0``.

@@ -1,6 +1,6 @@
 """Parallel-jaw gripper geometry in the grasp frame.
 
-Grasp frame (the authors' convention, official-code notes §5.1, §6, §7)
+Grasp frame (the authors' convention, which S4G shares)
 ------------------------------------------------------------------------
 * origin: the finger base, i.e. the front face of the palm (the point the
   authors' code stores as the grasp "centre" ``c``);
@@ -12,10 +12,10 @@ All lengths are in metres. Every box is an axis-aligned box *in the grasp
 frame*, stored as a ``(2, 3)`` array ``[[x_min, y_min, z_min], [x_max, y_max,
 z_max]]``. Whether the faces are inclusive or not is left to the consumer; the
 authors use strict inequalities (``lo < p < hi``) everywhere except the
-evaluation's closing region, which starts at ``x >= 0`` (notes §7, §9.2).
+evaluation's closing region, which starts at ``x >= 0`` (no point behind the palm).
 :func:`points_in_box` implements both.
 
-Box layout (default gripper, notes §7)::
+Box layout (default gripper, the authors' evaluation boxes)::
 
                  z = +/- height/2 for every box
       y ^
@@ -67,7 +67,7 @@ class GripperConfig:
     """Dimensions of a two-finger parallel-jaw gripper, in metres.
 
     Defaults are the REGNet values (official code ``train.py`` L73-74 and
-    ``eval_score/configs/config.py``; notes §1, §7). Changing them changes the
+    ``eval_score/configs/config.py``: 0.08 / 0.06 / 0.01 m). Changing them changes the
     collision model and the ground truth labels, so a network trained for one
     gripper must be retrained for another.
 
@@ -207,7 +207,7 @@ class GripperConfig:
         return np.stack([all_boxes[n] for n in names]).astype(np.float32)
 
     def refine_box(self) -> np.ndarray:
-        """Refine Network crop box in the grasp frame (notes §5.2).
+        """Refine Network crop box in the grasp frame (the authors' RN box).
 
         Returns:
             ``(2, 3)`` float64 ``[min, max]``: ``0 < x < depth/2``,

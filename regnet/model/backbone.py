@@ -5,7 +5,7 @@ shared MLP (linear + BN + ReLU) -> max over the neighbours. Feature
 propagation: three-NN inverse-distance interpolation of the coarse features,
 concatenated with the finer level's skip features -> shared MLP. Layer sizes
 come from :class:`~regnet.model.config.ModelConfig` (the ``paper`` preset is
-the authors' configuration, official code notes §2.1).
+the authors' configuration, which is S4G's PointNet++ SSG).
 
 Sampling, neighbour search and interpolation run on the ``regnet`` custom
 ops. Features are kept channels-last ``(B, N, C)`` so every layer is one

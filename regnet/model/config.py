@@ -52,7 +52,7 @@ class ModelConfig:
         SAConfig(1024, 0.08, 64, (256, 256, 512)),
         SAConfig(256, 0.32, 64, (512, 512, 1024)),
     )
-    """Set-abstraction levels, coarse to fine order of application (official code §2.1)."""
+    """Set-abstraction levels, coarse to fine order of application (the authors' and S4G's)."""
     fp: tuple[tuple[int, ...], ...] = ((1024, 1024), (512, 512), (256, 256, 256))
     """Feature-propagation MLPs, from the coarsest level up to the input points.
     The last entry's last width is the per-point feature size (256)."""
@@ -82,7 +82,7 @@ class ModelConfig:
     With the r_x >= 0 canonical form of the targets the four -x anchors are
     never assigned; they are kept to follow the paper."""
     grn_hidden: tuple[int, ...] = (1024, 256, 128)
-    """GRN MLP: shared layer then per-branch layers (official code §4.2)."""
+    """GRN MLP: shared layer then per-branch layers (the authors' 1024; 256, 128)."""
     center_scale: float = 0.08
     """S of eq. 3/5: the largest gripper dimension, metres (paper). The code used 0.06."""
     match_radius: float = 0.04
