@@ -15,6 +15,9 @@ table at z = 0).
 from __future__ import annotations
 
 import os
+import warnings
+import zipfile
+from typing import IO, NamedTuple
 
 import numpy as np
 
@@ -32,43 +35,297 @@ def _o3d():
         raise InputError(f"reading this format needs open3d: {e}; or pass a .npy/.npz file") from None
 
 
+_NUMERIC = "fiu"  # the dtype kinds a coordinate or colour array may have: float, signed and unsigned int
+
+
+class ArrayHeader(NamedTuple):
+    """The header of one ``.npy`` array: its shape and dtype (nothing of the data is read)."""
+
+    shape: tuple[int, ...]
+    dtype: np.dtype
+
+
+def npy_header(fp: IO[bytes], size: int, name: str) -> ArrayHeader:
+    """Reads the ``.npy`` header at the start of ``fp`` (a stream of ``size`` bytes) and checks that
+    the stream holds all the data it declares; raises :class:`InputError` naming ``name``."""
+    try:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+        else:
+            shape, _, dtype = np.lib.format._read_array_header(fp, version)  # noqa: SLF001 - version 3.0
+    except Exception as e:  # noqa: BLE001 - numpy raises ValueError, EOFError or SyntaxError for a bad header
+        raise InputError(f"{name}: not a numpy array file ({_first_line(e)})") from None
+    if dtype.hasobject:
+        raise InputError(f"{name}: holds Python objects ({dtype}); only plain numeric arrays are read (no pickle)")
+    need = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    have = size - fp.tell()
+    if have < need:
+        raise InputError(f"{name}: truncated: the header declares a {dtype} array of shape {shape} "
+                         f"({need} bytes) but only {max(0, have)} bytes follow")
+    return ArrayHeader(tuple(shape), dtype)
+
+
+def array_headers(path: str | os.PathLike) -> dict[str, ArrayHeader]:
+    """``{name: ArrayHeader}`` of every array in an ``.npz`` (or ``{"": header}`` for an ``.npy``),
+    read from the headers only; raises :class:`InputError` for a file that is not a complete one."""
+    path = os.fspath(path)
+    try:
+        if not zipfile.is_zipfile(path):
+            with open(path, "rb") as f:
+                if f.read(6) != b"\x93NUMPY":
+                    raise InputError(f"{path}: not a numpy .npy/.npz file (truncated or another format)")
+                f.seek(0)
+                return {"": npy_header(f, os.path.getsize(path), path)}
+        out = {}
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                with z.open(info) as f:
+                    out[name] = npy_header(f, info.file_size, f"{path}: array '{name}'")
+        return out
+    except (OSError, zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, NotImplementedError) as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(f"{path}: unreadable ({_first_line(e)})") from None
+
+
+def load_arrays(path: str | os.PathLike, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` (``names``: only these, default all) or ``{"": array}`` of an ``.npy``,
+    after :func:`array_headers` checked the file; a damaged file raises :class:`InputError`."""
+    path = os.fspath(path)
+    heads = array_headers(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            return {"": np.asarray(data)}
+        with data:
+            return {k: data[k] for k in (names if names is not None else data.files) if k in heads}
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError, TypeError) as e:
+        raise InputError(f"{path}: unreadable ({_first_line(e)})") from None
+
+
+def _first_line(e: BaseException) -> str:
+    """The first line of an exception's message, printable ASCII, at most 160 characters."""
+    lines = [s for s in str(e).strip().splitlines() if s.strip()]
+    line = lines[0] if lines else type(e).__name__
+    return line.encode("ascii", "backslashreplace").decode()[:160]
+
+
+def _numeric(a: np.ndarray, what: str) -> np.ndarray:
+    """``a`` as float64, refusing bool, complex, string and record arrays."""
+    if a.dtype.kind not in _NUMERIC:
+        raise InputError(f"{what} holds {a.dtype} values; expected real numbers (float or int)")
+    return a.astype(np.float64)
+
+
+def check_colors(cols: np.ndarray, n: int, what: str = "colors") -> np.ndarray:
+    """Colours ``(n, 3)`` float64 in [0, 1] from floats in [0, 1] or integers / floats in 0..255, for a
+    cloud of ``n`` points; raises :class:`InputError` (naming ``what``) for another length, NaN or range."""
+    cols = _numeric(np.asarray(cols), what)
+    if cols.shape != (n, 3):
+        raise InputError(f"{what} has shape {cols.shape}; expected ({n}, 3), one rgb row per point")
+    if not np.isfinite(cols).all():
+        raise InputError(f"{what} holds NaN or inf")
+    if cols.max(initial=0) > 1.0:
+        cols = cols / 255.0
+    if cols.min(initial=0) < 0 or cols.max(initial=0) > 1.0:
+        raise InputError(f"{what} lies outside [0, 1] and 0..255 (min {cols.min():.3g}, max {cols.max():.3g})")
+    return cols
+
+
+_PLY_TYPES = {"char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2, "uint16": 2,
+              "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _header(path: str, magic: bytes, end: bytes, what: str) -> tuple[list[str], int]:
+    """The text lines of a header that starts with ``magic`` and ends with the line starting with ``end``,
+    and the byte offset where the data begins."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    if not head.startswith(magic):
+        raise InputError(f"{path}: not a {what} file (it does not start with {magic.decode()!r})")
+    lines, pos = [], 0
+    while True:
+        nl = head.find(b"\n", pos)
+        if nl < 0:
+            raise InputError(f"{path}: the {what} header has no '{end.decode()}' line (truncated or damaged)")
+        line = head[pos:nl].decode("ascii", errors="replace").strip()
+        lines.append(line)
+        pos = nl + 1
+        if line.startswith(end.decode()):
+            return lines, pos
+
+
+def _data_lines(path: str, start: int) -> int:
+    """Non-empty text lines after byte ``start``."""
+    with open(path, "rb") as f:
+        f.seek(start)
+        return sum(1 for line in f if line.strip())
+
+
+def check_ply(path: str) -> int:
+    """Checks a PLY header against the file (every declared vertex present, x/y/z properties);
+    returns the vertex count. Raises :class:`InputError` with what is wrong."""
+    lines, start = _header(path, b"ply", b"end_header", "PLY")
+    fmt, elements = None, []  # (name, count, row bytes or None when a list property makes rows variable)
+    props: dict[str, list[str]] = {}
+    try:
+        for line in lines[1:]:
+            w = line.split()
+            if not w or w[0] in ("comment", "obj_info", "end_header"):
+                continue
+            if w[0] == "format":
+                fmt = w[1]
+            elif w[0] == "element":
+                elements.append([w[1], int(w[2]), 0])
+                props[w[1]] = []
+            elif w[0] == "property" and elements:
+                if w[1] == "list":
+                    elements[-1][2] = None
+                    props[elements[-1][0]].append(w[4])
+                else:
+                    if elements[-1][2] is not None:
+                        elements[-1][2] += _PLY_TYPES[w[1]]
+                    props[elements[-1][0]].append(w[2])
+    except (IndexError, KeyError, ValueError):
+        raise InputError(f"{path}: malformed PLY header line {line!r}") from None
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise InputError(f"{path}: unknown PLY format {fmt!r}")
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise InputError(f"{path}: the PLY header declares no vertex element (is it a point cloud?)")
+    k = names.index("vertex")
+    n = elements[k][1]
+    if n < 0 or not {"x", "y", "z"} <= set(props["vertex"]):
+        raise InputError(f"{path}: the PLY vertex element needs x, y and z properties and a count >= 0")
+    before = elements[: k + 1]
+    if fmt == "ascii":
+        need = sum(e[1] for e in before)
+        have = _data_lines(path, start)
+        if have < need:
+            raise InputError(f"{path}: truncated: the PLY header declares {n} vertices but only "
+                             f"{have - (need - n)} data rows follow")
+    elif all(e[2] is not None for e in before):
+        need = sum(e[1] * e[2] for e in before)
+        have = os.path.getsize(path) - start
+        if have < need:
+            raise InputError(f"{path}: truncated: the PLY header declares {n} vertices ({need} bytes) but only "
+                             f"{have} bytes of data follow ({max(0, have) // elements[k][2]} complete vertices)")
+    return n
+
+
+def check_pcd(path: str) -> int:
+    """Checks a PCD header against the file (every declared point present); returns the point count."""
+    lines, start = _header(path, b"", b"DATA", "PCD")
+    head = {}
+    for line in lines:
+        w = line.split()
+        if w and not w[0].startswith("#"):
+            head[w[0].upper()] = w[1:]
+    try:
+        n = int(head["POINTS"][0]) if "POINTS" in head else int(head["WIDTH"][0]) * int(head["HEIGHT"][0])
+        fields = head["FIELDS"]
+        sizes = [int(s) for s in head["SIZE"]]
+        counts = [int(c) for c in head.get("COUNT", ["1"] * len(sizes))]
+        data = head["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError):
+        raise InputError(f"{path}: not a PCD file (its header lacks POINTS, FIELDS, SIZE or DATA)") from None
+    if not {"x", "y", "z"} <= set(fields) or len(sizes) != len(fields) or len(counts) != len(fields) or n < 0:
+        raise InputError(f"{path}: the PCD header needs x, y, z fields with one SIZE and COUNT each")
+    row = sum(s * c for s, c in zip(sizes, counts))
+    size = os.path.getsize(path) - start
+    if data == "ascii":
+        have = _data_lines(path, start)
+        if have < n:
+            raise InputError(f"{path}: truncated: the PCD header declares {n} points but only {have} data rows follow")
+    elif data == "binary":
+        if size < n * row:
+            raise InputError(f"{path}: truncated: the PCD header declares {n} points ({n * row} bytes) but only "
+                             f"{size} bytes of data follow ({size // max(1, row)} complete points)")
+    elif data == "binary_compressed":
+        with open(path, "rb") as f:
+            f.seek(start)
+            sz = np.frombuffer(f.read(8), "<u4")
+        if len(sz) < 2 or size < 8 + int(sz[0]):
+            raise InputError(f"{path}: truncated: the compressed PCD data is shorter than its header says")
+        if int(sz[1]) != n * row:
+            raise InputError(f"{path}: the compressed PCD data unpacks to {int(sz[1])} bytes, not the {n * row} "
+                             f"its header declares for {n} points")
+    else:
+        raise InputError(f"{path}: unknown PCD DATA kind {data!r} (ascii, binary or binary_compressed)")
+    return n
+
+
+def _read_text_columns(path: str) -> np.ndarray:
+    """Rows of 3 (x y z) or 6 (x y z r g b) numbers separated by spaces, tabs or commas; '#' comments."""
+    with open(path, "rb") as f:
+        sample = f.read(1 << 12)
+    delim = "," if b"," in sample else None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: "input contained no data"
+            arr = np.loadtxt(path, dtype=np.float64, delimiter=delim, ndmin=2, encoding="latin-1")
+    except ValueError as e:
+        raise InputError(f"{path}: not a text point list ({_first_line(e)}); expected rows of 'x y z' "
+                         "or 'x y z r g b' numbers") from None
+    if arr.size == 0:
+        return np.zeros((0, 3))
+    if arr.shape[1] not in (3, 6):
+        raise InputError(f"{path}: rows have {arr.shape[1]} numbers; expected 3 (x y z) or 6 (x y z r g b)")
+    return arr
+
+
 def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(points (N, 3) float64 metres, colors (N, 3) in [0, 1] or None)`` from a file."""
+    """``(points (N, 3) float64 metres, colors (N, 3) in [0, 1] or None)`` from a file.
+
+    PLY and PCD headers are checked against the file before open3d reads it (a truncated file or a header
+    that declares more points than the file holds is refused, not filled with zeros); ``.xyz`` /
+    ``.xyzrgb`` are read as text (spaces, tabs or commas); ``.npy`` / ``.npz`` must hold real numbers
+    (not bool, complex or objects). Raises :class:`InputError` saying what is wrong."""
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: not a file")
     ext = os.path.splitext(path)[1].lower()
     cols = None
-    if ext in (".ply", ".pcd", ".xyz", ".xyzrgb", ".pts"):
+    if ext in (".ply", ".pcd", ".pts"):
+        declared = check_ply(path) if ext == ".ply" else check_pcd(path) if ext == ".pcd" else None
         o3d = _o3d()
-        pc = o3d.io.read_point_cloud(path)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # its warnings go to stdout
+            pc = o3d.io.read_point_cloud(path)
         pts = np.asarray(pc.points, dtype=np.float64)
         if pc.has_colors():
             cols = np.asarray(pc.colors, dtype=np.float64)
-        if len(pts) == 0 and os.path.getsize(path) > 0 and ext == ".ply":
-            raise InputError(f"{path}: no points could be read (is it a valid point-cloud PLY?)")
+        if len(pts) == 0 and os.path.getsize(path) > 0 and declared != 0:
+            raise InputError(f"{path}: no points could be read (is it a valid point-cloud {ext[1:].upper()}?)")
+        if declared is not None and len(pts) != declared:
+            raise InputError(f"{path}: {len(pts)} points could be read of the {declared} its header declares")
+    elif ext in (".xyz", ".xyzrgb"):
+        arr = _read_text_columns(path)
+        pts = arr[:, :3]
+        cols = arr[:, 3:6] if arr.shape[1] == 6 else None
     elif ext in (".npy", ".npz"):
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as e:  # noqa: BLE001
-            raise InputError(f"{path}: unreadable numpy file ({e})") from None
-        if isinstance(data, np.lib.npyio.NpzFile):
-            if "points" not in data.files:
-                raise InputError(f"{path}: an .npz needs an array named 'points' (N, 3) [and 'colors'], got {data.files}")
-            arr = np.asarray(data["points"])
-            cols = np.asarray(data["colors"]) if "colors" in data.files else None
+        data = load_arrays(path)
+        if "" in data:  # an .npy
+            arr = data[""]
+        elif "points" in data:
+            arr, cols = data["points"], data.get("colors")
         else:
-            arr = np.asarray(data)
+            raise InputError(f"{path}: an .npz needs an array named 'points' (N, 3) [and 'colors'], "
+                             f"got {sorted(data)}")
         if arr.ndim != 2 or arr.shape[1] not in (3, 6):
             raise InputError(f"{path}: expected an N x 3 or N x 6 array, got shape {arr.shape}")
-        pts = arr[:, :3].astype(np.float64)
+        arr = _numeric(arr, path if "" in data else f"{path}: 'points'")
+        pts = arr[:, :3]
         if arr.shape[1] == 6 and cols is None:
-            cols = arr[:, 3:6].astype(np.float64)
+            cols = arr[:, 3:6]
     else:
         raise InputError(f"{path}: unknown format {ext or '(no extension)'}; use .ply, .pcd, .xyz, .npy or .npz")
     if cols is not None:
-        cols = cols.astype(np.float64)
-        if cols.max(initial=0) > 1.0:
-            cols = cols / 255.0
+        cols = check_colors(cols, len(pts), f"{path}: the colour array")
     return pts * scale, cols
 
 
@@ -140,14 +397,27 @@ def table_frame(points: np.ndarray, seed: int = 0, distance: float = 0.01) -> np
 
 
 def read_extrinsics(path: str) -> np.ndarray:
-    """A 4 x 4 camera-to-world matrix from a text file."""
+    """A rigid 4 x 4 camera-to-world matrix from a text file (4 rows of 4 numbers, spaces or commas):
+    a rotation (orthonormal, det +1, to 1e-3), a translation, and the last row 0 0 0 1."""
+    if not os.path.isfile(path):
+        raise InputError(f"--extrinsics {path}: no such file")
     try:
-        T = np.loadtxt(path, dtype=np.float64)
-    except Exception as e:  # noqa: BLE001
-        raise InputError(f"--extrinsics {path}: unreadable ({e})") from None
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise InputError(f"--extrinsics {path}: expected a finite 4 x 4 matrix, got shape {T.shape}")
+        with open(path, "rb") as f:
+            delim = "," if b"," in f.read(1 << 12) else None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: "input contained no data"
+            T = np.loadtxt(path, dtype=np.float64, delimiter=delim, encoding="latin-1", max_rows=5)
+    except (OSError, ValueError) as e:
+        raise InputError(f"--extrinsics {path}: unreadable ({_first_line(e)})") from None
+    if T.shape != (4, 4):
+        raise InputError(f"--extrinsics {path}: expected a 4 x 4 matrix, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise InputError(f"--extrinsics {path}: holds NaN or inf")
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
+        raise InputError(f"--extrinsics {path}: not a rigid transform: the last row is "
+                         f"{' '.join(f'{v:g}' for v in T[3])}, it must be 0 0 0 1")
     R = T[:3, :3]
     if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
-        raise InputError(f"--extrinsics {path}: the rotation part is not a rotation")
+        raise InputError(f"--extrinsics {path}: the upper-left 3 x 3 block is not a rotation "
+                         "(orthonormal with determinant +1)")
     return T
