@@ -1,6 +1,6 @@
 """``python -m regnet.evaluate``: the paper's grasp metrics on generator test views.
 
-For every view (protocol of the authors' evaluation code, official code notes §9):
+For every view (protocol of the authors' evaluation code, ``dataset_utils/eval_score``):
 
 1. predictions: the model's grasps with refined score > 0.5 (``detect``);
 2. view-valid: collision-free against the observed cloud (no point inside the
@@ -16,7 +16,16 @@ sum(antipodal of scene-valid) / sum(view-valid) (a colliding grasp counts 0);
 both are ratios of sums over all views, overall and per scene type (simple 1-5
 objects, semi-dense 6-10, dense 11+, stacked). A stricter second metric checks
 the palm and fingers of every view-valid grasp against the scene's object
-meshes and the table with python-fcl (mesh collision-free ratio). Markdown on stdout, ``--json``
+meshes and the table with python-fcl (mesh collision-free ratio).
+
+A robot executes one grasp, so the top-k figures follow the first grasp and
+the first :data:`TOP_K` of every view, in the order ``regnet.infer`` returns
+them (:func:`regnet.postprocess.postprocess`: top-k, view check, NMS): the
+share of views with a grasp, and for the top-1 / top-k grasps the share that
+is scene-collision-free (no scene point in palm or fingers, fingertips above
+the table), mesh-collision-free, their antipodal score (0 when colliding) and
+the success rate (:data:`SUCCESS_ANTIPODAL`). Top-1 figures divide by all
+views (a view without a grasp fails), top-k ones by the grasps shown. Markdown on stdout, ``--json``
 writes the same figures with ``collision_free_ratio`` and ``antipodal_score``
 of the evaluated model at the top level.
 """
@@ -28,7 +37,7 @@ import json
 import os
 import sys
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -37,21 +46,45 @@ from .checkpoint import CheckpointError, load_checkpoint
 from .data import view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .postprocess import gripper_counts, tips_above_table
+from .postprocess import COLLISION_BOXES, gripper_counts, postprocess, tips_above_table
+
+
+SUCCESS_ANTIPODAL = 0.5
+"""A top-ranked grasp is a success when it is collision-free (against the meshes
+and the table; the scene cloud when the mesh check is off) and its antipodal
+score is at least this."""
+TOP_K = 5
+"""The top-k metrics look at the first TOP_K grasps of every view (and the first)."""
 
 
 @dataclass
 class Tally:
+    """Counts of the paper's metrics (over view-valid grasps) and of the
+    top-ranked grasps (the first one and the first :data:`TOP_K` of every
+    view, in the order :func:`regnet.postprocess.postprocess` returns them)."""
+
     predicted: int = 0
     view_valid: int = 0
     scene_valid: int = 0
     antipodal: float = 0.0
     mesh_valid: int = 0
     mesh_checked: int = 0  # view-valid grasps that went through the mesh check
+    views: int = 0  # views whose ranked grasps were checked
+    views_with_grasp: int = 0  # ... where post-processing kept at least one grasp
+    top_mesh_checked: int = 0  # ... where the top grasps went through the mesh check
+    top1_scene_free: int = 0
+    top1_mesh_free: int = 0
+    top1_antipodal: float = 0.0  # the first grasp's antipodal score, 0 when it collides in the scene
+    top1_success: int = 0
+    topk_grasps: int = 0  # grasps among the first TOP_K of every view (fewer where a view has fewer)
+    topk_scene_free: int = 0
+    topk_mesh_free: int = 0
+    topk_antipodal: float = 0.0
+    topk_success: int = 0
 
     def add(self, o: "Tally") -> None:
-        for k in ("predicted", "view_valid", "scene_valid", "antipodal", "mesh_valid", "mesh_checked"):
-            setattr(self, k, getattr(self, k) + getattr(o, k))
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(o, f.name))
 
     def metrics(self) -> dict[str, float]:
         d = max(1, self.view_valid)
@@ -59,6 +92,16 @@ class Tally:
                "predicted": self.predicted, "view_valid": self.view_valid, "scene_valid": self.scene_valid}
         if self.mesh_checked:
             out["mesh_collision_free_ratio"] = self.mesh_valid / max(1, self.mesh_checked)
+        if self.views:
+            v, k = self.views, max(1, self.topk_grasps)  # top-1 over every view (no grasp = a failure)
+            out.update({"views_with_grasp": self.views_with_grasp / v, "top1_scene_collision_free": self.top1_scene_free / v,
+                        "top1_antipodal_score": self.top1_antipodal / v, "top1_success": self.top1_success / v,
+                        f"top{TOP_K}_scene_collision_free": self.topk_scene_free / k,
+                        f"top{TOP_K}_antipodal_score": self.topk_antipodal / k, f"top{TOP_K}_success": self.topk_success / k,
+                        "top_mesh_checked": self.top_mesh_checked == self.views})
+            if self.top_mesh_checked:
+                out["top1_mesh_collision_free"] = self.top1_mesh_free / v
+                out[f"top{TOP_K}_mesh_collision_free"] = self.topk_mesh_free / k
         return out
 
 
@@ -92,6 +135,43 @@ def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.
     t.scene_valid = int(free.sum())
     if free.any():
         t.antipodal = float(antipodal_scores(scene_points, scene_normals, vv[free], gripper).sum())
+    return t
+
+
+def mesh_free(collider, grasps: GraspSet) -> np.ndarray:
+    """``(n,)`` bool: the palm and fingers of each grasp miss the meshes and the table (``collider.collides``)."""
+    origins, R = grasps.poses[:, :3, 3], grasps.rotations
+    return np.array([not collider.collides(origins[i], R[i]) for i in range(len(grasps))], dtype=bool)
+
+
+def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndarray, gripper: GripperConfig,
+              table_z: float = 0.0, collider=None, k: int = TOP_K) -> Tally:
+    """The top-k counts of one view: its grasps ``ranked`` best first (as
+    ``regnet.infer`` returns them) checked against the complete scene.
+
+    The first ``k`` grasps are scene-collision-free when no scene point lies in
+    their palm or fingers and their fingertips stay above the table; their
+    antipodal score counts 0 when they collide (as the paper's figure); with a
+    ``collider`` they are also checked against the meshes, and a success is
+    mesh-collision-free (else scene-collision-free) with antipodal score >=
+    :data:`SUCCESS_ANTIPODAL`.
+    """
+    t = Tally(views=1, top_mesh_checked=int(collider is not None))
+    top = ranked[:k]
+    if len(top) == 0:
+        return t
+    counts = gripper_counts(scene_points, top, gripper, COLLISION_BOXES)
+    tips = top.poses[:, :3, 3] + top.approach * gripper.depth
+    free = (counts.sum(1) == 0) & tips_above_table(tips[:, 2], gripper, table_z)
+    anti = antipodal_scores(scene_points, scene_normals, top, gripper)
+    mesh = mesh_free(collider, top) if collider is not None else None
+    success = (mesh if mesh is not None else free) & (anti >= SUCCESS_ANTIPODAL)
+    t.views_with_grasp, t.topk_grasps = 1, len(top)
+    t.top1_scene_free, t.topk_scene_free = int(free[0]), int(free.sum())
+    t.top1_antipodal, t.topk_antipodal = float(anti[0] * free[0]), float((anti * free).sum())
+    t.top1_success, t.topk_success = int(success[0]), int(success.sum())
+    if mesh is not None:
+        t.top1_mesh_free, t.topk_mesh_free = int(mesh[0]), int(mesh.sum())
     return t
 
 
@@ -132,7 +212,10 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
 
 
 def run(files: list[str], predict, gripper: GripperConfig, collider_for=None) -> dict:
-    """Evaluates ``predict(points, colors) -> GraspSet`` on view files."""
+    """Evaluates ``predict(points, colors) -> GraspSet`` on view files: the
+    paper's figures over the predictions' view-valid grasps, and the top-k
+    figures over the predictions after ``regnet.infer``'s post-processing
+    (:func:`regnet.postprocess.postprocess` with no further score threshold)."""
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
         view, scene = _load_view(f)
@@ -141,6 +224,8 @@ def run(files: list[str], predict, gripper: GripperConfig, collider_for=None) ->
         gs = predict(view["points"].astype(np.float32), col.astype(np.float32))
         collider = collider_for(scene) if collider_for is not None else None
         t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper, collider=collider)
+        ranked = postprocess(gs, view["points"], gripper, score_threshold=None)
+        t.add(check_top(ranked, scene["scene_points"], scene["scene_normals"], gripper, collider=collider))
         total.add(t)
         per_type[scene_type_of(scene)].add(t)
     return {**total.metrics(), "views": len(files), "per_scene_type": {k: v.metrics() for k, v in sorted(per_type.items())}}
@@ -157,6 +242,19 @@ def markdown(results: dict[str, dict]) -> str:
         for t in types:
             m = r["per_scene_type"].get(t)
             cells.append(f"{100 * m['collision_free_ratio']:.1f}% / {m['antipodal_score']:.3f}" if m else "-")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    k = TOP_K
+    lines += ["", f"Top-ranked grasps (after regnet.infer's post-processing; top-1 over all views, top-{k} over the "
+              f"first {k} grasps of each view; success = collision-free with antipodal >= {SUCCESS_ANTIPODAL}):", "",
+              f"| method | views with a grasp | top-1 scene CF | top-1 mesh CF | top-1 AS | top-1 success | "
+              f"top-{k} scene CF | top-{k} mesh CF | top-{k} AS | top-{k} success |", "|" + "---|" * 10]
+    pct = lambda r, key: f"{100 * r[key]:.1f}%" if key in r else "-"  # noqa: E731
+    for name, r in results.items():
+        if "views_with_grasp" not in r:
+            continue
+        cells = [pct(r, "views_with_grasp"), pct(r, "top1_scene_collision_free"), pct(r, "top1_mesh_collision_free"),
+                 f"{r['top1_antipodal_score']:.3f}", pct(r, "top1_success"), pct(r, f"top{k}_scene_collision_free"),
+                 pct(r, f"top{k}_mesh_collision_free"), f"{r[f'top{k}_antipodal_score']:.3f}", pct(r, f"top{k}_success")]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
-from regnet.evaluate import evaluate_grasps, main as evaluate_main
+from regnet.evaluate import check_top, evaluate_grasps, main as evaluate_main
+from regnet.postprocess import postprocess
 
 
 def plane(x0: float, y: float, normal_y: float) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +49,57 @@ def test_metrics_on_a_hand_made_scene():
     assert t2.view_valid == 0
 
 
+class FakeCollider:
+    """Mesh collision stand-in: a grasp collides when its finger base lies beyond x = ``x_max``."""
+
+    def __init__(self, x_max: float):
+        self.x_max = x_max
+
+    def collides(self, origin, R) -> bool:
+        return bool(origin[0] > self.x_max)
+
+
+def test_top_k_metrics_follow_the_ranked_order():
+    g = GripperConfig()
+    parts = [plane(0.0, 0.02, 1.0), plane(0.0, -0.02, -1.0), plane(0.3, 0.02, 1.0), plane(0.3, -0.02, -1.0)]
+    hidden = plane(0.3, -0.045, 1.0)  # inside grasp B's right finger in the complete scene only
+    view = np.concatenate([p for p, _ in parts])
+    scene = np.concatenate([view, hidden[0]])
+    normals = np.concatenate([n for _, n in parts] + [hidden[1]])
+    poses = np.stack([top_down(0.0), top_down(0.3), top_down(0.6)])  # A good, B colliding, C empty-handed
+
+    def ranked(scores):
+        return postprocess(GraspSet.from_poses(poses, scores=scores, gripper=g), view, g, score_threshold=None)
+
+    # A ranked first: the view check drops C; top-1 = A (free, antipodal 1, success); top-5 = A, B
+    r = ranked([0.9, 0.8, 0.7])
+    assert len(r) == 2
+    t = check_top(r, scene, normals, g)
+    assert (t.views, t.views_with_grasp, t.top1_scene_free, t.top1_success, t.topk_grasps) == (1, 1, 1, 1, 2)
+    assert (t.topk_scene_free, t.topk_success) == (1, 1)
+    assert t.top1_antipodal == pytest.approx(1.0) and t.topk_antipodal == pytest.approx(1.0)
+    # B ranked first: the top-1 grasp collides, its antipodal score counts 0; the top-5 counts do not change
+    t = check_top(ranked([0.8, 0.9, 0.7]), scene, normals, g)
+    assert (t.top1_scene_free, t.top1_success, t.top1_antipodal, t.topk_scene_free, t.topk_success) == (0, 0, 0.0, 1, 1)
+    # with a mesh check, success needs the meshes: A hits a mesh the cloud did not show
+    t = check_top(r, scene, normals, g, collider=FakeCollider(-1.0))
+    assert (t.top_mesh_checked, t.top1_scene_free, t.top1_mesh_free, t.top1_success, t.topk_mesh_free) == (1, 1, 0, 0, 0)
+    t = check_top(r, scene, normals, g, collider=FakeCollider(0.1))  # B's mesh hit: A still succeeds
+    assert (t.top1_mesh_free, t.top1_success, t.topk_mesh_free, t.topk_success) == (1, 1, 1, 1)
+    # a view without grasps counts in the denominator of every top-1 figure
+    total = check_top(r, scene, normals, g)
+    total.add(check_top(r[:0], scene, normals, g))
+    m = total.metrics()
+    assert (m["views_with_grasp"], m["top1_success"], m["top1_antipodal_score"]) == (0.5, 0.5, pytest.approx(0.5))
+    assert (m["top5_scene_collision_free"], m["top5_success"]) == (0.5, 0.5)  # over the 2 grasps shown
+    assert "top1_mesh_collision_free" not in m and m["top_mesh_checked"] is False
+    # the top grasp's fingertips under the table: scene collision (the table is part of the scene)
+    low = top_down(0.0)
+    low[2, 3] -= 0.03
+    t = check_top(GraspSet.from_poses(low[None], gripper=g), scene, normals, g)
+    assert (t.views_with_grasp, t.top1_scene_free) == (1, 0)
+
+
 def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     from datagen.__main__ import main as datagen_main
 
@@ -63,7 +115,11 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     base = r["methods"]["sample-and-evaluate"]
     assert base["views"] == 2 and base["view_valid"] > 0  # the baseline finds view-valid grasps on these objects
     assert 0.0 <= base["mesh_collision_free_ratio"] <= 1.0  # the fcl metric ran on the procedural meshes
-    assert "| sample-and-evaluate |" in capsys.readouterr().out
+    # the top-k figures: every view counted, the mesh check ran on the top grasps too
+    assert base["views_with_grasp"] == 1.0 and base["top_mesh_checked"] is True
+    assert 0.0 <= base["top1_mesh_collision_free"] <= 1.0 and 0.0 <= base["top1_success"] <= base["top1_mesh_collision_free"]
+    out_md = capsys.readouterr().out
+    assert out_md.count("| sample-and-evaluate |") == 2  # the paper's table and the top-ranked table
     assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
     assert evaluate_main(["--data", str(data), "--no-mesh-check"]) == 0  # the shipped weights by default
     assert "REGNet (xyz_only)" in capsys.readouterr().out  # the shipped variant (model card)
