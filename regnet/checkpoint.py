@@ -76,7 +76,28 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     for key in ("model_config", "gripper", "state_dict"):
         if key not in blob:
             raise CheckpointError(f"{path} lacks '{key}'")
+    for key in ("model_config", "gripper", "meta"):
+        if key in blob and not isinstance(blob[key], str):
+            raise CheckpointError(f"{path}: '{key}' is a {type(blob[key]).__name__}, not a JSON string")
+    state = blob["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise CheckpointError(f"{path}: 'state_dict' is not a mapping of names to tensors")
+    for name, t in state.items():
+        if (t.is_floating_point() or t.is_complex()) and not bool(torch.isfinite(t).all()):
+            raise CheckpointError(f"{path}: the weights hold NaN or inf (first in '{name}'): the run that wrote "
+                                  "them diverged; use an earlier checkpoint")
     return blob
+
+
+def checkpoint_meta(blob: dict[str, Any], path: str | os.PathLike = "the checkpoint") -> dict[str, Any]:
+    """The JSON metadata of a checkpoint dict (``{}`` when it has none)."""
+    try:
+        meta = json.loads(blob.get("meta", "{}"))
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path}: its 'meta' is not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: its 'meta' is a {type(meta).__name__}, not a JSON object")
+    return meta
 
 
 def load_checkpoint(path: str | os.PathLike, expect_config: ModelConfig | None = None) -> tuple[RegNet, dict[str, Any]]:
@@ -86,18 +107,20 @@ def load_checkpoint(path: str | os.PathLike, expect_config: ModelConfig | None =
         expect_config: when given, the stored ModelConfig must equal it.
     """
     blob = read_checkpoint(path)
+    meta = checkpoint_meta(blob, path)
     try:
         cfg = ModelConfig.from_json(blob["model_config"])
         gripper = GripperConfig.from_dict(json.loads(blob["gripper"]))
-    except (ValueError, TypeError, json.JSONDecodeError) as e:
+    except (ValueError, TypeError, KeyError, AttributeError) as e:  # JSONDecodeError is a ValueError
         raise CheckpointError(f"{path} holds an invalid configuration: {e}") from None
     if expect_config is not None and cfg != expect_config:
         raise CheckpointError(f"{path} was trained with a different ModelConfig (variant {cfg.variant}, "
                               f"{cfg.num_points} points) than the one requested")
-    model = RegNet(cfg, gripper)
     try:
+        model = RegNet(cfg, gripper)
         model.load_state_dict(blob["state_dict"], strict=True)
-    except RuntimeError as e:
-        raise CheckpointError(f"{path}: weights do not match the stored ModelConfig: {e}") from None
+    except (RuntimeError, ValueError, TypeError) as e:
+        what = " ".join(str(e).split())[:300]
+        raise CheckpointError(f"{path}: weights do not match the stored ModelConfig: {what}") from None
     model.eval()
-    return model, json.loads(blob.get("meta", "{}"))
+    return model, meta
