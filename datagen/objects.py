@@ -13,7 +13,7 @@ as STL inside its wheel/sdist, so nothing is downloaded at run time.
 Cleaned meshes and hulls of file-based objects are cached on disk as npz under
 :func:`default_cache_dir` (``$REGNET_DATAGEN_CACHE`` or
 ``~/.cache/regnet-datagen``), keyed by file size, mtime, scale and
-:data:`CACHE_VERSION`. CoACD decomposition is not used (see README section).
+:data:`CACHE_VERSION`. CoACD decomposition is not used (see docs/generator.md).
 """
 
 from __future__ import annotations

@@ -1,14 +1,17 @@
 """Grasp coding in torch: (c, r, theta) frames, anchors, eq. 3 and eq. 5.
 
 These mirror :mod:`regnet.geometry.frames` (numpy, float64) for batched
-tensors inside the network; the tests check that both agree.
+tensors inside the network, under the same names (``wrap_angle``,
+``horizontal_basis``, ``rotation_from_r_theta``, ``r_theta_from_rotation``,
+``canonicalize_r_theta``, ``closing_center_from_origin``,
+``origin_from_closing_center``); the tests check that both agree.
 
-Conventions (see the README's frame figure):
+Conventions (see the frame figure in docs/conventions.md):
 
 * ``c`` is the paper's grasp centre, the centre of the gripper closing area
   (between the fingers, ``depth / 2`` in front of the finger base). The
   authors' code stores the finger-base origin instead; GraspSet stores
-  origins, and :func:`origin_from_center` converts.
+  origins, and :func:`origin_from_closing_center` converts.
 * ``r`` is the unit closing axis (finger to finger), canonical with
   ``r_x >= 0``; ``theta`` in ``(-pi, pi]`` rotates the horizontal ``X'`` about
   ``r`` to the approach: ``a = cos(theta) x0 + sin(theta) z0``.
@@ -17,11 +20,15 @@ Conventions (see the README's frame figure):
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-DEGENERATE_EPS = 1e-9
+from ..geometry.frames import DEGENERATE_EPS
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..geometry.gripper import GripperConfig
 
 
 def anchors(num: int) -> Tensor:
