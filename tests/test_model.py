@@ -520,3 +520,48 @@ def gt_stage(t: SceneTargets, B: int):
     r = t.r[:k].float()[None].expand(B, -1, -1)
     th = t.theta[:k].float()[None].expand(B, -1)
     return Stage(c, r, th, torch.ones(B, k))
+
+
+# --------------------------------------------------------------------------- ranking of the refined grasps
+
+
+def test_refined_grasps_are_kept_and_ordered_by_the_configured_rank():
+    from regnet.model.network import rank_refined
+
+    score = torch.tensor([0.9, 0.7, 0.6, 0.2])
+    p1 = torch.tensor([0.4, 0.55, 0.9, 0.8])
+    logits = torch.stack([torch.zeros(4), torch.log(p1 / (1 - p1))], dim=1)  # softmax(logits)[:, 1] = p1
+    key, keep = rank_refined(score, logits, "score", 0.5)  # the paper's: s > 0.5 and the y-class 1
+    assert torch.equal(key, score) and keep.tolist() == [False, True, True, False]
+    key, keep = rank_refined(score, logits, "y_probability", 0.5)
+    torch.testing.assert_close(key, p1)
+    assert keep.tolist() == [False, True, True, True] and key.argmax() == 2
+    key, keep = rank_refined(score, logits, "score_x_y_probability", 0.5)
+    torch.testing.assert_close(key, score * p1)
+    assert keep.tolist() == [False, True, True, True]
+    with pytest.raises(ValueError, match="refine_rank"):
+        tiny(refine_rank="loudest")
+
+
+@pytest.mark.parametrize("target", ["ground_truth", "scene_quality"])
+def test_scene_quality_score_target_reaches_every_refined_proposal(target):
+    """One proposal on a ground-truth grasp (y = 1, quality 0.8), one far from it (y = 0, quality 0)."""
+    model = RegNet(tiny(refine_score_target=target, target_assignment="min_loss"))
+    gt = SceneTargets(confidence=torch.ones(4), centers=torch.tensor([[0.0, 0.0, 0.2]]),
+                      r=torch.tensor([[1.0, 0.0, 0.0]]), theta=torch.tensor([0.3]), scores=torch.tensor([0.8]))
+    c2 = torch.tensor([[0.0, 0.0, 0.2], [0.3, 0.0, 0.2]])
+    r2 = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    t2, s2 = torch.tensor([0.3, 0.3]), torch.tensor([0.5, 0.5])
+    res = torch.zeros(2, 8)
+    res[:, 7] = torch.tensor([0.3, 0.1])  # the near proposal's refined score is exactly its quality 0.8
+    res.requires_grad_(True)
+    losses = model._rn_loss(torch.zeros(2, 2), res, (c2, r2, t2, s2), None, torch.ones(2, dtype=torch.bool), [gt], 2)
+    assert float(losses["refine_pos_frac"]) == 0.5
+    losses["refine"].backward()
+    g = res.grad[:, 7]
+    assert float(g[0]) == 0.0  # on target either way
+    if target == "ground_truth":  # the far proposal's score is never trained
+        assert "refine_score" not in losses and float(g[1]) == 0.0
+    else:  # pulled down towards 0: its refined score 0.6 must drop by 0.6
+        torch.testing.assert_close(losses["refine_score"], torch.tensor(0.5 * 0.6 ** 2 / 2))
+        assert float(g[1]) > 0.0

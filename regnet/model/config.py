@@ -23,6 +23,8 @@ VARIANTS = ("w_rn", "wo_rn", "direct_region", "direct_single", "xyz_only")
 direct regression from grasp-region features (no anchors, no RN), direct
 regression from single-point features (the S4G-like variant), and w/ RN on
 xyz only (no rgb)."""
+REFINE_RANKS = ("score", "y_probability", "score_x_y_probability")
+"""The orders of the refined grasps (:attr:`ModelConfig.refine_rank`)."""
 
 
 @dataclass(frozen=True)
@@ -102,7 +104,7 @@ class ModelConfig:
     and regressing onto arbitrary picks averages the modes into grasps that
     exist nowhere (measured: r / theta losses 0.05 / 0.15 against 0.12 / 0.71 for
     "nearest", and 65.6% against 26.5% collision-free on held-out scenes of the
-    training objects after the same 150 steps; see the README)."""
+    training objects after the same 150 steps; see docs/experiments.md)."""
     lambda_cls: float = 0.2
     lambda_center: float = 10.0
     lambda_r: float = 5.0
@@ -151,6 +153,27 @@ class ModelConfig:
     reached the 0.5 threshold.)"""
     refine_center_threshold: float = 0.025
     """... and the centre within this distance, metres (paper silent; code: 0.025)."""
+    refine_rank: str = "y_probability"
+    """How :meth:`RegNet.detect` keeps and orders the refined grasps (the
+    returned ``GraspSet.scores`` are this key). ``"score"``: the paper's
+    refined score s, kept when s > threshold and the y-class says 1.
+    ``"y_probability"`` (departure, the default): P(y=1) of the RN's
+    classifier, kept when above the threshold. ``"score_x_y_probability"``:
+    clamp(s, 0, 1) * P(y=1), kept when P(y=1) is above the threshold (for a
+    score trained with ``refine_score_target="scene_quality"``). Measured on the
+    novel split (160 views, shipped weights): the refined score barely orders
+    grasps (correlation 0.06 with the scene-checked quality, P(y=1): 0.15, as
+    its y asks for a collision-free proposal); ranking by P(y=1) lifts the
+    top-1 grasp from 64% to 79% scene-collision-free and top-1 success from 41%
+    to 52% (collision-free ratio 70.5% -> 69.8%)."""
+    refine_score_target: str = "ground_truth"
+    """The RN's score target. ``"ground_truth"`` (paper): the antipodal score of
+    the matched ground-truth grasp, regressed only for proposals near one (the
+    score never sees a colliding or far proposal, so it cannot rank them).
+    ``"scene_quality"`` (departure): every refined proposal regresses its own
+    scene-checked quality: the matched grasp's antipodal score when y = 1 (near
+    and, with ``refine_scene_collision``, collision-free in the scene), else 0;
+    rank with ``refine_rank="score_x_y_probability"``."""
     train_centers_from_labels: bool = True
     """Training picks the k1 centres among ground-truth positives (c_p > c_th)
     instead of predicted ones. The paper uses predicted positives; labels make
@@ -194,6 +217,10 @@ class ModelConfig:
             raise ValueError(f"target_assignment must be 'nearest' or 'min_loss', got {self.target_assignment!r}")
         if not 0.0 <= self.refine_crop_margin <= 0.1:
             raise ValueError(f"refine_crop_margin must be in [0, 0.1] metres, got {self.refine_crop_margin}")
+        if self.refine_rank not in REFINE_RANKS:
+            raise ValueError(f"refine_rank must be one of {', '.join(REFINE_RANKS)}, got {self.refine_rank!r}")
+        if self.refine_score_target not in ("ground_truth", "scene_quality"):
+            raise ValueError(f"refine_score_target must be 'ground_truth' or 'scene_quality', got {self.refine_score_target!r}")
         if not 0.0 < self.score_threshold < 1.0:
             raise ValueError("score_threshold must be in (0, 1)")
 

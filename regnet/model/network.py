@@ -339,14 +339,22 @@ class RegNet(nn.Module):
         else:
             l_cls = F.cross_entropy(logits, y.long())  # (1/k2) sum, eq. 6
         k3 = int(near.sum())
+        quality = cfg.refine_score_target == "scene_quality"
+        cols = 7 if quality else 8  # with the scene-quality target the score column is regressed below, on all
         if k3 == 0:
             l_reg = res.sum() * 0.0
         else:
             tgt = coding.encode_refine(gc[near], gr[near], gt_[near], gs[near], c2[near], r2[near], t2[near],
                                        s2[near], cfg.center_scale)
-            l_reg = F.smooth_l1_loss(res[near], tgt, reduction="none").sum() / k3
-        return {"refine": l_cls + l_reg, "refine_cls": l_cls, "refine_reg": l_reg,
-                "refine_pos_frac": y.float().mean().detach()}
+            l_reg = F.smooth_l1_loss(res[near][:, :cols], tgt[:, :cols], reduction="none").sum() / k3
+        out = {"refine": l_cls + l_reg, "refine_cls": l_cls, "refine_reg": l_reg,
+               "refine_pos_frac": y.float().mean().detach()}
+        if quality:
+            # every refined proposal regresses its own scene-checked quality: its ground truth's score when y, else 0
+            q = torch.where(y, gs.float(), torch.zeros_like(s2))
+            out["refine_score"] = F.smooth_l1_loss(res[:, 7], q - s2)
+            out["refine"] = out["refine"] + out["refine_score"]
+        return out
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
@@ -363,10 +371,11 @@ class RegNet(nn.Module):
             num_centers: k1 at test time (default ``config.num_centers_test``).
             seed: seed of the input sampling.
             score_threshold: keep refined grasps whose score exceeds it
-                (default: the paper's 0.5).
+                (default: the paper's 0.5); the score is the key of
+                ``config.refine_rank`` (default P(y=1)).
 
         Returns:
-            A :class:`GraspSet` sorted by score, with per-stage counts in
+            A :class:`GraspSet` sorted by that key (its ``scores``), with per-stage counts in
             ``self.last_stages`` (input points, positives, proposals, refined, kept).
         """
         cfg = self.config
@@ -403,8 +412,8 @@ class RegNet(nn.Module):
                 stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
                 return GraspSet.empty(self.gripper)
             rl, _, refined, _ = self.refine(feats, stage, region, local, idx, sel)
-            c, r, t, s = refined.center, refined.r, refined.theta, refined.score
-            keep = (s > thr) & (rl.argmax(dim=1) == 1)  # the y-class must say "good grasp" too
+            c, r, t = refined.center, refined.r, refined.theta
+            s, keep = rank_refined(refined.score, rl, cfg.refine_rank, thr)
         stages["kept"] = int(keep.sum())
         if stages["kept"] == 0:
             stages["reason"] = f"no grasp scored above {thr}"
@@ -434,6 +443,20 @@ class RegNet(nn.Module):
             return self.to_grasp_set(st.center[sel], st.r[sel], st.theta[sel], st.score[sel])
         st = out.stage2
         return self.to_grasp_set(st.center[batch], st.r[batch], st.theta[batch], st.score[batch])
+
+
+def rank_refined(score: Tensor, y_logits: Tensor, rule: str, threshold: float) -> tuple[Tensor, Tensor]:
+    """The ranking key ``(k2,)`` of refined grasps and which of them to keep ``(k2,)`` bool,
+    by :attr:`ModelConfig.refine_rank` ``rule``, from the refined scores ``(k2,)``
+    and the RN's y logits ``(k2, 2)``."""
+    p1 = torch.softmax(y_logits.float(), dim=1)[:, 1]
+    if rule == "score":  # the paper's score; the y-class must say "good grasp" too
+        return score, (score > threshold) & (y_logits.argmax(dim=1) == 1)
+    if rule == "y_probability":
+        return p1, p1 > threshold
+    if rule == "score_x_y_probability":
+        return score.clamp(0, 1) * p1, p1 > threshold
+    raise ValueError(f"unknown refine_rank {rule!r}")
 
 
 def prepare_cloud(points, colors, num_points: int, use_rgb: bool, seed: int) -> tuple[Tensor, Tensor | None]:
