@@ -1,139 +1,383 @@
-"""Headless drawing and export of clouds with grippers (no display, no plotting library).
+"""Headless pictures and self-contained exports of clouds with grippers (no display, no plotting library).
 
-* :func:`write_png` writes an ``(H, W, 3)`` uint8 image (numpy + zlib), atomically.
-* :func:`render_grasps` draws a cloud and grippers (real dimensions from the
-  GripperConfig, coloured by score from red to green) from a virtual camera.
+* :func:`render_grasps` draws a cloud with solid, shaded grippers (palm and two
+  fingers from :meth:`GripperConfig.gripper_mesh_boxes`) coloured by score, a
+  colour bar, eye-dome-lit points and a z-buffer, from one or several views
+  derived from the table normal (``"oblique"``, ``"top"``, ``"side"``), tiled.
 * :func:`export_scene` writes the cloud plus gripper box meshes as ``.ply``
-  (vertices with colours + faces; any viewer) or ``.glb`` (needs trimesh).
+  (any viewer), ``.glb`` (needs trimesh) or ``.html`` (an offline WebGL page:
+  orbit, pan, zoom, legend; the viewer is ``regnet/viewer.html``, our own code).
+* :func:`write_png` (from :mod:`regnet.raster`, the one 2-D rasteriser) writes a PNG.
 """
 
 from __future__ import annotations
 
+import base64
+import json
 import os
-import struct
-import zlib
 from pathlib import Path
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
+from .raster import convex_fragments, draw_text, text_width, write_png
 
-_BOX_EDGES = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
-_BOX_FACES = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1), (2, 3, 7), (2, 7, 6),
-              (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+__all__ = ["Camera", "SCORE_STOPS", "VIEWS", "export_scene", "gripper_corners", "gripper_quads", "render_grasps",
+           "scene_html", "score_colors", "view_camera", "write_png"]
 
+# corner k of a box has signs (x, y, z) = bits (4, 2, 1) of k; each face listed counter-clockwise seen from outside
+_BOX_QUADS = np.array([(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
+_BOX_NORMALS = np.array([(-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1)], float)
+_BOX_FACES = np.concatenate([_BOX_QUADS[:, [0, 1, 2]], _BOX_QUADS[:, [0, 2, 3]]])  # (12, 3) outward triangles
+_SIGNS = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
 
-def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Writes an ``(H, W, 3)`` uint8 image as PNG (temp file, then rename)."""
-    img = np.ascontiguousarray(img, np.uint8)
-    H, W, _ = img.shape
-    raw = b"".join(b"\x00" + img[y].tobytes() for y in range(H))
+SCORE_STOPS = ((0.0, (215, 48, 39)), (0.5, (250, 200, 45)), (1.0, (30, 160, 75)))
+"""Score colour map: piecewise linear red (0) -> yellow (0.5) -> green (1), uint8 rgb."""
 
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+VIEWS = {"oblique": (50.0, 0.0), "top": (90.0, 0.0), "side": (8.0, 90.0)}
+"""View name -> (elevation above the table plane, azimuth about the table normal), degrees."""
 
-    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    tmp = f"{os.fspath(path)}.tmp"
-    Path(tmp).write_bytes(png)
-    os.replace(tmp, path)
-
-
-def gripper_corners(grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
-    """``(n, 3, 8, 3)``: world corners of the palm and the two fingers of every grasp."""
-    parts = gripper.gripper_mesh_boxes()
-    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
-    local = np.stack([c + signs * h for c, h in parts.values()])  # (3, 8, 3)
-    R, t = grasps.rotations, grasps.centers
-    return np.einsum("nij,pkj->npki", R, local) + t[:, None, None, :]
+_BACKGROUND = (255, 255, 255)
 
 
 def score_colors(scores: np.ndarray) -> np.ndarray:
-    """Red (low) -> green (high) uint8 colours for scores in [0, 1]."""
-    s = np.clip(np.asarray(scores, float), 0, 1)[:, None]
-    return (np.array([220, 40, 40]) * (1 - s) + np.array([40, 200, 60]) * s).astype(np.uint8)
+    """``(n,)`` scores (clipped to [0, 1]) -> ``(n, 3)`` uint8 colours of :data:`SCORE_STOPS`."""
+    s = np.clip(np.asarray(scores, float), 0.0, 1.0)
+    at = np.array([p for p, _ in SCORE_STOPS])
+    rgb = np.array([c for _, c in SCORE_STOPS], float)
+    return np.stack([np.interp(s, at, rgb[:, k]) for k in range(3)], axis=-1).round().astype(np.uint8)
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Rows: camera x (right), y (down), z (forward) for a camera at ``eye`` looking at ``target``."""
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    return np.stack([r, -np.cross(r, f), f])
+def gripper_corners(grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
+    """``(n, 3, 8, 3)``: world corners of the palm and the two fingers of every grasp, metres
+    (corner k has the box's signs (x, y, z) = bits (4, 2, 1) of k)."""
+    parts = gripper.gripper_mesh_boxes()
+    local = np.stack([c + _SIGNS * h for c, h in parts.values()])  # (3, 8, 3)
+    T = grasps.poses
+    return np.einsum("nij,pkj->npki", T[:, :3, :3], local) + T[:, None, None, :3, 3]
+
+
+class GripperQuads(NamedTuple):
+    """The faces of every gripper box: corners ``(Q, 4, 3)`` (counter-clockwise seen from
+    outside, metres), outward unit normals ``(Q, 3)``, and the grasp index ``(Q,)`` of each."""
+
+    corners: np.ndarray
+    normals: np.ndarray
+    grasp: np.ndarray
+
+
+def gripper_quads(grasps: GraspSet, gripper: GripperConfig) -> GripperQuads:
+    """The 3 boxes x 6 faces of every grasp (``Q = 18 n``) as :class:`GripperQuads`."""
+    n = len(grasps)
+    corners = gripper_corners(grasps, gripper)[:, :, _BOX_QUADS]  # (n, 3, 6, 4, 3)
+    normals = np.einsum("nij,fj->nfi", grasps.poses[:, :3, :3], _BOX_NORMALS)  # (n, 6, 3)
+    normals = np.broadcast_to(normals[:, None], (n, 3, 6, 3))
+    return GripperQuads(corners.reshape(-1, 4, 3), normals.reshape(-1, 3), np.repeat(np.arange(n), 18))
+
+
+class Camera(NamedTuple):
+    """A pinhole camera: ``rotation`` rows are its x (right), y (down), z (forward)
+    axes in the scene frame; ``eye`` (3,) metres; ``focal`` pixels; ``principal`` (2,) pixels."""
+
+    rotation: np.ndarray
+    eye: np.ndarray
+    focal: float
+    principal: np.ndarray
+
+    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(..., 3)`` points -> pixel coordinates ``(..., 2)`` and depth ``(...)`` (metres, along z)."""
+        c = (np.asarray(p, float) - self.eye) @ self.rotation.T
+        z = c[..., 2]
+        zs = np.maximum(z, 1e-9)
+        return self.focal * c[..., :2] / zs[..., None] + self.principal, z
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _horizontal(up: np.ndarray) -> np.ndarray:
+    """The azimuth-0 direction in the table plane: the one that keeps the input frame's x axis
+    pointing right (``x_axis x up``; for a camera-frame cloud, the side the sensor looks from)."""
+    for axis in np.eye(3):
+        d = np.cross(axis, up)
+        if np.linalg.norm(d) > 0.3:
+            return _unit(d)
+    raise AssertionError("unreachable: some axis is not parallel to up")
+
+
+def view_camera(view: str, centre: np.ndarray, radius: float, up: np.ndarray, fit: np.ndarray,
+                width: int, height: int, margin: tuple[int, int, int, int] = (8, 24, 8, 8)) -> Camera:
+    """The camera of a named view (:data:`VIEWS`), framed to show ``fit``.
+
+    Args:
+        view: a key of :data:`VIEWS`.
+        centre: ``(3,)`` point it looks at; radius: scene size (metres): the eye
+            sits ``3 * radius`` from ``centre``.
+        up: ``(3,)`` unit table normal; the view's elevation is measured from the table plane.
+        fit: ``(m, 3)`` points the picture must contain (in front of the eye).
+        width, height: image size, pixels; margin: free pixels (left, top, right, bottom).
+    """
+    if view not in VIEWS:
+        raise ValueError(f"unknown view {view!r}: choose from {', '.join(VIEWS)}")
+    elevation, azimuth = np.deg2rad(VIEWS[view])
+    d0 = _horizontal(up)
+    d = np.cos(azimuth) * d0 + np.sin(azimuth) * np.cross(up, d0)
+    back = np.cos(elevation) * d + np.sin(elevation) * up
+    z = -back
+    x = _unit(np.cross(up, d))
+    R = np.stack([x, np.cross(z, x), z])
+    eye = centre + 3.0 * radius * back
+    c = (fit - eye) @ R.T
+    c = c[c[:, 2] > 0.05 * radius]
+    if len(c) == 0:
+        return Camera(R, eye, float(width), np.array([width / 2, height / 2]))
+    t = c[:, :2] / c[:, 2:3]
+    lo, hi = t.min(axis=0), t.max(axis=0)
+    left, top, right, bottom = margin
+    avail = np.array([width - left - right, height - top - bottom], float)
+    focal = float(np.min(avail / np.maximum(hi - lo, 1e-6)))
+    principal = np.array([left, top]) + avail / 2 - focal * (lo + hi) / 2
+    return Camera(R, eye, focal, principal)
+
+
+def _eye_dome(depth: np.ndarray, strength: float = 25.0, empty: float = 0.015) -> np.ndarray:
+    """Eye-dome lighting of a depth image: ``(H, W)`` depths (inf = empty) -> shade factors in (0, 1].
+
+    Each pixel darkens by how much nearer its 8 neighbours (2 px away) are in
+    log depth; an empty neighbour counts as ``empty`` nearer, so silhouettes
+    get an outline. Needs no normals."""
+    filled = np.isfinite(depth)
+    logd = np.log(np.where(filled, depth, 1.0))
+    H, W = depth.shape
+    pad = np.pad(logd, 2)
+    pad_filled = np.pad(filled, 2)
+    response = np.zeros((H, W))
+    for dy, dx in ((-2, 0), (2, 0), (0, -2), (0, 2), (-2, -2), (-2, 2), (2, -2), (2, 2)):
+        nb = pad[2 + dy : 2 + dy + H, 2 + dx : 2 + dx + W]
+        nb_filled = pad_filled[2 + dy : 2 + dy + H, 2 + dx : 2 + dx + W]
+        response += np.where(nb_filled, np.maximum(0.0, logd - nb), empty)
+    return np.where(filled, np.exp(-strength * response / 8.0), 1.0)
+
+
+def _point_colors(points: np.ndarray, colors: np.ndarray | None, up: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` float rgb in [0, 1]: the given colours, or a blue-grey ramp by height above the lowest points."""
+    if colors is not None:
+        col = np.asarray(colors)
+        return col / 255.0 if col.dtype == np.uint8 else np.clip(np.asarray(col, float), 0.0, 1.0)
+    h = points @ up
+    lo, hi = np.percentile(h, [2, 98]) if len(h) else (0.0, 1.0)
+    t = np.clip((h - lo) / max(hi - lo, 1e-6), 0.0, 1.0)[:, None]
+    return np.array([0.42, 0.47, 0.55]) * (1 - t) + np.array([0.86, 0.84, 0.80]) * t
+
+
+def _auto_point_size(ij: np.ndarray) -> int:
+    """Splat size (1-5 px) that roughly closes the gaps: ``sqrt(2 area / n)`` over the points' pixel extent."""
+    if len(ij) < 2:
+        return 2
+    lo, hi = np.percentile(ij, [2, 98], axis=0)
+    area = float(np.prod(np.maximum(hi - lo, 1)))
+    return int(np.clip(round(np.sqrt(2 * area / len(ij))), 1, 5))
+
+
+def _render_tile(pts: np.ndarray, pcol: np.ndarray, quads: GripperQuads, qcol: np.ndarray, cam: Camera,
+                 width: int, height: int, point_size: int | None, ghost: float) -> np.ndarray:
+    """One view: points and gripper faces through one z-buffer; occluded grippers shown at ``ghost`` opacity."""
+    npix = width * height
+    uv, z = cam.project(pts)
+    front = (z > 1e-6) & (uv[:, 0] > -8) & (uv[:, 0] < width + 8) & (uv[:, 1] > -8) & (uv[:, 1] < height + 8)
+    ij = np.floor(uv[front]).astype(np.int64)
+    zf, cf = z[front], np.nonzero(front)[0]
+    if point_size is None:
+        point_size = _auto_point_size(ij)
+    off = np.arange(point_size) - (point_size - 1) // 2
+    px, py = np.broadcast_arrays(ij[:, 0, None, None] + off[None, :, None], ij[:, 1, None, None] + off[None, None, :])
+    px, py = px.reshape(len(ij), -1), py.reshape(len(ij), -1)
+    ok = (px >= 0) & (px < width) & (py >= 0) & (py < height)
+    pix = (py * width + px)[ok]
+    pdepth = np.broadcast_to(zf[:, None], ok.shape)[ok]
+    pid = np.broadcast_to(cf[:, None], ok.shape)[ok]
+    zpt = np.full(npix, np.inf)
+    np.minimum.at(zpt, pix, pdepth)
+    win = pdepth <= zpt[pix]
+    img = np.empty((npix, 3))
+    img[:] = np.array(_BACKGROUND) / 255.0
+    img[pix[win]] = pcol[pid[win]]
+    img *= _eye_dome(zpt.reshape(height, width)).reshape(-1, 1)
+
+    zg = np.full(npix, np.inf)
+    face = np.full(npix, -1)
+    if len(quads.grasp):
+        centres = quads.corners.mean(axis=1)
+        vis = np.einsum("qi,qi->q", quads.normals, cam.eye - centres) > 0  # back faces culled
+        qi = np.nonzero(vis)[0]
+        quv, qz = cam.project(quads.corners[qi])
+        qi, quv, qz = qi[(qz > 1e-6).all(1)], quv[(qz > 1e-6).all(1)], qz[(qz > 1e-6).all(1)]
+        frag = convex_fragments(quv, qz, width, height)
+        np.minimum.at(zg, frag.pixel, frag.depth)
+        fw = frag.depth <= zg[frag.pixel]
+        face[frag.pixel[fw]] = qi[frag.polygon[fw]]
+        light = _unit(np.array([-0.45, -0.75, -1.0]))  # camera frame: from the upper left, behind the viewer
+        lambert = np.clip((quads.normals @ cam.rotation.T) @ light, 0.0, 1.0)
+        shaded = qcol[quads.grasp] / 255.0 * (0.45 + 0.55 * lambert)[:, None]
+        has = face >= 0
+        front_g = has & (zg < zpt)
+        behind = has & ~front_g
+        img[front_g] = shaded[face[front_g]]
+        img[behind] = (1 - ghost) * img[behind] + ghost * shaded[face[behind]]
+        # outlines where the visible face changes (between boxes, between faces, around grippers)
+        vf = np.where(front_g, face, -1).reshape(height, width)
+        edge = np.zeros((height, width), bool)
+        edge[:, 1:] |= vf[:, 1:] != vf[:, :-1]
+        edge[:, :-1] |= vf[:, 1:] != vf[:, :-1]
+        edge[1:, :] |= vf[1:, :] != vf[:-1, :]
+        edge &= vf >= 0
+        img[edge.reshape(-1)] *= 0.45
+    return (np.clip(img, 0.0, 1.0) * 255).round().astype(np.uint8).reshape(height, width, 3)
+
+
+_COLORBAR_WIDTH = 64
+
+
+def _draw_colorbar(img: np.ndarray, x: int, y: int, h: int) -> None:
+    """The score colour bar (16 px wide, ``h`` tall, 1 at the top) with its title and labels, at ``(x, y)``."""
+    draw_text(img, "SCORE", x - 4, y - 14)
+    s = np.linspace(1.0, 0.0, h)
+    img[y : y + h, x : x + 16] = score_colors(s)[:, None, :]
+    img[y - 1, x - 1 : x + 17] = img[y + h, x - 1 : x + 17] = 0
+    img[y - 1 : y + h + 1, x - 1] = img[y - 1 : y + h + 1, x + 16] = 0
+    for v in (0.0, 0.5, 1.0):
+        ty = y + int(round((1 - v) * (h - 1)))
+        img[ty, x + 16 : x + 20] = 0
+        draw_text(img, f"{v:.1f}", x + 22, ty - 5)
 
 
 def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet, gripper: GripperConfig,
-                  width: int = 800, height: int = 600, up: np.ndarray | None = None) -> np.ndarray:
-    """An ``(H, W, 3)`` picture: points splatted with a z-buffer, grippers as wireframes.
+                  width: int = 800, height: int = 600, up: np.ndarray | None = None,
+                  views: Sequence[str] = ("oblique",), point_size: int | None = None, ghost: float = 0.3) -> np.ndarray:
+    """A picture of a cloud with its grasps, one ``width x height`` tile per view, tiled left to right.
 
-    ``up`` is the scene's up direction in the points' frame (default +z)."""
-    pts = np.asarray(points, float)
-    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float) / np.linalg.norm(up)
-    centre = np.median(pts, axis=0)
-    ext = np.percentile(np.linalg.norm(pts - centre, axis=1), 95) + 1e-6
-    side = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    side /= np.linalg.norm(side)
-    eye = centre + up * 1.6 * ext - side * 1.6 * ext
-    M = _look_at(eye, centre, up)  # the eye sits 45 degrees off the up axis, never on it
-    fpx = 0.9 * width
+    Args:
+        points: ``(N, 3)`` metres; colors: ``(N, 3)`` in [0, 1] or uint8, or None
+            (then shaded blue-grey -> sand by height along ``up``).
+        grasps: drawn as solid palm + finger boxes of ``gripper``, coloured by
+            score (:func:`score_colors`, colour bar on the right of the last tile),
+            flat-shaded, outlined; parts hidden behind points show at ``ghost`` opacity.
+        up: the table normal in the points' frame (default +z); every view is
+            derived from it and the cloud's extent (:data:`VIEWS`, :func:`view_camera`).
+        views: names from :data:`VIEWS`.
+        point_size: splat size, pixels (None: from the points' density in each view).
+            Points are eye-dome lit (no normals needed).
 
-    def project(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c = (p - eye) @ M.T
-        z = np.maximum(c[..., 2], 1e-6)
-        return np.stack([fpx * c[..., 0] / z + width / 2, fpx * c[..., 1] / z + height / 2], -1), c[..., 2]
+    Returns:
+        ``(height, width * len(views), 3)`` uint8.
+    """
+    if not views:
+        raise ValueError("views must name at least one view")
+    pts = np.asarray(points, float).reshape(-1, 3)
+    up = np.array([0.0, 0.0, 1.0]) if up is None else _unit(np.asarray(up, float))
+    pcol = _point_colors(pts, colors, up)
+    quads = gripper_quads(grasps, gripper) if len(grasps) else GripperQuads(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0, int))
+    qcol = score_colors(grasps.scores) if len(grasps) else np.zeros((0, 3), np.uint8)
+    gc = quads.corners.reshape(-1, 3)
+    if len(pts):
+        centre = np.median(pts, axis=0)
+        radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 95)) + 1e-3
+        lo, hi = np.percentile(pts, [1, 99], axis=0)
+        inlier = pts[(pts >= lo).all(1) & (pts <= hi).all(1)]
+    else:
+        centre = gc.mean(axis=0) if len(gc) else np.zeros(3)
+        radius, inlier = 0.2, np.zeros((0, 3))
+    fit = np.concatenate([inlier[:: max(1, len(inlier) // 20_000)], gc])  # framing needs no more
+    if len(fit) == 0:
+        fit = centre[None]
+    tiles = []
+    for k, view in enumerate(views):
+        right = _COLORBAR_WIDTH if k == len(views) - 1 else 8
+        cam = view_camera(view, centre, radius, up, fit, width, height, margin=(8, 24, right, 8))
+        tile = _render_tile(pts, pcol, quads, qcol, cam, width, height, point_size, ghost)
+        draw_text(tile, view, 8, 8)
+        if k == len(views) - 1:
+            label = f"{len(grasps)} grasps"
+            draw_text(tile, label, width - 8 - text_width(label), 8)
+            _draw_colorbar(tile, width - _COLORBAR_WIDTH + 8, 44, max(20, height // 2))
+        tiles.append(tile)
+    return np.concatenate(tiles, axis=1)
 
-    img = np.full((height, width, 3), 255, np.uint8)
-    zbuf = np.full((height, width), np.inf)
-    uv, z = project(pts)
-    col = np.full((len(pts), 3), 120, np.uint8) if colors is None else np.asarray(colors)
-    if col.dtype != np.uint8:
-        col = (np.clip(col, 0, 1) * 255).astype(np.uint8)
-    order = np.argsort(-z)  # far to near, so near points win
-    for du in (0, 1):
-        for dv in (0, 1):
-            x = uv[order, 0].astype(int) + du
-            y = uv[order, 1].astype(int) + dv
-            ok = (x >= 0) & (x < width) & (y >= 0) & (y < height) & (z[order] > 0)
-            img[y[ok], x[ok]] = col[order][ok]
-            zbuf[y[ok], x[ok]] = np.minimum(zbuf[y[ok], x[ok]], z[order][ok])
+
+def _uint8_colors(colors: np.ndarray | None, n: int) -> np.ndarray:
+    """``(n, 3)`` uint8 from colours in [0, 1] or uint8; mid grey where None."""
+    if colors is None:
+        return np.full((n, 3), 160, np.uint8)
+    col = np.asarray(colors)
+    return col if col.dtype == np.uint8 else (np.clip(col, 0, 1) * 255).round().astype(np.uint8)
+
+
+def _b64(a: np.ndarray, dtype: str) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype).tobytes()).decode("ascii")
+
+
+def scene_html(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet, gripper: GripperConfig,
+               up: np.ndarray | None = None, max_points: int = 200_000, seed: int = 0,
+               title: str = "regnet grasps") -> str:
+    """A self-contained offline HTML page (``regnet/viewer.html``, hand-written WebGL): the cloud
+    and solid grippers coloured by score, orbit / pan / zoom with the mouse, a legend.
+
+    Args:
+        points: ``(N, 3)`` metres; a seeded random subset of ``max_points`` is kept
+            if there are more (browsers slow down beyond a few hundred thousand).
+        colors: ``(N, 3)`` in [0, 1] or uint8, or None (grey).
+        up: the table normal in the points' frame (default +z): the orbit's vertical axis.
+
+    The page writes its state into ``document.title``: ``"<title>: ok ..."`` once drawn,
+    ``"<title>: error: ..."`` on any script error (for headless checks)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    col = _uint8_colors(colors, len(pts))
+    if len(pts) > max_points:
+        keep = np.sort(np.random.default_rng(seed).choice(len(pts), max_points, replace=False))
+        pts, col = pts[keep], col[keep]
+    up = np.array([0.0, 0.0, 1.0]) if up is None else _unit(np.asarray(up, float))
     if len(grasps):
-        corners = gripper_corners(grasps, gripper)
-        cols = score_colors(grasps.scores)
-        for g in np.argsort(grasps.scores):  # best drawn last (on top)
-            cuv, _ = project(corners[g].reshape(-1, 3))
-            cuv = cuv.reshape(3, 8, 2)
-            for part in cuv:
-                for a, b in _BOX_EDGES:
-                    _line(img, part[a], part[b], cols[g])
-    return img
-
-
-def _line(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, color) -> None:
-    H, W, _ = img.shape
-    n = int(max(abs(p1[0] - p0[0]), abs(p1[1] - p0[1]), 1))
-    if n > 4 * (H + W):
-        return
-    t = np.linspace(0, 1, n + 1)[:, None]
-    q = (p0 + (p1 - p0) * t).astype(int)
-    ok = (q[:, 0] >= 0) & (q[:, 0] < W) & (q[:, 1] >= 0) & (q[:, 1] < H)
-    img[q[ok, 1], q[ok, 0]] = color
+        q = gripper_quads(grasps, gripper)
+        tri = np.concatenate([q.corners[:, [0, 1, 2]], q.corners[:, [0, 2, 3]]], axis=1)  # (Q, 6, 3)
+        tri_n = np.repeat(q.normals[:, None], 6, axis=1)
+        tri_c = np.repeat(score_colors(grasps.scores)[q.grasp][:, None], 6, axis=1)
+    else:
+        tri, tri_n, tri_c = np.zeros((0, 6, 3)), np.zeros((0, 6, 3)), np.zeros((0, 6, 3), np.uint8)
+    every = np.concatenate([pts, tri.reshape(-1, 3)]) if len(pts) or len(tri) else np.zeros((1, 3))
+    centre = np.median(pts, axis=0) if len(pts) else every.mean(axis=0)
+    radius = float(np.percentile(np.linalg.norm(every - centre, axis=1), 95)) + 1e-3
+    scores = grasps.scores if len(grasps) else np.zeros(0)
+    scene = {
+        "title": title, "n_points": len(pts), "n_grasps": len(grasps),
+        "score_range": [float(scores.min()), float(scores.max())] if len(scores) else None,
+        "up": up.tolist(), "centre": centre.tolist(), "radius": radius, "azimuth0": _horizontal(up).tolist(),
+        "stops": [[p, list(c)] for p, c in SCORE_STOPS],
+        "points": _b64(pts - centre, "<f4"), "colors": _b64(col, "u1"),
+        "tri": _b64(tri.reshape(-1, 3) - centre, "<f4"), "tri_normals": _b64(tri_n.reshape(-1, 3), "<f4"),
+        "tri_colors": _b64(tri_c.reshape(-1, 3), "u1"),
+    }
+    template = (Path(__file__).parent / "viewer.html").read_text()
+    return template.replace("__REGNET_SCENE__", json.dumps(scene).replace("</", "<\\/"))
 
 
 def export_scene(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet,
-                 gripper: GripperConfig) -> None:
-    """The cloud with one box mesh per gripper part: ``.ply`` (binary, vertices + faces) or ``.glb``."""
+                 gripper: GripperConfig, up: np.ndarray | None = None) -> None:
+    """The cloud with one box mesh per gripper part: ``.ply`` (binary, vertices + faces), ``.glb``
+    (needs trimesh) or ``.html`` (:func:`scene_html`; ``up`` is the table normal, default +z).
+    Written to a temp file, then renamed: nothing half-written is left behind."""
     path = os.fspath(path)
     pts = np.asarray(points, np.float32)
-    col = np.full((len(pts), 3), 160, np.uint8) if colors is None else np.asarray(colors)
-    if col.dtype != np.uint8:
-        col = (np.clip(col, 0, 1) * 255).astype(np.uint8)
+    col = _uint8_colors(colors, len(pts))
     corners = gripper_corners(grasps, gripper).reshape(-1, 8, 3) if len(grasps) else np.zeros((0, 8, 3))
     gcol = np.repeat(score_colors(grasps.scores), 3 * 8, axis=0) if len(grasps) else np.zeros((0, 3), np.uint8)
-    faces = (np.array(_BOX_FACES)[None] + 8 * np.arange(len(corners))[:, None, None]).reshape(-1, 3) + len(pts)
+    faces = (_BOX_FACES[None] + 8 * np.arange(len(corners))[:, None, None]).reshape(-1, 3) + len(pts)
     ext = os.path.splitext(path)[1].lower()
-    if ext == ".glb":
+    if ext == ".html":
+        data = scene_html(points, colors, grasps, gripper, up=up).encode("utf-8")
+    elif ext == ".glb":
         try:
             import trimesh
         except ImportError as e:
@@ -157,7 +401,11 @@ def export_scene(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray
         f["n"], f["i"] = 3, faces
         data = header + v.tobytes() + f.tobytes()
     else:
-        raise ValueError(f"--export must end in .ply or .glb, got {path!r}")
+        raise ValueError(f"--export must end in .ply, .glb or .html, got {path!r}")
     tmp = f"{path}.tmp"
-    Path(tmp).write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        Path(tmp).write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
