@@ -33,7 +33,7 @@ from .data import ViewDataset, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
 from .model.config import VARIANTS, ModelConfig
 from .model.network import RegNet
-from .render import write_png
+from .raster import curve_image, write_curve_png  # noqa: F401  (curve_image: the loss plot, re-exported)
 
 LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
 
@@ -46,61 +46,6 @@ def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[
     tr = [f for f in files if os.path.basename(f).split("_view_")[0] not in val]
     va = [f for f in files if os.path.basename(f).split("_view_")[0] in val]
     return tr, va
-
-
-_GLYPHS = {  # 3 x 5 capitals for the loss-curve legend (no font library headless)
-    "T": ("###", ".#.", ".#.", ".#.", ".#."), "O": ("###", "#.#", "#.#", "#.#", "###"),
-    "A": (".#.", "#.#", "###", "#.#", "#.#"), "L": ("#..", "#..", "#..", "#..", "###"),
-    "S": ("###", "#..", "###", "..#", "###"), "C": ("###", "#..", "#..", "#..", "###"),
-    "R": ("##.", "#.#", "##.", "#.#", "#.#"), "E": ("###", "#..", "##.", "#..", "###"),
-    "G": ("###", "#..", "#.#", "#.#", "###"), "N": ("##.", "#.#", "#.#", "#.#", "#.#"),
-    "F": ("###", "#..", "##.", "#..", "#.."), "I": ("###", ".#.", ".#.", ".#.", "###"),
-}
-
-
-def draw_text(img: np.ndarray, text: str, x: int, y: int, scale: int = 2) -> None:
-    """Black capitals from :data:`_GLYPHS` with the top-left corner at ``(x, y)``;
-    other characters are left blank; clipped at the image border."""
-    for k, ch in enumerate(text.upper()):
-        for row, bits in enumerate(_GLYPHS.get(ch, ("...",) * 5)):
-            for col, bit in enumerate(bits):
-                if bit == "#":
-                    x0, y0 = x + (4 * k + col) * scale, y + row * scale
-                    img[max(0, y0) : max(0, y0 + scale), max(0, x0) : max(0, x0 + scale)] = 0
-
-
-def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], width: int = 640, height: int = 360) -> None:
-    """:func:`curve_image` written as PNG."""
-    write_png(path, curve_image(series, width, height))
-
-
-def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 360) -> np.ndarray:
-    """A headless line plot ``(height, width, 3) uint8`` (log scale, one colour per
-    series, legend with the names top right); no plotting library needed."""
-    img = np.full((height, width, 3), 255, np.uint8)
-    m = 30
-    img[height - m, m : width - m] = 0
-    img[m : height - m, m] = 0
-    colours = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
-    vals = [v for s in series.values() for v in s if v > 0 and math.isfinite(v)]
-    if vals:
-        lo, hi = math.log10(min(vals)), math.log10(max(vals))
-        hi = hi if hi > lo else lo + 1
-        for k, (name, s) in enumerate(series.items()):
-            pts = [(i, math.log10(v)) for i, v in enumerate(s) if v > 0 and math.isfinite(v)]
-            if len(pts) < 1:
-                continue
-            n = max(1, len(s) - 1)
-            xy = [(m + int((width - 2 * m) * i / n), height - m - int((height - 2 * m) * (y - lo) / (hi - lo))) for i, y in pts]
-            c = colours[k % len(colours)]
-            for (x0, y0), (x1, y1) in zip(xy, xy[1:] + xy[-1:]):
-                steps = max(abs(x1 - x0), abs(y1 - y0), 1)
-                for t in range(steps + 1):
-                    x, y = x0 + (x1 - x0) * t // steps, y0 + (y1 - y0) * t // steps
-                    img[max(0, y - 1) : y + 1, max(0, x - 1) : x + 1] = c
-            img[12 + 14 * k : 16 + 14 * k, width - 130 : width - 110] = c  # legend: swatch and name
-            draw_text(img, name, width - 104, 9 + 14 * k)
-    return img
 
 
 def _rng_state() -> dict:
