@@ -1,10 +1,11 @@
 """Draw a view file headless: ``python -m datagen.show FILE --png out.png``.
 
-A small software rasteriser (numpy + zlib, no display, no matplotlib): the
-view's points are splatted from the view's own camera, coloured by the point
-grasp confidence ``c_p`` (grey = 0 through yellow to red = 1), and some of
-the best grasps are drawn as gripper outlines (palm and finger boxes from
-:class:`regnet.geometry.GripperConfig`, green).
+The drawing is :func:`regnet.render.render_grasps` (the one the inference CLI
+uses, headless): the view's points (world frame, z up) coloured by the point
+grasp confidence ``c_p`` (grey = 0 through yellow to red = 1), seen from an
+oblique view above the table, and some of the best grasps as solid grippers
+(palm and finger boxes from :class:`regnet.geometry.GripperConfig`) coloured
+by their score, with the score colour bar.
 """
 
 from __future__ import annotations
@@ -33,64 +34,30 @@ def confidence_colors(c: np.ndarray) -> np.ndarray:
     return out.astype(np.uint8)
 
 
-def _draw_line(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, color: Sequence[int]) -> None:
-    H, W, _ = img.shape
-    n = int(max(abs(p1[0] - p0[0]), abs(p1[1] - p0[1]), 1)) + 1
-    if n > 4 * (H + W):
-        return
-    t = np.linspace(0.0, 1.0, n)
-    x = np.round(p0[0] + (p1[0] - p0[0]) * t).astype(int)
-    y = np.round(p0[1] + (p1[1] - p0[1]) * t).astype(int)
-    ok = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-    img[y[ok], x[ok]] = color
+def render_png(view: dict, gripper, max_grasps: int = 30, views: Sequence[str] = ("oblique",)) -> np.ndarray:
+    """Draws a loaded view (dict of arrays) with :func:`regnet.render.render_grasps`.
 
+    One tile per name in ``views`` (:data:`regnet.render.VIEWS`), each the size
+    of the view's camera image (from its intrinsics); ``max_grasps`` grasps
+    drawn, a seeded random pick among the ``4 * max_grasps`` best.
 
-def render_png(view: dict, gripper, max_grasps: int = 30, background: int = 255) -> np.ndarray:
-    """Rasterise a loaded view (dict of arrays) to an (H, W, 3) uint8 image."""
+    Returns:
+        ``(H, W * len(views), 3)`` uint8.
+    """
+    from regnet.geometry import GraspSet
+    from regnet.render import render_grasps
+
     K = np.asarray(view["camera_intrinsics"], np.float64)
-    T = np.asarray(view["camera_pose"], np.float64)
     W = int(round(2 * (K[0, 2] + 0.5)))
     H = int(round(2 * (K[1, 2] + 0.5)))
-    img = np.full((H, W, 3), background, np.uint8)
-    Rcw = T[:3, :3].T
-    tcw = -Rcw @ T[:3, 3]
-
-    def project(pw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pc = pw @ Rcw.T + tcw
-        z = pc[:, 2]
-        zs = np.where(z > 1e-6, z, np.nan)
-        return np.stack([K[0, 0] * pc[:, 0] / zs + K[0, 2], K[1, 1] * pc[:, 1] / zs + K[1, 2]], axis=1), z
-
-    pts = np.asarray(view["points"], np.float64)
-    uv, z = project(pts)
-    col = confidence_colors(np.asarray(view["confidence"], np.float64))
-    ok = np.isfinite(uv).all(axis=1)
-    ui = np.round(uv[ok]).astype(int)
-    zi, ci = z[ok], col[ok]
-    order = np.argsort(-zi)  # far first, near overwrites
-    ui, ci = ui[order], ci[order]
-    for dx in (0, 1):
-        for dy in (0, 1):
-            x, y = ui[:, 0] + dx, ui[:, 1] + dy
-            m = (x >= 0) & (x < W) & (y >= 0) & (y < H)
-            img[y[m], x[m]] = ci[m]
-    poses = np.asarray(view["grasp_poses"], np.float64)
-    scores = np.asarray(view["grasp_scores"], np.float64)
-    if len(poses):
-        rng = np.random.default_rng(0)
-        top = np.argsort(-scores)[: max(1, 4 * max_grasps)]
-        pick = rng.choice(top, size=min(max_grasps, len(top)), replace=False)
-        edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
-        for g in pick:
-            for center, half in gripper.gripper_mesh_boxes().values():
-                corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half + center
-                cw = corners @ poses[g, :3, :3].T + poses[g, :3, 3]
-                cuv, cz = project(cw)
-                if not np.all(np.isfinite(cuv)):
-                    continue
-                for a, b in edges:
-                    _draw_line(img, cuv[a], cuv[b], (20, 160, 40))
-    return img
+    poses = np.asarray(view["grasp_poses"], np.float64).reshape(-1, 4, 4)
+    scores = np.asarray(view["grasp_scores"], np.float64).reshape(-1)
+    top = np.argsort(-scores, kind="stable")[: max(1, 4 * max_grasps)]
+    pick = np.sort(np.random.default_rng(0).choice(top, size=min(max_grasps, len(top)), replace=False)) if len(top) else top
+    grasps = GraspSet.from_poses(poses[pick], scores=scores[pick], gripper=gripper)
+    colors = confidence_colors(np.asarray(view["confidence"], np.float64))
+    return render_grasps(view["points"], colors, grasps, gripper, width=W, height=H, up=np.array([0.0, 0.0, 1.0]),
+                         views=views)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

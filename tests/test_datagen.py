@@ -359,11 +359,11 @@ def test_show_draws_png(dataset: Path, tmp_path: Path) -> None:
 
     w, h = struct.unpack(">II", data[16:24])
     assert (w, h) == (512, 424)
-    # decode (filter 0 rows) and look for c_p colours and green outlines
+    # decode (filter 0 rows) and look for c_p colours and green (high-score) grippers left of the colour bar
     idat = data[data.index(b"IDAT") + 4 : data.index(b"IEND") - 8]
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)[:, 1:].reshape(h, w, 3)
+    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)[:, 1:].reshape(h, w, 3)[:, :-64].astype(int)
     red = (raw[..., 0] > 200) & (raw[..., 1] < 60)
-    green = (raw[..., 1] == 160) & (raw[..., 0] == 20)
+    green = (raw[..., 1] > raw[..., 0] + 40) & (raw[..., 1] > raw[..., 2] + 40)
     assert red.sum() > 20 and green.sum() > 20
     assert os.path.getsize(png) > 1000
 
