@@ -11,7 +11,6 @@ from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
 from regnet._open3d import import_open3d
 from regnet.cloud_io import InputError, table_frame
 from regnet.infer import GraspDetector, main, write_output
-from regnet.render import export_scene, render_grasps, write_png
 from regnet.testing import known_grasp_scene
 
 
@@ -85,24 +84,6 @@ def test_output_formats_round_trip(tmp_path):
     arr = np.load(tmp_path / "g.npy")
     assert arr.shape == (3, 17)
     np.testing.assert_allclose(GraspSet.from_graspnet_array(arr, g).poses, gs.poses, atol=1e-6)
-
-
-def test_render_and_export(tmp_path):
-    pc, s, _ = camera_cloud(3000)
-    g = GripperConfig()
-    gs = GraspSet.from_poses(s["grasp_poses"][:5], scores=np.linspace(0.2, 1, 5), gripper=g)
-    img = render_grasps(s["points"], s["colors"], gs, g)
-    assert img.shape == (600, 800, 3)
-    assert (img < 250).any(axis=2).mean() > 0.02  # not blank
-    assert ((img[..., 1] > 150) & (img[..., 0] < 100)).any()  # a green (high score) gripper is drawn
-    write_png(tmp_path / "a.png", img)
-    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
-    export_scene(tmp_path / "s.ply", s["points"], s["colors"], gs, g)
-    head = (tmp_path / "s.ply").read_bytes()[:400].decode(errors="ignore")
-    assert f"element vertex {3000 + 5 * 3 * 8}" in head and f"element face {5 * 3 * 12}" in head
-    o3d = import_open3d()
-
-    assert len(o3d.io.read_point_cloud(str(tmp_path / "s.ply")).points) == 3000 + 120
 
 
 def _run(capsys, argv):

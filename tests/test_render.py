@@ -1,0 +1,212 @@
+"""regnet.render / regnet.raster: pictures where the grippers project, in depth order, and a page a browser draws."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from regnet import GraspSet, GripperConfig
+from regnet._open3d import import_open3d
+from regnet.raster import convex_fragments, write_png
+from regnet.render import (SCORE_STOPS, export_scene, gripper_quads, render_grasps, scene_html, score_colors,
+                           view_cameras)
+from regnet.testing import known_grasp_scene
+
+
+def _level(xyz: np.ndarray) -> np.ndarray:
+    """``(n, 4, 4)`` grasps approaching along +x, closing along y, finger base at ``xyz``: from
+    above one sees the palm's broad top face, centred at ``xyz + (-palm_depth / 2, 0, height / 2)``."""
+    T = np.tile(np.eye(4), (len(xyz), 1, 1))
+    T[:, :3, 3] = xyz
+    return T
+
+
+def _is_shade_of(pixels: np.ndarray, color: np.ndarray, tol: float = 10.0) -> np.ndarray:
+    """Whether each ``(..., 3)`` pixel is ``k * color`` for some k in [0.4, 1] (a lit face of that colour)."""
+    c = np.asarray(color, float)
+    p = np.asarray(pixels, float)
+    k = p @ c / (c @ c)
+    return (np.linalg.norm(p - k[..., None] * c, axis=-1) < tol) & (k > 0.4) & (k < 1.02)
+
+
+def test_convex_fragments_match_a_ray_cast():
+    """Covered pixel centres and depths of random planar quads against a per-pixel ray-plane brute force."""
+    rng = np.random.default_rng(0)
+    W, H, f = 40, 30, 35.0
+    for _ in range(20):
+        c = rng.uniform([-0.3, -0.2, 1.0], [0.3, 0.2, 2.0])
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
+        quad = c + 0.3 * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)  # convex, planar, either winding
+        xy = f * quad[:, :2] / quad[:, 2:] + [W / 2, H / 2]
+        frag = convex_fragments(xy[None], quad[None, :, 2], W, H)
+        n = np.cross(quad[1] - quad[0], quad[2] - quad[0])
+        got = dict(zip(frag.pixel.tolist(), frag.depth.tolist()))
+        for y in range(H):
+            for x in range(W):
+                ray = np.array([(x + 0.5 - W / 2) / f, (y + 0.5 - H / 2) / f, 1.0])
+                t = (n @ quad[0]) / (n @ ray)
+                p = xy - [x + 0.5, y + 0.5]
+                e = p[:, 0] * np.roll(p[:, 1], -1) - p[:, 1] * np.roll(p[:, 0], -1)
+                inside = (e >= 0).all() or (e <= 0).all()
+                if np.abs(e).min() < 1e-6:
+                    continue  # centre on an edge: either answer is right
+                assert inside == (y * W + x in got)
+                if inside:
+                    assert got[y * W + x] == pytest.approx(t, rel=1e-9)
+
+
+def test_grippers_drawn_where_they_project_in_their_score_colour():
+    s = known_grasp_scene(3000, seed=1)
+    g = GripperConfig()
+    scores = np.array([0.05, 0.5, 0.95])
+    gs = GraspSet.from_poses(s["grasp_poses"][[6, 22, 38]], scores=scores, gripper=g)  # one per box, top-down
+    up = np.array([0.0, 0.0, 1.0])
+    (cam,) = view_cameras(s["points"], gs, g, 640, 480, up, ("top",))
+    img = render_grasps(s["points"], s["colors"], gs, g, 640, 480, up=up, views=("top",))
+    q = gripper_quads(gs, g)
+    back = np.arange(len(q.grasp)) % 18 == 0  # the palm's -x face: its back, facing up
+    for i, quad in zip(q.grasp[back], q.corners[back]):
+        uv, _ = cam.project(quad.mean(axis=0))
+        px = img[int(uv[1]), int(uv[0])]
+        assert _is_shade_of(px, score_colors(scores[i : i + 1])[0]), (i, px)
+        for j in set(range(3)) - {i}:
+            assert not _is_shade_of(px, score_colors(scores[j : j + 1])[0])
+
+
+def test_colour_bar_labels_size_and_determinism():
+    s = known_grasp_scene(2000, seed=2)
+    g = GripperConfig()
+    gs = GraspSet.from_poses(s["grasp_poses"][:4], scores=np.linspace(0, 1, 4), gripper=g)
+    a = render_grasps(s["points"], None, gs, g, 200, 160, views=("oblique", "top", "side"))
+    b = render_grasps(s["points"], None, gs, g, 200, 160, views=("oblique", "top", "side"))
+    assert a.shape == (160, 600, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, b)
+    h = 160 // 2  # the bar: 1 at the top, 0 at the bottom, right of the last tile
+    col = a[44 : 44 + h, 600 - 64 + 8 + 8]
+    np.testing.assert_array_equal(col, score_colors(np.linspace(1, 0, h)))
+    labels = a[44 - 8 : 44 + h + 8, 600 - 64 + 8 + 22 :]
+    assert (labels.sum(-1) == 0).sum() > 30  # black digits beside it
+    assert [int(v) for v in score_colors(np.array([0.0]))[0]] == list(SCORE_STOPS[0][1])
+    with pytest.raises(ValueError, match="unknown view"):
+        render_grasps(s["points"], None, gs, g, views=("front",))
+
+
+@pytest.mark.parametrize("order", [(0, 1), (1, 0)])
+def test_a_near_gripper_covers_a_far_one_whatever_the_order(order):
+    g = GripperConfig()
+    xyz = np.array([[0.0, 0.0, 0.10], [0.0, 0.0, 0.05]])  # same place, the first 5 cm higher (nearer the top view)
+    scores = np.array([1.0, 0.0])
+    gs = GraspSet.from_poses(_level(xyz[list(order)]), scores=scores[list(order)], gripper=g)
+    table = np.column_stack([np.random.default_rng(0).uniform(-0.2, 0.2, (4000, 2)), np.zeros(4000)])
+    (cam,) = view_cameras(table, gs, g, 200, 200, views=("top",))
+    img = render_grasps(table, None, gs, g, 200, 200, views=("top",))
+    uv, _ = cam.project(xyz[0] + [-g.palm_depth / 2, 0.0, g.height / 2])  # the top palm's top face
+    assert _is_shade_of(img[int(uv[1]), int(uv[0])], score_colors(np.array([1.0]))[0])
+
+
+def test_hidden_gripper_parts_show_faintly_behind_points():
+    g = GripperConfig()
+    gs = GraspSet.from_poses(_level(np.array([[0.0, 0.0, -0.05]])), scores=np.array([1.0]), gripper=g)
+    xy = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 300), np.linspace(-0.2, 0.2, 300)), -1).reshape(-1, 2)
+    table = np.column_stack([xy, np.zeros(len(xy))])  # a dense grey table above the gripper
+    (cam,) = view_cameras(table, gs, g, 200, 200, views=("top",))
+    uv, _ = cam.project(np.array([-g.palm_depth / 2, 0.0, -0.05 + g.height / 2]))
+    ghost = render_grasps(table, np.full((len(table), 3), 0.5), gs, g, 200, 200, views=("top",))[int(uv[1]), int(uv[0])]
+    bare = render_grasps(table, np.full((len(table), 3), 0.5), gs, g, 200, 200, views=("top",), ghost=0.0)[int(uv[1]), int(uv[0])]
+    assert bare[0] == bare[1] == bare[2]  # the table alone: grey
+    assert ghost[1] > ghost[0] + 10  # tinted green by the hidden gripper
+
+
+def test_png_and_ply_exports(tmp_path):
+    s = known_grasp_scene(3000, seed=0)
+    g = GripperConfig()
+    gs = GraspSet.from_poses(s["grasp_poses"][:5], scores=np.linspace(0.2, 1, 5), gripper=g)
+    img = render_grasps(s["points"], s["colors"], gs, g)
+    write_png(tmp_path / "a.png", img)
+    o3d = import_open3d()
+    np.testing.assert_array_equal(np.asarray(o3d.io.read_image(str(tmp_path / "a.png"))), img)
+    export_scene(tmp_path / "s.ply", s["points"], s["colors"], gs, g)
+    head = (tmp_path / "s.ply").read_bytes()[:400].decode(errors="ignore")
+    assert f"element vertex {3000 + 5 * 3 * 8}" in head and f"element face {5 * 3 * 12}" in head
+    assert len(o3d.io.read_point_cloud(str(tmp_path / "s.ply")).points) == 3000 + 120
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "s.ply"))
+    tri = np.asarray(mesh.vertices)[np.asarray(mesh.triangles)]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    box_centres = tri.reshape(-1, 12, 3, 3).mean(axis=(1, 2))  # 12 triangles per box
+    out = tri.mean(axis=1) - np.repeat(box_centres, 12, axis=0)
+    assert (np.einsum("ij,ij->i", normals, out) > 0).all()  # every face wound outwards
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "s.ply"]
+
+
+def _scene_json(page: str) -> dict:
+    return json.loads(re.search(r"const SCENE = (.*);\n", page).group(1))
+
+
+def test_html_page_is_self_contained_and_subsampled(tmp_path):
+    s = known_grasp_scene(3000, seed=0)
+    g = GripperConfig()
+    gs = GraspSet.from_poses(s["grasp_poses"][:3], scores=np.array([0.1, 0.6, 0.9]), gripper=g)
+    page = scene_html(s["points"], s["colors"], gs, g, max_points=1000, title="t</script>")
+    assert "__REGNET_SCENE__" not in page and "http://" not in page and "https://" not in page
+    assert page.count("</script>") == 1  # the title cannot end the script early
+    sc = _scene_json(page)
+    assert sc["n_points"] == 1000 and sc["n_grasps"] == 3 and sc["title"] == "t</script>"
+    tri = np.frombuffer(__import__("base64").b64decode(sc["tri"]), "<f4").reshape(-1, 3) + sc["centre"]
+    assert len(tri) == 3 * 18 * 6
+    np.testing.assert_allclose(tri[:6 * 18].reshape(-1, 3).min(0), gripper_quads(gs[:1], g).corners.reshape(-1, 3).min(0), atol=1e-6)
+    export_scene(tmp_path / "x.html", s["points"], s["colors"], gs, g)
+    assert (tmp_path / "x.html").read_text().startswith("<!DOCTYPE html>")
+
+
+def test_interrupted_export_leaves_nothing(tmp_path, monkeypatch):
+    s = known_grasp_scene(500, seed=0)
+    g = GripperConfig()
+    gs = GraspSet.from_poses(s["grasp_poses"][:2], scores=np.array([0.3, 0.8]), gripper=g)
+    import regnet.render as render
+
+    def half_then_interrupt(self, data):
+        open(self, "wb").write(data[: len(data) // 2])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(render.Path, "write_bytes", half_then_interrupt)
+    for name in ("x.html", "x.ply"):
+        with pytest.raises(KeyboardInterrupt):
+            export_scene(tmp_path / name, s["points"], s["colors"], gs, g)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match=r"\.ply, \.glb or \.html"):
+        export_scene(tmp_path / "x.obj", s["points"], s["colors"], gs, g)
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (Debian: apt-get install chromium); .ci/run installs it")
+def test_html_page_renders_grippers_in_headless_chromium(tmp_path):
+    g = GripperConfig()
+    rng = np.random.default_rng(0)
+    table = np.column_stack([rng.uniform(-0.2, 0.2, (5000, 2)), np.zeros(5000)])
+    gs = GraspSet.from_poses(_level(np.array([[-0.05, -0.12, 0.05], [-0.05, 0.0, 0.05], [-0.05, 0.12, 0.05]])),
+                             scores=np.ones(3), gripper=g)
+    page = tmp_path / "scene.html"
+    export_scene(page, table, np.full((5000, 3), 0.55), gs, g)
+    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
+             "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600", "--virtual-time-budget=5000"]
+    dom = subprocess.run(flags + ["--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120).stdout
+    title = re.search(r"<title>(.*?)</title>", dom, re.S).group(1)
+    assert title == "regnet grasps: ok (5000 points, 3 grasps)", title
+    shot = tmp_path / "shot.png"
+    subprocess.run(flags + [f"--screenshot={shot}", page.as_uri()], capture_output=True, timeout=120, check=True)
+    img = np.asarray(import_open3d().io.read_image(str(shot)))[..., :3].astype(int)
+    assert img.shape[:2] == (600, 800)
+    green = (img[..., 1] > img[..., 0] + 40) & (img[..., 1] > img[..., 2] + 30)  # score 1.0 grippers, lit
+    assert green.sum() > 2000
+    assert (img[40:120, :100] == 255).all()  # white background left, under the status line
+    grey = (np.abs(img - img[..., :1]) < 6).all(-1) & (img[..., 0] > 60) & (img[..., 0] < 200)
+    assert grey.sum() > 2000  # the table's points
