@@ -25,7 +25,7 @@ from .geometry.gripper import GripperConfig
 from .raster import convex_fragments, draw_text, text_width, write_png
 
 __all__ = ["Camera", "SCORE_STOPS", "VIEWS", "export_scene", "gripper_corners", "gripper_quads", "render_grasps",
-           "scene_html", "score_colors", "view_camera", "write_png"]
+           "scene_html", "score_colors", "view_camera", "view_cameras", "write_png"]
 
 # corner k of a box has signs (x, y, z) = bits (4, 2, 1) of k; each face listed counter-clockwise seen from outside
 _BOX_QUADS = np.array([(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)])
@@ -243,7 +243,7 @@ _COLORBAR_WIDTH = 64
 
 def _draw_colorbar(img: np.ndarray, x: int, y: int, h: int) -> None:
     """The score colour bar (16 px wide, ``h`` tall, 1 at the top) with its title and labels, at ``(x, y)``."""
-    draw_text(img, "SCORE", x - 4, y - 14)
+    draw_text(img, "SCORE", x - 4, y - 18)
     s = np.linspace(1.0, 0.0, h)
     img[y : y + h, x : x + 16] = score_colors(s)[:, None, :]
     img[y - 1, x - 1 : x + 17] = img[y + h, x - 1 : x + 17] = 0
@@ -252,6 +252,41 @@ def _draw_colorbar(img: np.ndarray, x: int, y: int, h: int) -> None:
         ty = y + int(round((1 - v) * (h - 1)))
         img[ty, x + 16 : x + 20] = 0
         draw_text(img, f"{v:.1f}", x + 22, ty - 5)
+
+
+def _all_quads(grasps: GraspSet, gripper: GripperConfig) -> GripperQuads:
+    if len(grasps):
+        return gripper_quads(grasps, gripper)
+    return GripperQuads(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+
+
+def view_cameras(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig, width: int = 800, height: int = 600,
+                 up: np.ndarray | None = None, views: Sequence[str] = ("oblique",)) -> list[Camera]:
+    """The cameras :func:`render_grasps` draws its tiles with (same arguments), one per view.
+
+    Each looks at the cloud's median from ``3 x`` its 95th-percentile radius and
+    frames the points inside their 1-99% range per axis plus every gripper corner;
+    the last tile keeps a right margin free for the colour bar. A camera's pixel
+    coordinates are those of its own tile (tile k starts at column ``k * width``)."""
+    if not views:
+        raise ValueError("views must name at least one view")
+    pts = np.asarray(points, float).reshape(-1, 3)
+    up = np.array([0.0, 0.0, 1.0]) if up is None else _unit(np.asarray(up, float))
+    gc = _all_quads(grasps, gripper).corners.reshape(-1, 3)
+    if len(pts):
+        centre = np.median(pts, axis=0)
+        radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 95)) + 1e-3
+        lo, hi = np.percentile(pts, [1, 99], axis=0)
+        inlier = pts[(pts >= lo).all(1) & (pts <= hi).all(1)]
+    else:
+        centre = gc.mean(axis=0) if len(gc) else np.zeros(3)
+        radius, inlier = 0.2, np.zeros((0, 3))
+    fit = np.concatenate([inlier[:: max(1, len(inlier) // 20_000)], gc])  # framing needs no more
+    if len(fit) == 0:
+        fit = centre[None]
+    return [view_camera(view, centre, radius, up, fit, width, height,
+                        margin=(8, 24, _COLORBAR_WIDTH if k == len(views) - 1 else 8, 8))
+            for k, view in enumerate(views)]
 
 
 def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet, gripper: GripperConfig,
@@ -266,7 +301,7 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
             score (:func:`score_colors`, colour bar on the right of the last tile),
             flat-shaded, outlined; parts hidden behind points show at ``ghost`` opacity.
         up: the table normal in the points' frame (default +z); every view is
-            derived from it and the cloud's extent (:data:`VIEWS`, :func:`view_camera`).
+            derived from it and the cloud's extent (:data:`VIEWS`, :func:`view_cameras`).
         views: names from :data:`VIEWS`.
         point_size: splat size, pixels (None: from the points' density in each view).
             Points are eye-dome lit (no normals needed).
@@ -274,29 +309,14 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
     Returns:
         ``(height, width * len(views), 3)`` uint8.
     """
-    if not views:
-        raise ValueError("views must name at least one view")
+    cams = view_cameras(points, grasps, gripper, width, height, up, views)
     pts = np.asarray(points, float).reshape(-1, 3)
     up = np.array([0.0, 0.0, 1.0]) if up is None else _unit(np.asarray(up, float))
     pcol = _point_colors(pts, colors, up)
-    quads = gripper_quads(grasps, gripper) if len(grasps) else GripperQuads(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0, int))
+    quads = _all_quads(grasps, gripper)
     qcol = score_colors(grasps.scores) if len(grasps) else np.zeros((0, 3), np.uint8)
-    gc = quads.corners.reshape(-1, 3)
-    if len(pts):
-        centre = np.median(pts, axis=0)
-        radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 95)) + 1e-3
-        lo, hi = np.percentile(pts, [1, 99], axis=0)
-        inlier = pts[(pts >= lo).all(1) & (pts <= hi).all(1)]
-    else:
-        centre = gc.mean(axis=0) if len(gc) else np.zeros(3)
-        radius, inlier = 0.2, np.zeros((0, 3))
-    fit = np.concatenate([inlier[:: max(1, len(inlier) // 20_000)], gc])  # framing needs no more
-    if len(fit) == 0:
-        fit = centre[None]
     tiles = []
-    for k, view in enumerate(views):
-        right = _COLORBAR_WIDTH if k == len(views) - 1 else 8
-        cam = view_camera(view, centre, radius, up, fit, width, height, margin=(8, 24, right, 8))
+    for k, (view, cam) in enumerate(zip(views, cams)):
         tile = _render_tile(pts, pcol, quads, qcol, cam, width, height, point_size, ghost)
         draw_text(tile, view, 8, 8)
         if k == len(views) - 1:
