@@ -4,21 +4,36 @@ Scenes of YCB / user / procedural objects are dropped on a table in MuJoCo,
 rendered as noisy single-view point clouds, and labelled with collision-free
 grasps (python-fcl), antipodal scores and the point grasp confidence ``c_p``.
 Run ``python -m datagen --help``; the file format is documented in
-``datagen/README_SECTION.md``. Importing this package runs nothing.
+``docs/generator.md``. Importing this package runs nothing.
 """
 
 from __future__ import annotations
 
-from .config import CameraConfig, GenConfig, GraspConfig, NoiseConfig, SceneConfig, WorkspaceConfig
+from .config import (
+    CAMERAS,
+    PLACEMENTS,
+    CameraConfig,
+    GenConfig,
+    GraspConfig,
+    LayoutConfig,
+    NoiseConfig,
+    PlacementConfig,
+    SceneConfig,
+    WorkspaceConfig,
+)
 
 __all__ = [
+    "CAMERAS",
+    "PLACEMENTS",
     "CameraConfig",
     "GenConfig",
     "GraspConfig",
+    "LayoutConfig",
     "NoiseConfig",
+    "PlacementConfig",
     "SceneConfig",
     "WorkspaceConfig",
     "__version__",
 ]
 
-__version__ = "1.0.0"
+__version__ = "1.1.0"

@@ -17,36 +17,48 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 __all__ = [
+    "CAMERAS",
+    "CAMERA_MIXTURE",
     "CameraConfig",
     "GenConfig",
     "GraspConfig",
+    "LayoutConfig",
+    "MAX_SEED",
     "NoiseConfig",
+    "PLACEMENTS",
+    "PlacementConfig",
     "SCENE_TYPES",
     "SceneConfig",
     "WorkspaceConfig",
+    "check_seed",
 ]
+
+#: Largest accepted seed (numpy's SeedSequence takes any non-negative integer; 2^63 - 1 keeps
+#: it a JSON-safe int64 in the manifest).
+MAX_SEED = 2**63 - 1
+
+
+def check_seed(seed: int) -> None:
+    """Raises ``ValueError`` unless ``seed`` is an integer in ``[0, MAX_SEED]``."""
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"seed must be an integer in [0, 2^63 - 1], got {seed!r}")
 
 
 @dataclass(frozen=True)
-class CameraConfig:
-    """Kinect-v2-like pinhole depth camera and how the 4 views are placed.
+class PlacementConfig:
+    """Where the views of a scene are placed (a named preset in :data:`PLACEMENTS`).
 
-    The camera frame is OpenCV's: ``x`` right, ``y`` down, ``z`` forward
-    (viewing direction). ``camera_pose`` in the files is ``T_world_camera``.
+    Distribution, per view ``k`` of ``V``: azimuth ``phi0 + k * 360/V + U(-j, j)``
+    degrees with ``phi0 ~ U(0, 360)`` per scene; elevation above the table plane
+    ``U(elevation_range_deg)`` (90 = looking straight down); distance from the
+    camera to its look-at point ``U(lo', hi)`` with
+    ``lo' = max(lo, camera.noise.min_range + min_clearance)``, so that the table and
+    objects up to ``min_clearance`` tall are beyond the camera's minimum range (wide
+    placement: from 0.35 m for a D435, 0.52 m for a D415, 0.57 m for an Azure Kinect;
+    a real D415 cannot see closer than its 0.45 m either);
+    look-at point = table centre + ``U(-look_at_jitter, look_at_jitter)`` in x and y.
     """
 
-    width: int = 512
-    """Image width, pixels."""
-    height: int = 424
-    """Image height, pixels."""
-    fx: float = 365.5
-    """Focal length along x, pixels."""
-    fy: float = 365.5
-    """Focal length along y, pixels."""
-    cx: float = 255.5
-    """Principal point x, pixels."""
-    cy: float = 211.5
-    """Principal point y, pixels."""
     distance_range: tuple[float, float] = (0.6, 0.95)
     """Camera distance to its look-at point, metres (uniform)."""
     elevation_range_deg: tuple[float, float] = (35.0, 75.0)
@@ -55,19 +67,19 @@ class CameraConfig:
     """View ``k`` looks from azimuth ``phi0 + k * 360/views + U(-j, j)``, degrees."""
     look_at_jitter: float = 0.05
     """Look-at point = table centre + U(-j, j) in x and y, metres."""
-
-    def intrinsics(self) -> list[list[float]]:
-        """The 3x3 intrinsic matrix ``K`` as nested lists (pixels)."""
-        return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+    min_clearance: float = 0.07
+    """The nearest drawn distance is the camera's ``min_range`` plus this, metres."""
 
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Depth-sensor noise model (see ``sensor.py``).
+    """Depth-sensor noise model (see ``sensor.py``); every camera model has its own.
 
-    Axial noise follows Nguyen, Izadi & Lovell (2012):
-    ``sigma_z(z, theta) = a0 + a1 (z - z0)^2 + a2 / sqrt(z) * theta^2 / (pi/2 - theta)^2``.
-    Lateral noise is produced by jittering each pixel's ray.
+    Axial noise: ``sigma_z(z, theta) = a0 + a1 (z - z0)^2 + a2 / sqrt(z) * theta^2 / (pi/2 - theta)^2``.
+    With ``z0 = 0.4`` this is Nguyen, Izadi & Lovell (2012)'s time-of-flight / structured-light
+    model; with ``z0 = 0`` it is the active-stereo RMS error ``a0 + a1 z^2`` (Intel's
+    ``z^2 * subpixel / (f_px * baseline)``). Lateral noise is produced by jittering each
+    pixel's ray; depth is then rounded to ``depth_quantum`` (a uint16 mm image: 0.001).
     """
 
     enabled: bool = True
@@ -100,6 +112,86 @@ class NoiseConfig:
     """Farthest valid depth, metres."""
     color_noise: float = 0.02
     """Std of the per-point rgb noise (rgb in [0, 1])."""
+    depth_quantum: float = 0.0
+    """Depth is rounded to a multiple of this, metres (0 = no rounding; 0.001 = a millimetre depth image)."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A pinhole depth camera model: resolution, intrinsics and noise (:data:`CAMERAS`).
+
+    The camera frame is OpenCV's: ``x`` right, ``y`` down, ``z`` forward
+    (viewing direction). ``camera_pose`` in the files is ``T_world_camera``.
+    The defaults are the ``kinect_v2`` model (the generator's original camera).
+    """
+
+    name: str = "kinect_v2"
+    """Model name, the key in :data:`CAMERAS` (stored per view in the scene file)."""
+    width: int = 512
+    """Image width, pixels."""
+    height: int = 424
+    """Image height, pixels."""
+    fx: float = 365.5
+    """Focal length along x, pixels."""
+    fy: float = 365.5
+    """Focal length along y, pixels."""
+    cx: float = 255.5
+    """Principal point x, pixels."""
+    cy: float = 211.5
+    """Principal point y, pixels."""
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    """The model's depth noise."""
+
+    def intrinsics(self) -> list[list[float]]:
+        """The 3x3 intrinsic matrix ``K`` as nested lists (pixels)."""
+        return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+
+
+def _stereo_noise(a1: float, min_range: float) -> NoiseConfig:
+    """Active-stereo noise: RMS ``0.0002 + a1 z^2`` m, mm quantisation, less lateral jitter."""
+    return NoiseConfig(axial_a0=0.0002, axial_a1=a1, axial_z0=0.0, lateral_px=0.5, random_dropout=0.01,
+                       min_range=min_range, max_range=3.0, depth_quantum=0.001)
+
+
+#: The camera models: name -> config. Sources of the figures (facts, rounded):
+#:
+#: * ``kinect_v2``: 512 x 424, fx = fy = 365.5 px (the generator's original camera, a Kinect v2
+#:   calibration); noise of Nguyen, Izadi & Lovell 2012 (ToF): 1.2 mm at 0.4 m, 1.9 mm at 1 m.
+#: * ``azure_kinect``: NFOV unbinned depth mode, 640 x 576 (its native depth image; the 1280 x 720
+#:   colour-aligned image is a resampling of it, so the native grid gives the true point density),
+#:   fx = fy = 504 px (typical factory calibration of the undistorted NFOV image; the datasheet's
+#:   75 x 65 degree field of view includes lens distortion), range 0.5-3.86 m (datasheet); random
+#:   error std below ~2 mm up to 2 m (Toelgyessy et al. 2021, Sensors 21(2):413; the datasheet's
+#:   <= 17 mm is a worst case): here 0.8 mm + 0.8 mm/m^2 (z - 0.4)^2, mm quantisation.
+#: * ``d415``: RealSense D415 at 1280 x 720, depth aligned to its colour camera (69 x 42 degrees:
+#:   fx = fy = 931 px; a real aligned frame in ``shared/data/real/bin_toys`` has 927 px); Intel's
+#:   RMS error formula ``z^2 * subpixel / (f * baseline)`` (white paper "Tuning depth cameras for
+#:   best performance") with subpixel 0.08, baseline 55 mm and the depth imager's f = 1004 px
+#:   (65 degrees HFOV at 1280): 1.45 mm/m^2 * z^2 (0.36 mm at 0.5 m, consistent with the real bin_toys
+#:   floor, whose plane residual at 0.45 m is 0.3 mm, the 1 mm quantisation's own 0.29 mm); min-Z 0.45 m.
+#: * ``d435``: RealSense D435 depth at 1280 x 720, 87 x 58 degrees: fx = fy = 650 px; the same formula
+#:   with baseline 50 mm and f = 674 px: 2.37 mm/m^2 * z^2 (0.59 mm at 0.5 m), noisier than the
+#:   D415 (wider field of view, shorter baseline); min-Z 0.28 m.
+CAMERAS: dict[str, CameraConfig] = {
+    "kinect_v2": CameraConfig(),
+    "azure_kinect": CameraConfig(
+        "azure_kinect", 640, 576, 504.0, 504.0, 319.5, 287.5,
+        NoiseConfig(axial_a0=0.0008, axial_a1=0.0008, min_range=0.5, max_range=3.86, depth_quantum=0.001),
+    ),
+    "d415": CameraConfig("d415", 1280, 720, 931.0, 931.0, 639.5, 359.5, _stereo_noise(0.00145, 0.45)),
+    "d435": CameraConfig("d435", 1280, 720, 650.0, 650.0, 639.5, 359.5, _stereo_noise(0.00237, 0.28)),
+}
+
+#: ``--camera mixed``: model -> probability (the 1280 x 720 cameras of common grasping set-ups get
+#: most of the mass; the Kinect v2 stays in).
+CAMERA_MIXTURE: dict[str, float] = {"kinect_v2": 0.15, "azure_kinect": 0.25, "d415": 0.3, "d435": 0.3}
+
+#: View placements: name -> config. ``kinect_v2`` is the original set-up (0.6-0.95 m, 35-75 degrees);
+#: ``wide`` covers common real set-ups: 0.35-1.2 m, 30-90 degrees (straight down included).
+PLACEMENTS: dict[str, PlacementConfig] = {
+    "kinect_v2": PlacementConfig(),
+    "wide": PlacementConfig(distance_range=(0.35, 1.2), elevation_range_deg=(30.0, 90.0)),
+}
 
 
 @dataclass(frozen=True)
@@ -168,6 +260,74 @@ class SceneConfig:
 
 
 @dataclass(frozen=True)
+class LayoutConfig:
+    """What surrounds the objects: table size, bin walls, distractor bodies, colours.
+
+    The defaults are the original scene (one square table of ``SceneConfig.table_half_extent``,
+    nothing else, each object coloured from its name). Distributions, per scene:
+
+    * **table** (``randomize_table``): half sides ``hx, hy ~ U(table_half_range)`` independently;
+    * **bin** with probability ``bin_probability``: four walls standing on the table around the
+      drop region (no bin floor: the table top is the floor), inner half sides
+      ``~ U(bin_inner_half_range)`` each, wall height ``~ U(bin_wall_height_range)``, thickness
+      ``~ U(bin_wall_thickness_range)``, yawed by ``U(-bin_yaw_deg, bin_yaw_deg)``; objects are
+      dropped inside it from above its rim;
+    * **distractors** with probability ``distractor_probability``: ``n ~ U{distractor_count_range}``
+      robot-like bodies, each a box (sides 4-15 cm) or an upright cylinder (radius 3-8 cm), whose top is
+      ``U(distractor_height_range)`` above the table top, at a random azimuth and ``U(distractor_radius_range)``
+      from the table centre (outside the bin if there is one); beyond the table edge it stands on the
+      floor (0.5 m below the table top), on the table it stands on the table top;
+    * **colours** (``randomize_colors``): every object, the table, the bin and each distractor get an rgb
+      drawn per scene (hue ``U(0, 1)``, saturation ``U(0, 1)``, value ``U(0.2, 1)``; the table
+      saturation ``U(0, 0.5)``); otherwise objects keep their name colour, the bin is a fixed blue-grey
+      and distractors a fixed grey.
+
+    Walls and distractors collide in the drop simulation, appear in the views (object id
+    :data:`datagen.sensor.BIN_ID` / :data:`datagen.sensor.DISTRACTOR_ID`) and in the scene cloud, are
+    obstacles of the grasp collision check and never get grasps.
+    """
+
+    randomize_table: bool = False
+    """Draw the table's half sides from ``table_half_range`` (else the square ``SceneConfig.table_half_extent``)."""
+    table_half_range: tuple[float, float] = (0.22, 0.6)
+    """Range of each table half side, metres (>= the widest drop region plus a margin)."""
+    bin_probability: float = 0.0
+    """Probability that a scene has a bin around its objects."""
+    bin_inner_half_range: tuple[float, float] = (0.15, 0.24)
+    """Inner half side of the bin (each of x and y), metres."""
+    bin_wall_height_range: tuple[float, float] = (0.04, 0.15)
+    """Wall height above the table top, metres."""
+    bin_wall_thickness_range: tuple[float, float] = (0.006, 0.02)
+    """Wall thickness, metres."""
+    bin_yaw_deg: float = 20.0
+    """The bin is turned by ``U(-b, b)`` about the vertical, degrees."""
+    distractor_probability: float = 0.0
+    """Probability that a scene has distractor bodies."""
+    distractor_count_range: tuple[int, int] = (1, 3)
+    """Number of distractors (inclusive range)."""
+    distractor_height_range: tuple[float, float] = (0.1, 0.5)
+    """Height of a distractor's top above the table top, metres."""
+    distractor_radius_range: tuple[float, float] = (0.2, 0.45)
+    """Horizontal distance of a distractor's axis from the table centre, metres."""
+    randomize_colors: bool = False
+    """Draw every colour per scene (see above) instead of the objects' name colours."""
+
+    def __post_init__(self) -> None:
+        for name in ("bin_probability", "distractor_probability"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
+        for name in ("table_half_range", "bin_inner_half_range", "bin_wall_height_range",
+                     "bin_wall_thickness_range", "distractor_height_range", "distractor_radius_range"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+                raise ValueError(f"{name} must be 0 < lo <= hi, got {(lo, hi)!r}")
+        lo, hi = self.distractor_count_range
+        if int(lo) != lo or int(hi) != hi or not 0 <= lo <= hi:
+            raise ValueError(f"distractor_count_range must be integers 0 <= lo <= hi, got {(lo, hi)!r}")
+
+
+@dataclass(frozen=True)
 class GraspConfig:
     """Grasp candidate sampling, antipodal scoring and the c_p label."""
 
@@ -209,10 +369,22 @@ class GenConfig:
     """Views per scene."""
     scene_points_per_m2: float = 40000.0
     """Area density of the complete scene cloud (objects and cropped table), points per m^2."""
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    """Camera model and view placement."""
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    """Depth noise model."""
+    cameras: tuple[CameraConfig, ...] = (CameraConfig(),)
+    """The camera models views are rendered with (see :data:`CAMERAS`)."""
+    camera_weights: tuple[float, ...] = (1.0,)
+    """Probability of each of ``cameras`` (normalised); one model needs no draw."""
+    camera_per_view: bool = False
+    """Draw the model per view (True) or once per scene (False)."""
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+    """View placement (see :data:`PLACEMENTS`)."""
+    cull_rays: bool = False
+    """Cast only the pixels whose rays can reach the workspace (its projected bounding box plus 8 px):
+    the same kind of views ~2-4x faster at 1280 x 720, but other random draws than the full-image cast."""
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
+    """Table size, bins, distractors and colours."""
+    scene_cloud_margin: float = 0.1
+    """Bin and distractor surface within this distance outside the workspace is in the scene cloud
+    (a gripper at the workspace edge reaches that far), metres."""
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
     """Crop of the views."""
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -225,6 +397,17 @@ class GenConfig:
             raise ValueError(f"views must be a positive integer, got {self.views!r}")
         if not math.isfinite(self.scene_points_per_m2) or self.scene_points_per_m2 <= 0:
             raise ValueError("scene_points_per_m2 must be positive")
+        check_seed(self.seed)
+        if not self.cameras or len(self.cameras) != len(self.camera_weights):
+            raise ValueError("cameras and camera_weights must be non-empty and of the same length")
+        w = self.camera_weights
+        if not all(math.isfinite(x) and x >= 0 for x in w) or sum(w) <= 0:
+            raise ValueError(f"camera_weights must be non-negative with a positive sum, got {w!r}")
+
+    def camera_probabilities(self) -> list[float]:
+        """``camera_weights`` normalised to sum to 1."""
+        t = float(sum(self.camera_weights))
+        return [float(x) / t for x in self.camera_weights]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe nested dict of every field."""

@@ -27,7 +27,10 @@ Pipeline per scene (all in the world frame, gripper from
    pass the **point pre-filter** (a dense object-surface sample strictly inside
    the palm or a finger certainly collides; ``regnet.ops.gripper_point_counts``)
    and then the **exact collision check** with python-fcl: palm and both
-   fingers as ``fcl.Box`` against per-object BVH meshes and the table box.
+   fingers as ``fcl.Box`` against per-object BVH meshes, the table box and the
+   obstacles (bin walls, distractors: ``fcl.Box`` / ``fcl.Cylinder``; they are
+   sampled for the point pre-filter too, and never get grasps: the antipodal
+   rays must hit an object, id >= 1).
    At most ``max_grasps_per_center`` collision-free grasps are kept per centre.
 """
 
@@ -40,8 +43,9 @@ import numpy as np
 from regnet.geometry import GripperConfig
 
 from .config import GraspConfig
+from .layout import BOX, Obstacles
 from .objects import ObjectAsset
-from .sensor import SceneMeshes, sample_surface
+from .sensor import SceneMeshes, sample_surface, table_halves
 
 __all__ = [
     "GraspResult",
@@ -54,8 +58,7 @@ __all__ = [
     "sample_centers",
 ]
 
-#: The gripper parts that collide (closing area excluded).
-_HAND = ("palm", "left_finger", "right_finger")
+from regnet.geometry.rules import HAND_BOXES as _HAND  # noqa: E402  (the gripper parts that collide)
 
 
 @dataclass
@@ -230,7 +233,7 @@ def antipodal_scores(
     hw = 0.5 * gripper.width
     o = np.concatenate([c + y * hw, c - y * hw])
     d = np.concatenate([-y, y])
-    t, obj, n = scene.cast(o, d)
+    t, obj, n, _ = scene.cast(o, d)
     tl, tr = t[:N], t[N:]
     ol, orr = obj[:N], obj[N:]
     valid = np.isfinite(tl) & np.isfinite(tr) & (tl + tr <= gripper.width) & (ol == orr) & (ol >= 1)
@@ -243,12 +246,15 @@ class SceneCollider:
     """Exact gripper-vs-scene collision test with python-fcl.
 
     Objects are BVH meshes in their own frame (built once per asset and
-    process) placed with their world pose; the table is an ``fcl.Box``.
+    process) placed with their world pose; the table (half side ``table_half``
+    or half sides ``(hx, hy)``) is an ``fcl.Box``; ``obstacles`` are boxes and
+    upright cylinders.
     """
 
     _bvh_cache: dict[int, object] = {}
 
-    def __init__(self, assets: list[ObjectAsset], poses: np.ndarray, table_half: float, table_thickness: float, gripper: GripperConfig):
+    def __init__(self, assets: list[ObjectAsset], poses: np.ndarray, table_half: float | tuple[float, float],
+                 table_thickness: float, gripper: GripperConfig, obstacles: Obstacles | None = None):
         import fcl
 
         self._fcl = fcl
@@ -267,8 +273,16 @@ class SceneCollider:
             self.objects.append(fcl.CollisionObject(m[1], fcl.Transform(T[:3, :3], T[:3, 3])))
             wv = a.hull_vertices @ T[:3, :3].T + T[:3, 3]
             self.aabbs.append((wv.min(0), wv.max(0)))
-        tbox = fcl.Box(2 * table_half, 2 * table_half, table_thickness)
+        hx, hy = table_halves(table_half)
+        tbox = fcl.Box(2 * hx, 2 * hy, table_thickness)
         self.table = fcl.CollisionObject(tbox, fcl.Transform(np.eye(3), np.array([0.0, 0.0, -0.5 * table_thickness])))
+        ob = obstacles if obstacles is not None else Obstacles.empty()
+        for kind, size, T in zip(ob.kind, ob.size, ob.pose):
+            geom = fcl.Box(*size) if kind == BOX else fcl.Cylinder(float(size[0]), float(size[2]))
+            self.objects.append(fcl.CollisionObject(geom, fcl.Transform(T[:3, :3], T[:3, 3])))
+            half = 0.5 * size if kind == BOX else 0.5 * np.array([2 * size[0], 2 * size[0], size[2]])
+            ext = np.abs(T[:3, :3]) @ half
+            self.aabbs.append((T[:3, 3] - ext, T[:3, 3] + ext))
         self.lo = np.array([a[0] for a in self.aabbs]).reshape(-1, 3)
         self.hi = np.array([a[1] for a in self.aabbs]).reshape(-1, 3)
         hb = hand_boxes(gripper)
@@ -277,8 +291,17 @@ class SceneCollider:
         self._boxes = [fcl.CollisionObject(fcl.Box(*(b[1] - b[0])), fcl.Transform()) for b in hb]
         self._req = fcl.CollisionRequest()
 
+    @classmethod
+    def from_scene(cls, scene: dict, assets: list[ObjectAsset], gripper: GripperConfig, table_half: float = 0.4,
+                   table_thickness: float = 0.05) -> "SceneCollider":
+        """The collider of a scene file's dict (``object_poses``, ``table_half``, ``obstacle_*``);
+        ``assets`` are its objects in ``object_names`` order; files without ``table_half`` use the given one."""
+        th = tuple(float(x) for x in scene["table_half"]) if "table_half" in scene else table_half
+        poses = np.asarray(scene["object_poses"], np.float64).reshape(-1, 4, 4)
+        return cls(assets, poses, th, table_thickness, gripper, Obstacles.from_arrays(scene))
+
     def collides(self, origin: np.ndarray, R: np.ndarray) -> bool:
-        """True if the palm or a finger intersects an object mesh or the table."""
+        """True if the palm or a finger intersects an object mesh, an obstacle or the table."""
         fcl = self._fcl
         wc = self._corners @ R.T + origin
         lo, hi = wc.min(0), wc.max(0)
@@ -304,12 +327,13 @@ def generate_grasps(
     cfg: GraspConfig,
     gripper: GripperConfig,
     rng: np.random.Generator,
-    table_half: float,
+    table_half: float | tuple[float, float],
     table_thickness: float,
 ) -> GraspResult:
     """The collision-free grasp set G of a posed scene (see the module docstring).
 
-    ``assets[k]`` / ``poses[k]`` / ``scene.vertices[k]`` describe object id ``k + 1``.
+    ``assets[k]`` / ``poses[k]`` / ``scene.vertices[k]`` describe object id ``k + 1``;
+    ``scene.obstacles`` are obstacles of the collision check.
     """
     pts, Rs, cids = [], [], []
     surf = []
@@ -349,8 +373,11 @@ def generate_grasps(
     cc = cidx[idx]
     first = np.searchsorted(cc, cc, side="left")
     rank = np.arange(len(cc)) - first
+    for v, f in scene.obstacle_vertices_faces:
+        area = 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
+        surf.append(sample_surface(v, f, max(64, int(area / cfg.prefilter_spacing**2)), rng)[0])
     surf_pts = np.concatenate(surf)
-    collider = SceneCollider(assets, poses, table_half, table_thickness, gripper)
+    collider = SceneCollider(assets, poses, table_half, table_thickness, gripper, scene.obstacles)
     taken = np.zeros(n_centers, np.int32)
     sel = []
     n_fcl = n_pts = 0

@@ -10,9 +10,10 @@ import numpy as np
 
 from regnet.geometry import GripperConfig
 
-from .config import GenConfig
+from .config import SCENE_TYPES, CameraConfig, GenConfig
 from .grasps import generate_grasps
 from .labels import point_confidence
+from .layout import random_colors, sample_layout
 from .objects import ObjectSet
 from .sensor import SceneMeshes, render_view, sample_camera_poses, sample_scene_cloud
 from .scene import drop_objects
@@ -21,7 +22,7 @@ from .writer import scene_file_name, view_file_name, write_npz
 __all__ = ["GENERATOR_VERSION", "Job", "generate_scene", "scene_rngs"]
 
 #: Version of the data format / generator, stored in the manifest.
-GENERATOR_VERSION = "1.0.0"
+GENERATOR_VERSION = "1.1.0"
 
 
 @dataclass(frozen=True)
@@ -39,10 +40,26 @@ class Job:
 
 
 def scene_rngs(seed: int, index: int, views: int) -> dict[str, np.random.Generator]:
-    """Independent generators of scene ``index``, from ``SeedSequence([seed, index])``."""
+    """Independent generators of scene ``index``, from ``SeedSequence([seed, index])``.
+
+    The streams added later (``layout``, ``colors``, ``camera_models``) come after the
+    original ones, so the original streams of a seed are unchanged.
+    """
     ss = np.random.SeedSequence([int(seed), int(index)])
     names = ["pick", "drop", "grasp", "cloud", "cameras"] + [f"view{k}" for k in range(views)]
+    names += ["layout", "colors", "camera_models"]
     return {n: np.random.default_rng(s) for n, s in zip(names, ss.spawn(len(names)))}
+
+
+def view_cameras(cfg: GenConfig, rng: np.random.Generator) -> list[CameraConfig]:
+    """The camera model of each view: one draw from the mixture per scene, or one per view
+    (``cfg.camera_per_view``); no draw when there is one model."""
+    if len(cfg.cameras) == 1:
+        return [cfg.cameras[0]] * cfg.views
+    p = cfg.camera_probabilities()
+    if cfg.camera_per_view:
+        return [cfg.cameras[int(i)] for i in rng.choice(len(p), size=cfg.views, p=p)]
+    return [cfg.cameras[int(rng.choice(len(p), p=p))]] * cfg.views
 
 
 def _world_mesh(asset, T: np.ndarray) -> np.ndarray:
@@ -59,13 +76,14 @@ def generate_scene(job: Job, index: int) -> dict:
     lo, hi = cfg.scene.object_count_range
     names = list(objs.names)
     on = None
+    layout = sample_layout(cfg.layout, cfg.scene.table_half_extent, SCENE_TYPES[cfg.scene.scene_type][2], rngs["layout"])
     for _attempt in range(5):
         n = int(rngs["pick"].integers(lo, hi + 1))
         pick = rngs["pick"].choice(len(names), size=n, replace=n > len(names))
         assets = [objs.get(names[i]) for i in pick]
         t1 = time.perf_counter()
         tm["load"] = tm.get("load", 0.0) + t1 - t0
-        drop = drop_objects(assets, cfg.scene, rngs["drop"])
+        drop = drop_objects(assets, cfg.scene, rngs["drop"], layout)
         t0 = time.perf_counter()
         tm["drop"] = tm.get("drop", 0.0) + t0 - t1
         on = np.flatnonzero(drop.on_table)
@@ -74,26 +92,28 @@ def generate_scene(job: Job, index: int) -> dict:
     assets = [assets[i] for i in on]
     poses = drop.poses[on]
     verts = [_world_mesh(a, T) for a, T in zip(assets, poses)]
-    from .sensor import TABLE_COLOR
-
-    colors = np.vstack([TABLE_COLOR] + [a.color for a in assets]) if assets else TABLE_COLOR[None]
+    if cfg.layout.randomize_colors:
+        obj_colors = random_colors(len(assets), rngs["colors"])
+    else:
+        obj_colors = np.array([a.color for a in assets]).reshape(-1, 3)
+    colors = np.vstack([layout.table_color[None], obj_colors])
     sc = cfg.scene
-    meshes = SceneMeshes(verts, [a.faces for a in assets], colors, sc.table_half_extent, sc.table_thickness)
+    meshes = SceneMeshes(verts, [a.faces for a in assets], colors, layout.table_half, sc.table_thickness, layout.obstacles)
     t1 = time.perf_counter()
     tm["build"] = t1 - t0
-    G = generate_grasps(assets, poses, meshes, cfg.grasp, gripper, rngs["grasp"], sc.table_half_extent, sc.table_thickness)
+    G = generate_grasps(assets, poses, meshes, cfg.grasp, gripper, rngs["grasp"], layout.table_half, sc.table_thickness)
     t0 = time.perf_counter()
     tm["grasps"] = t0 - t1
-    sp, sn, sid = sample_scene_cloud(meshes, cfg.scene_points_per_m2, cfg.workspace, rngs["cloud"])
-    cams = sample_camera_poses(cfg.views, cfg.camera, rngs["cameras"])
-    views = [render_view(meshes, cams[k], cfg.camera, cfg.noise, cfg.workspace, rngs[f"view{k}"]) for k in range(cfg.views)]
+    sp, sn, sid = sample_scene_cloud(meshes, cfg.scene_points_per_m2, cfg.workspace, rngs["cloud"], cfg.scene_cloud_margin)
+    models = view_cameras(cfg, rngs["camera_models"])
+    cams = sample_camera_poses(cfg.placement, models, rngs["cameras"])
+    views = [render_view(meshes, cams[k], models[k], cfg.workspace, rngs[f"view{k}"], cfg.cull_rays) for k in range(cfg.views)]
     t1 = time.perf_counter()
     tm["render"] = t1 - t0
     confs = [point_confidence(v.points, G.centers, cfg.grasp.d_th) for v in views]
     t0 = time.perf_counter()
     tm["labels"] = t0 - t1
     scene_name = scene_file_name(index)
-    K = cfg.camera.intrinsics()
     grasp_arrays = {
         "grasp_poses": G.poses.astype(np.float32),
         "grasp_centers": G.centers.astype(np.float32),
@@ -108,7 +128,7 @@ def generate_scene(job: Job, index: int) -> dict:
             "confidence": c.astype(np.float16),
             **grasp_arrays,
             "camera_pose": v.camera_pose.astype(np.float32),
-            "camera_intrinsics": np.asarray(K, np.float32),
+            "camera_intrinsics": np.asarray(models[k].intrinsics(), np.float32),
             "scene_file": np.array(scene_name),
             "scene_index": np.array(index, np.int32),
             "view_index": np.array(k, np.int32),
@@ -125,6 +145,9 @@ def generate_scene(job: Job, index: int) -> dict:
             "object_poses": poses.astype(np.float32).reshape(-1, 4, 4),
             "object_colors": colors.astype(np.float32),
             "camera_poses": cams.astype(np.float32),
+            "camera_models": np.array([m.name for m in models], dtype=np.str_),
+            "table_half": np.asarray(layout.table_half, np.float32),
+            **layout.obstacles.to_arrays(),
             "scene_index": np.array(index, np.int32),
             "scene_type": np.array(cfg.scene.scene_type),
             "settled": np.array(bool(drop.settled)),

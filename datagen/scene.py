@@ -1,7 +1,9 @@
 """Drop objects onto the table in MuJoCo (``mujoco.MjSpec``) and record their rest poses.
 
-* table: a ``2h x 2h`` box whose top is the plane ``z = 0``, plus a floor
+* table: a ``2hx x 2hy`` box whose top is the plane ``z = 0``, plus a floor
   plane at ``z = -0.5`` m that catches objects rolling off;
+* obstacles (bin walls, distractors of :mod:`datagen.layout`): static box and
+  cylinder geoms; with a bin the objects start above its rim, inside it;
 * each object: a free-joint body whose frame is the asset frame (centre of
   mass), with one mesh geom on the cached convex hull;
 * solver: ``implicitfast``, 4 ms steps, elliptic friction cones with
@@ -24,6 +26,7 @@ import numpy as np
 from regnet.geometry import random_rotations
 
 from .config import SCENE_TYPES, SceneConfig
+from .layout import BOX, FLOOR_Z, Obstacles, SceneLayout
 from .objects import ObjectAsset
 
 __all__ = ["DropResult", "contact_pairs", "drop_objects", "initial_poses"]
@@ -43,21 +46,35 @@ class DropResult:
     """True if the rest test passed before the time cap."""
 
 
-def initial_poses(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator) -> np.ndarray:
+def initial_poses(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator,
+                  layout: SceneLayout | None = None) -> np.ndarray:
     """Random, non-overlapping start poses above the table, (K, 4, 4).
 
-    xy is uniform in the scene type's drop square; objects are stacked in
-    z by their bounding spheres so no two start interpenetrating.
+    xy is uniform in the scene type's drop square (inside the bin, if the
+    layout has one: the square shrinks so the object's bounding sphere fits);
+    objects are stacked in z by their bounding spheres so no two start
+    interpenetrating, above the bin rim and above any obstacle within reach.
     """
     _, _, half, h0, step = SCENE_TYPES[cfg.scene_type]
     K = len(assets)
     R = random_rotations(K, rng)
     T = np.tile(np.eye(4), (K, 1, 1))
     placed: list[tuple[np.ndarray, float, float]] = []
+    obs = layout.obstacles if layout is not None else Obstacles.empty()
+    oxy, orad, otop = obs.footprints()
     for i, a in enumerate(assets):
         r = float(np.max(np.linalg.norm(a.hull_vertices, axis=1)))
-        xy = rng.uniform(-half, half, size=2)
+        h = half
+        if layout is not None and layout.bin_inner_half is not None:
+            c, s = abs(np.cos(layout.bin_yaw)), abs(np.sin(layout.bin_yaw))
+            h = min(half, max(0.0, (layout.bin_inner_half - r) / (c + s)))
+        xy = rng.uniform(-h, h, size=2)
         z = h0 + r + step * i * 0.25
+        if layout is not None:
+            z += layout.bin_height
+            near = np.linalg.norm(oxy - xy, axis=1) < orad + r
+            if near.any():
+                z = max(z, float(otop[near].max()) + r + 0.005)
         for pxy, pz, pr in placed:
             if np.linalg.norm(xy - pxy) < r + pr:
                 z = max(z, pz + pr + r + 0.005)
@@ -68,7 +85,8 @@ def initial_poses(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Ge
     return T
 
 
-def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, walls: bool = False):
+def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, walls: bool = False,
+                 layout: SceneLayout | None = None):
     import mujoco
 
     spec = mujoco.MjSpec()
@@ -77,22 +95,32 @@ def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, wa
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = cfg.impratio
     wb = spec.worldbody
-    h = cfg.table_half_extent
+    hx, hy = layout.table_half if layout is not None else (cfg.table_half_extent, cfg.table_half_extent)
     fr = list(cfg.friction)
     wb.add_geom(
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[h, h, 0.5 * cfg.table_thickness],
+        size=[hx, hy, 0.5 * cfg.table_thickness],
         pos=[0.0, 0.0, -0.5 * cfg.table_thickness],
         condim=6,
         friction=fr,
     )
-    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1], pos=[0.0, 0.0, -0.5], condim=3)
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1], pos=[0.0, 0.0, FLOOR_Z], condim=3)
     if walls:  # geoms 2..5: the temporary bin of the stacked scenes
         b, t, hz = cfg.stack_bin_half, 0.01, 0.75
         for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             size = [t, b + t, hz] if sx else [b + t, t, hz]
             wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=[sx * (b + t), sy * (b + t), hz], condim=3)
     q = np.zeros(4)
+    if layout is not None:
+        ob = layout.obstacles
+        for kind, size, T in zip(ob.kind, ob.size, ob.pose):
+            mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).ravel())
+            if kind == BOX:
+                wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(0.5 * size).tolist(), pos=T[:3, 3].tolist(),
+                            quat=q.tolist(), condim=6, friction=fr)
+            else:
+                wb.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(size[0]), 0.5 * float(size[2]), 0.0],
+                            pos=T[:3, 3].tolist(), quat=q.tolist(), condim=6, friction=fr)
     for i, a in enumerate(assets):
         spec.add_mesh(
             name=f"hull{i}",
@@ -112,8 +140,10 @@ def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, wa
     return spec.compile()
 
 
-def drop_objects(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator) -> DropResult:
-    """Simulate the drop until rest; see the module docstring.
+def drop_objects(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Generator,
+                 layout: SceneLayout | None = None) -> DropResult:
+    """Simulate the drop until rest, onto ``layout``'s table and among its obstacles (None: the
+    square ``cfg.table_half_extent`` table alone); see the module docstring.
 
     Scene type ``stacked`` drops the objects into a temporary square bin
     (walls ``stack_bin_half`` from the centre) so they pile up; once the
@@ -124,9 +154,9 @@ def drop_objects(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Gen
     import mujoco
 
     K = len(assets)
-    T0 = initial_poses(assets, cfg, rng)
+    T0 = initial_poses(assets, cfg, rng, layout)
     walls = cfg.scene_type == "stacked"
-    model = _build_model(assets, T0, cfg, walls)
+    model = _build_model(assets, T0, cfg, walls, layout)
     data = mujoco.MjData(model)
     bodies = np.arange(1, K + 1)
     need = max(1, int(round(cfg.rest_duration / cfg.timestep)))
@@ -163,7 +193,7 @@ def drop_objects(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Gen
     poses[:, :3, :3] = data.xmat[bodies].reshape(K, 3, 3)
     poses[:, :3, 3] = data.xpos[bodies]
     on_table = poses[:, 2, 3] > 0.0
-    h = cfg.table_half_extent
+    h = np.asarray(layout.table_half if layout is not None else (cfg.table_half_extent,) * 2)
     on_table &= np.all(np.abs(poses[:, :2, 3]) < h, axis=1)
     return DropResult(poses, on_table, steps * cfg.timestep, settled)
 
@@ -178,8 +208,10 @@ def contact_pairs(assets: list[ObjectAsset], poses: np.ndarray, cfg: SceneConfig
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     out = set()
+    body = model.geom_bodyid
     for c in data.contact[: data.ncon]:
-        if c.geom1 >= 2 and c.geom2 >= 2 and c.dist < tol:
-            i, j = sorted((int(c.geom1) - 2, int(c.geom2) - 2))
+        b1, b2 = int(body[c.geom1]), int(body[c.geom2])
+        if b1 >= 1 and b2 >= 1 and c.dist < tol:  # body k is object k - 1; body 0 holds the static geoms
+            i, j = sorted((b1 - 1, b2 - 1))
             out.add((i, j))
     return out

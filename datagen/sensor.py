@@ -1,10 +1,12 @@
-"""Ray-cast depth views with a Kinect-like noise model, and the complete scene cloud.
+"""The depth sensor: ray-cast noisy views of a camera model, and the complete scene cloud.
 
 Rendering uses open3d's ``t.geometry.RaycastingScene`` (Embree) on the posed
-object meshes plus the table box. One ray per pixel of a pinhole camera
-(OpenCV convention: x right, y down, z forward).
+object meshes, the table box and the obstacles (bin walls, distractors). One
+ray per pixel of a pinhole camera model (:data:`datagen.config.CAMERAS`;
+OpenCV convention: x right, y down, z forward); with ``cull`` only the pixels
+whose rays can reach the workspace are cast.
 
-Noise model (all parameters in :class:`datagen.config.NoiseConfig`):
+Noise model (all parameters in the camera's :class:`datagen.config.NoiseConfig`):
 
 1. **lateral**: each pixel's ray is jittered by ``N(0, lateral_px)`` pixels
    and the hit is assigned to the un-jittered pixel; near grazing incidence a
@@ -17,29 +19,39 @@ Noise model (all parameters in :class:`datagen.config.NoiseConfig`):
 4. **edge dropout**: where the 3x3 depth jump exceeds ``edge_jump`` the far
    side is dropped with probability ``edge_drop_background`` and the near
    side with ``edge_drop_foreground`` (flying pixels, projector shadow);
-5. ``random_dropout`` of all pixels and a ``[min_range, max_range]`` gate.
+5. ``random_dropout`` of all pixels and a ``[min_range, max_range]`` gate;
+6. depth rounded to ``depth_quantum`` (the millimetre unit of a uint16 depth image).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from regnet._open3d import import_open3d
 
-from .config import CameraConfig, NoiseConfig, WorkspaceConfig
+from .config import CameraConfig, PlacementConfig, WorkspaceConfig
+from .layout import TABLE_COLOR, TABLE_ID, Obstacles, obstacle_meshes
 
 __all__ = [
+    "MISS_ID",
+    "RayHits",
     "SceneMeshes",
+    "TABLE_COLOR",
     "View",
     "look_at_pose",
+    "ray_window",
     "render_view",
     "sample_camera_poses",
     "sample_scene_cloud",
     "sample_surface",
     "table_mesh",
 ]
+
+#: Object id of a ray that hits nothing.
+MISS_ID = -32768
 
 #: Threads open3d may use per ray cast (0 = all cores); worker processes set 1.
 _RAY_THREADS = 0
@@ -51,15 +63,21 @@ def set_ray_threads(n: int) -> None:
     _RAY_THREADS = int(n)
 
 
-#: Table colour (rgb in [0, 1]) before noise.
-TABLE_COLOR = np.array([0.62, 0.52, 0.40])
+def table_halves(half: float | tuple[float, float]) -> tuple[float, float]:
+    """``(hx, hy)`` of a table given as one half side (square) or two, metres."""
+    if np.ndim(half) == 0:
+        return float(half), float(half)
+    hx, hy = half
+    return float(hx), float(hy)
 
 
-def table_mesh(half: float, thickness: float) -> tuple[np.ndarray, np.ndarray]:
-    """Box mesh of the table, top face at ``z = 0`` (vertices (8,3), faces (12,3))."""
-    x = np.array([-half, half])
+def table_mesh(half: float | tuple[float, float], thickness: float) -> tuple[np.ndarray, np.ndarray]:
+    """Box mesh of the table (half sides ``half`` or ``(hx, hy)``), top face at ``z = 0`` (vertices (8,3), faces (12,3))."""
+    hx, hy = table_halves(half)
+    x = np.array([-hx, hx])
+    y = np.array([-hy, hy])
     z = np.array([-thickness, 0.0])
-    v = np.array([[x[i], x[j], z[k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.float64)
+    v = np.array([[x[i], y[j], z[k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.float64)
     # vertex index = 4i + 2j + k ; outward-wound triangles
     f = np.array(
         [
@@ -75,9 +93,22 @@ def table_mesh(half: float, thickness: float) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+class RayHits(NamedTuple):
+    """What a batch of rays hit (:meth:`SceneMeshes.cast`)."""
+
+    t: np.ndarray
+    """(N,) float64 ray parameter of the first hit, in units of ``|dir|`` (inf on a miss)."""
+    object_id: np.ndarray
+    """(N,) int32 object id: 0 table, k >= 1 object k, negative an obstacle (``layout.BIN_ID`` ...), :data:`MISS_ID` on a miss."""
+    normal: np.ndarray
+    """(N, 3) float64 unit normal of the hit triangle."""
+    part: np.ndarray
+    """(N,) int64 index into :attr:`SceneMeshes.part_colors` (0 table, 1..K objects, then obstacles; -1 on a miss)."""
+
+
 @dataclass
 class SceneMeshes:
-    """The posed scene: one world-frame mesh per object plus the table."""
+    """The posed scene: one world-frame mesh per object, the table and the obstacles (bin walls, distractors)."""
 
     vertices: list[np.ndarray]
     """Per object, (V_k, 3) float64 world vertices, metres."""
@@ -85,27 +116,33 @@ class SceneMeshes:
     """Per object, (F_k, 3) int32 triangles."""
     colors: np.ndarray
     """(K + 1, 3) rgb in [0, 1]; row 0 is the table, row k the object with id k."""
-    table_half: float
-    """Half side of the table, metres."""
+    table_half: float | tuple[float, float]
+    """Half side of the table, or its half sides (x, y), metres."""
     table_thickness: float
     """Table thickness, metres."""
+    obstacles: Obstacles = field(default_factory=Obstacles.empty)
+    """Static bodies around the objects (they are hit by rays but are no objects)."""
 
     def __post_init__(self) -> None:
         o3d = import_open3d()
 
         self._rc = o3d.t.geometry.RaycastingScene(nthreads=_RAY_THREADS)
         tv, tf = table_mesh(self.table_half, self.table_thickness)
-        ids = [self._rc.add_triangles(o3d.core.Tensor(tv.astype(np.float32)), o3d.core.Tensor(tf.astype(np.uint32)))]
-        for v, f in zip(self.vertices, self.faces):
-            ids.append(self._rc.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32))))
-        # geometry id -> object id (0 = table); open3d assigns 0, 1, 2, ...
-        lut = np.full(max(ids) + 2, -1, dtype=np.int32)
+        self.obstacle_vertices_faces = obstacle_meshes(self.obstacles)
+        parts = [(tv, tf)] + list(zip(self.vertices, self.faces)) + self.obstacle_vertices_faces
+        ids = [self._rc.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32))) for v, f in parts]
+        # open3d geometry id -> part index (0 table, 1..K objects, then obstacles)
+        lut = np.full(max(ids) + 2, -1, dtype=np.int64)
         lut[np.asarray(ids)] = np.arange(len(ids))
         self._lut = lut
+        K = len(self.vertices)
+        self.part_ids = np.concatenate([np.arange(K + 1), self.obstacles.part_id]).astype(np.int32)
+        """(P,) object id of each part."""
+        self.part_colors = np.concatenate([np.asarray(self.colors, np.float64).reshape(K + 1, 3), self.obstacles.colors])
+        """(P, 3) base rgb of each part."""
 
-    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cast rays; returns ``t`` (N,) (inf on miss, in units of ``|dir|``),
-        object id (N,) int32 (-1 on miss) and the unit face normal (N, 3)."""
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> RayHits:
+        """Cast rays from ``origins`` (N, 3) along ``dirs`` (N, 3), world frame, metres."""
         o3d = import_open3d()
 
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
@@ -113,10 +150,12 @@ class SceneMeshes:
         t = ans["t_hit"].numpy().astype(np.float64)
         gid = ans["geometry_ids"].numpy().astype(np.int64)
         hit = np.isfinite(t)
-        obj = np.full(len(t), -1, dtype=np.int32)
-        obj[hit] = self._lut[gid[hit]]
+        part = np.full(len(t), -1, dtype=np.int64)
+        part[hit] = self._lut[gid[hit]]
+        obj = np.full(len(t), MISS_ID, dtype=np.int32)
+        obj[hit] = self.part_ids[part[hit]]
         n = ans["primitive_normals"].numpy().astype(np.float64)
-        return t, obj, n
+        return RayHits(t, obj, n, part)
 
 
 @dataclass
@@ -148,18 +187,50 @@ def look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def sample_camera_poses(n: int, cam: CameraConfig, rng: np.random.Generator) -> np.ndarray:
-    """``n`` camera poses spread in azimuth around the table, (n, 4, 4)."""
+def sample_camera_poses(placement: PlacementConfig, cameras: list[CameraConfig], rng: np.random.Generator) -> np.ndarray:
+    """One pose per view, spread in azimuth around the table (distribution: :class:`~datagen.config.PlacementConfig`).
+
+    Args:
+        placement: the view placement.
+        cameras: the camera model of each view (its ``noise.min_range`` bounds the distance).
+        rng: the scene's camera generator.
+
+    Returns:
+        (V, 4, 4) ``T_world_camera``, OpenCV axes.
+    """
+    pl, n = placement, len(cameras)
     phi0 = rng.uniform(0.0, 2 * np.pi)
     out = np.empty((n, 4, 4))
-    for k in range(n):
-        phi = phi0 + 2 * np.pi * k / n + np.deg2rad(rng.uniform(-cam.azimuth_jitter_deg, cam.azimuth_jitter_deg))
-        el = np.deg2rad(rng.uniform(*cam.elevation_range_deg))
-        d = rng.uniform(*cam.distance_range)
-        target = np.array([rng.uniform(-cam.look_at_jitter, cam.look_at_jitter), rng.uniform(-cam.look_at_jitter, cam.look_at_jitter), 0.0])
+    for k, cam in enumerate(cameras):
+        phi = phi0 + 2 * np.pi * k / n + np.deg2rad(rng.uniform(-pl.azimuth_jitter_deg, pl.azimuth_jitter_deg))
+        el = np.deg2rad(rng.uniform(*pl.elevation_range_deg))
+        lo, hi = pl.distance_range
+        d = rng.uniform(min(max(lo, cam.noise.min_range + pl.min_clearance), hi), hi)
+        target = np.array([rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), 0.0])
         eye = target + d * np.array([np.cos(el) * np.cos(phi), np.cos(el) * np.sin(phi), np.sin(el)])
         out[k] = look_at_pose(eye, target)
     return out
+
+
+#: Pixels added around the workspace's projection when rays are culled (lateral noise, the 3x3 edge test).
+WINDOW_MARGIN_PX = 8
+
+
+def ray_window(T_wc: np.ndarray, cam: CameraConfig, workspace: WorkspaceConfig) -> tuple[int, int, int, int]:
+    """Pixel rectangle ``(u0, u1, v0, v1)`` (half-open) that holds every pixel whose ray can reach the
+    workspace box: the bounding box of its 8 projected corners plus :data:`WINDOW_MARGIN_PX`,
+    clipped to the image; the whole image if a corner is behind the camera."""
+    ws = workspace
+    c = np.array([[x, y, z] for x in ws.x_range for y in ws.y_range for z in ws.z_range], float)
+    pc = (c - T_wc[:3, 3]) @ T_wc[:3, :3]
+    if np.any(pc[:, 2] <= 1e-3):
+        return 0, cam.width, 0, cam.height
+    u = cam.fx * pc[:, 0] / pc[:, 2] + cam.cx
+    v = cam.fy * pc[:, 1] / pc[:, 2] + cam.cy
+    m = WINDOW_MARGIN_PX
+    u0, u1 = int(np.clip(np.floor(u.min()) - m, 0, cam.width)), int(np.clip(np.ceil(u.max()) + m + 1, 0, cam.width))
+    v0, v1 = int(np.clip(np.floor(v.min()) - m, 0, cam.height)), int(np.clip(np.ceil(v.max()) + m + 1, 0, cam.height))
+    return u0, u1, v0, v1
 
 
 def _neighbour_extrema(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -176,17 +247,29 @@ def _neighbour_extrema(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mn, mx
 
 
+def rotate(points: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``points @ R.T`` for (N, 3) points without BLAS (an N x 3 BLAS product is slow and erratic when its
+    threads compete for busy cores; this is a single-threaded loop, bit-identical for float64)."""
+    return np.einsum("ij,kj->ik", points, R)
+
+
 def render_view(
     scene: SceneMeshes,
     T_wc: np.ndarray,
     cam: CameraConfig,
-    noise: NoiseConfig,
     workspace: WorkspaceConfig,
     rng: np.random.Generator,
+    cull: bool = False,
 ) -> View:
-    """Render one noisy single view (see the module docstring), cropped to the workspace."""
-    H, W = cam.height, cam.width
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    """Render one noisy single view with ``cam`` and its noise (see the module docstring), cropped to the workspace.
+
+    With ``cull`` only the pixels of :func:`ray_window` are cast (the result keeps the camera's
+    intrinsics; other pixels could not have given workspace points).
+    """
+    noise = cam.noise
+    u0, u1, v0, v1 = ray_window(T_wc, cam, workspace) if cull else (0, cam.width, 0, cam.height)
+    H, W = v1 - v0, u1 - u0
+    v, u = np.mgrid[v0:v1, u0:u1].astype(np.float64)
     u, v = u.ravel(), v.ravel()
     n_pix = u.size
     if noise.enabled and noise.lateral_px > 0:
@@ -196,8 +279,8 @@ def render_view(
         uj, vj = u, v
     d_cam = np.stack([(uj - cam.cx) / cam.fx, (vj - cam.cy) / cam.fy, np.ones(n_pix)], axis=1)
     R, o = T_wc[:3, :3], T_wc[:3, 3]
-    d_world = d_cam @ R.T
-    t, obj, nrm = scene.cast(np.broadcast_to(o, d_world.shape), d_world)
+    d_world = rotate(d_cam, R)
+    t, obj, nrm, part = scene.cast(np.broadcast_to(o, d_world.shape), d_world)
     valid = np.isfinite(t)
     vi = np.flatnonzero(valid)  # from here on only the pixels that hit something
     z = t[vi]  # camera-frame depth (d_cam z = 1)
@@ -210,6 +293,8 @@ def render_view(
         g = th**2 / (0.5 * np.pi - th) ** 2
         sigma = noise.axial_a0 + noise.axial_a1 * (z - noise.axial_z0) ** 2 + noise.axial_a2 / np.sqrt(z) * g
         z_noisy = z + rng.normal(0.0, 1.0, nv) * sigma
+        if noise.depth_quantum > 0:
+            z_noisy = np.round(z_noisy / noise.depth_quantum) * noise.depth_quantum
         # extra lateral offset at grazing angles, in the image plane
         lat = noise.lateral_angle_px * th / (0.5 * np.pi - th)
         du = rng.normal(0.0, 1.0, nv) * lat
@@ -229,7 +314,7 @@ def render_view(
     else:
         keep = z > 0
         pc = d_cam[vi] * z[:, None]
-    pw = pc @ R.T + o
+    pw = rotate(pc, R) + o
     ws = workspace
     keep &= (pw[:, 0] >= ws.x_range[0]) & (pw[:, 0] <= ws.x_range[1])
     keep &= (pw[:, 1] >= ws.y_range[0]) & (pw[:, 1] <= ws.y_range[1])
@@ -238,7 +323,7 @@ def render_view(
     oid = obj[vi][idx]
     shade = 0.7 + 0.3 * cos_t[idx]
     col_noise = rng.normal(0.0, noise.color_noise, (len(idx), 3)) if noise.enabled else 0.0
-    rgb = np.clip(scene.colors[oid] * shade[:, None] + col_noise, 0.0, 1.0)
+    rgb = np.clip(scene.part_colors[part[vi][idx]] * shade[:, None] + col_noise, 0.0, 1.0)
     return View(pw[idx], rgb, oid.astype(np.int32), T_wc.copy())
 
 
@@ -265,13 +350,14 @@ def mesh_area(v: np.ndarray, f: np.ndarray) -> float:
 
 
 def sample_scene_cloud(
-    scene: SceneMeshes, density: float, workspace: WorkspaceConfig, rng: np.random.Generator
+    scene: SceneMeshes, density: float, workspace: WorkspaceConfig, rng: np.random.Generator, margin: float = 0.1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The complete scene cloud: object surfaces plus the table top inside the
-    workspace, ``density`` points per m^2, with exact (face) normals.
+    """The complete scene cloud: object surfaces, the table top inside the workspace and the
+    obstacles' surface within ``margin`` of the workspace box, ``density`` points per m^2,
+    with exact (face) normals.
 
     Returns:
-        points (M, 3), unit normals (M, 3), object id (M,) int32 (0 = table).
+        points (M, 3), unit normals (M, 3), object id (M,) int32 (0 = table, negative = obstacle).
     """
     pts, nrm, ids = [], [], []
     for k, (v, f) in enumerate(zip(scene.vertices, scene.faces), start=1):
@@ -280,10 +366,20 @@ def sample_scene_cloud(
         pts.append(p)
         nrm.append(nn)
         ids.append(np.full(n, k, np.int32))
-    x0, x1 = max(workspace.x_range[0], -scene.table_half), min(workspace.x_range[1], scene.table_half)
-    y0, y1 = max(workspace.y_range[0], -scene.table_half), min(workspace.y_range[1], scene.table_half)
+    hx, hy = table_halves(scene.table_half)
+    x0, x1 = max(workspace.x_range[0], -hx), min(workspace.x_range[1], hx)
+    y0, y1 = max(workspace.y_range[0], -hy), min(workspace.y_range[1], hy)
     n = max(16, int(round((x1 - x0) * (y1 - y0) * density)))
     pts.append(np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), np.zeros(n)], axis=1))
     nrm.append(np.tile([0.0, 0.0, 1.0], (n, 1)))
-    ids.append(np.zeros(n, np.int32))
+    ids.append(np.full(n, TABLE_ID, np.int32))
+    lo = np.array([workspace.x_range[0], workspace.y_range[0], workspace.z_range[0]]) - margin
+    hi = np.array([workspace.x_range[1], workspace.y_range[1], workspace.z_range[1]]) + margin
+    for (v, f), pid in zip(scene.obstacle_vertices_faces, scene.obstacles.part_id):
+        n = max(16, int(round(mesh_area(v, f) * density)))
+        p, nn, _ = sample_surface(v, f, n, rng)
+        inside = np.all((p >= lo) & (p <= hi), axis=1)
+        pts.append(p[inside])
+        nrm.append(nn[inside])
+        ids.append(np.full(int(inside.sum()), pid, np.int32))
     return np.concatenate(pts), np.concatenate(nrm), np.concatenate(ids)

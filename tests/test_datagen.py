@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from regnet.geometry import GripperConfig, closing_center_from_origin, points_in
 import_open3d()  # a failure here is a failure, not a skip: pip install . must make open3d importable
 
 from datagen.__main__ import main  # noqa: E402
-from datagen.config import NoiseConfig, SceneConfig, WorkspaceConfig, CameraConfig  # noqa: E402
+from datagen.config import CAMERAS, CameraConfig, GenConfig, LayoutConfig, NoiseConfig, SceneConfig, WorkspaceConfig  # noqa: E402
 from datagen.format import SCENE_KEYS, VIEW_KEYS  # noqa: E402
 from datagen.grasps import SceneCollider, antipodal_scores  # noqa: E402
 from datagen.labels import point_confidence, point_confidence_bruteforce  # noqa: E402
@@ -329,8 +330,8 @@ def test_noise_model_on_a_flat_table() -> None:
     meshes = SceneMeshes([], [], np.full((1, 3), 0.5), 0.4, 0.05)
     T = look_at_pose(np.array([0.0, -0.5, 0.6]), np.zeros(3))
     cam, ws = CameraConfig(), WorkspaceConfig()
-    clean = render_view(meshes, T, cam, NoiseConfig(enabled=False), ws, np.random.default_rng(0))
-    noisy = render_view(meshes, T, cam, NoiseConfig(), ws, np.random.default_rng(0))
+    clean = render_view(meshes, T, replace(cam, noise=NoiseConfig(enabled=False)), ws, np.random.default_rng(0))
+    noisy = render_view(meshes, T, cam, ws, np.random.default_rng(0))
     assert np.abs(clean.points[:, 2]).max() < 1e-5
     sd = float(np.std(noisy.points[:, 2]))
     assert 0.0008 < sd < 0.006
@@ -339,7 +340,7 @@ def test_noise_model_on_a_flat_table() -> None:
     sds = []
     for h in (0.6, 1.2):
         Td = look_at_pose(np.array([0.0, 0.0, h]), np.zeros(3))
-        v = render_view(meshes, Td, cam, NoiseConfig(), ws, np.random.default_rng(1))
+        v = render_view(meshes, Td, cam, ws, np.random.default_rng(1))
         sds.append(float(np.std(v.points[np.linalg.norm(v.points[:, :2], axis=1) < 0.1, 2])))
     nc = NoiseConfig()
     for h, sd in zip((0.6, 1.2), sds):
@@ -387,3 +388,216 @@ def test_random_shapes_are_seeded_watertight_and_graspable():
         random_shape(RANDOM_SHAPES)
     with pytest.raises(ValueError, match="unknown procedural shape"):
         procedural_asset("rand_x")
+
+
+# ------------------------------------------------- camera models, layouts (issue 12)
+def _flat_table_view(cam, height: float, half: float, rng_seed: int, cull: bool = False):
+    """A camera looking straight down from ``height`` at a large bare table; workspace ``+-half`` around the centre."""
+    meshes = SceneMeshes([], [], np.full((1, 3), 0.5), 3.0, 0.05)
+    T = look_at_pose(np.array([0.0, 0.0, height]), np.zeros(3))
+    ws = WorkspaceConfig((-half, half), (-half, half), (-0.05, 0.05))
+    return render_view(meshes, T, cam, ws, np.random.default_rng(rng_seed), cull), T
+
+
+@pytest.mark.parametrize("name", sorted(CAMERAS))
+def test_camera_model_renders_at_its_resolution_and_noise(name: str) -> None:
+    cam = CAMERAS[name]
+    # noise-free: every pixel sees the table, and the points reproject onto the model's pixel grid
+    clean, T = _flat_table_view(replace(cam, noise=NoiseConfig(enabled=False)), 0.7, 3.0, 0)
+    assert len(clean.points) == cam.width * cam.height
+    pc = (clean.points - T[:3, 3]) @ T[:3, :3]
+    u, v = cam.fx * pc[:, 0] / pc[:, 2] + cam.cx, cam.fy * pc[:, 1] / pc[:, 2] + cam.cy
+    assert u.min() == pytest.approx(0.0, abs=1e-3) and u.max() == pytest.approx(cam.width - 1, abs=1e-3)
+    assert v.min() == pytest.approx(0.0, abs=1e-3) and v.max() == pytest.approx(cam.height - 1, abs=1e-3)
+    # noisy, near the image centre (incidence ~0): the depth std is the model's figure at 0.7 m
+    noisy, _ = _flat_table_view(cam, 0.7, 0.05, 1, cull=True)
+    n = cam.noise
+    sigma = n.axial_a0 + n.axial_a1 * (0.7 - n.axial_z0) ** 2
+    expect = np.sqrt(sigma**2 + n.depth_quantum**2 / 12.0)  # rounding to the depth unit adds q^2 / 12
+    assert len(noisy.points) > 2000
+    assert float(np.std(noisy.points[:, 2])) == pytest.approx(expect, rel=0.15)
+    if n.depth_quantum > 0:  # depths are whole millimetres
+        depth = T[2, 3] - noisy.points[:, 2].astype(np.float64)
+        assert np.allclose(depth / n.depth_quantum, np.round(depth / n.depth_quantum), atol=1e-3)
+
+
+def test_stereo_noise_grows_quadratically_and_d435_is_noisier() -> None:
+    sd = {}
+    for name in ("d415", "d435"):
+        for h in (0.5, 1.0):
+            view, _ = _flat_table_view(replace(CAMERAS[name], noise=replace(CAMERAS[name].noise, depth_quantum=0.0)), h, 0.04, 2, cull=True)
+            sd[name, h] = float(np.std(view.points[:, 2]))
+    assert sd["d435", 0.5] > 1.3 * sd["d415", 0.5] and sd["d435", 1.0] > 1.3 * sd["d415", 1.0]
+    for name in ("d415", "d435"):  # a0 + a1 z^2 with a small a0: ~3-4x from 0.5 m to 1 m
+        assert 2.8 < sd[name, 1.0] / sd[name, 0.5] < 4.2
+
+
+def test_ray_culling_keeps_the_workspace_points() -> None:
+    from datagen.layout import sample_layout
+
+    lay = sample_layout(LayoutConfig(bin_probability=1.0), 0.4, 0.12, np.random.default_rng(0))
+    a = procedural_asset("box_small")
+    meshes = SceneMeshes([a.vertices + [0.05, 0.0, 0.03]], [a.faces], np.full((2, 3), 0.5), lay.table_half, 0.05, lay.obstacles)
+    cam = replace(CAMERAS["d435"], noise=NoiseConfig(enabled=False))
+    T = look_at_pose(np.array([0.3, -0.6, 0.7]), np.zeros(3))
+    full = render_view(meshes, T, cam, WorkspaceConfig(), np.random.default_rng(0))
+    culled = render_view(meshes, T, cam, WorkspaceConfig(), np.random.default_rng(0), cull=True)
+    # noise-free, the culled cast gives exactly the full cast's points
+    key = lambda p: np.round(p, 6)[np.lexsort(np.round(p, 6).T)]  # noqa: E731
+    np.testing.assert_array_equal(key(full.points), key(culled.points))
+    assert set(np.unique(full.object_id)) == {-1, 0, 1}  # walls, table and the object are seen
+
+
+def test_wide_placement_distribution() -> None:
+    from datagen.config import PLACEMENTS
+    from datagen.sensor import sample_camera_poses
+
+    rng = np.random.default_rng(0)
+    cams = [CAMERAS["d435"], CAMERAS["d415"], CAMERAS["kinect_v2"], CAMERAS["azure_kinect"]]
+    el, dist = [], {c.name: [] for c in cams}
+    for _ in range(300):
+        T = sample_camera_poses(PLACEMENTS["wide"], cams, rng)
+        for c, Tk in zip(cams, T):
+            ray = -Tk[:3, 2]  # from the look-at point (on the table) back to the camera
+            el.append(np.degrees(np.arcsin(ray[2])))
+            dist[c.name].append(Tk[2, 3] / ray[2])
+    el = np.array(el)
+    assert el.min() >= 30.0 - 1e-6 and el.max() <= 90.0 + 1e-6 and el.max() > 88.0 and el.min() < 32.0
+    assert min(dist["d435"]) == pytest.approx(0.35, abs=0.01) and max(dist["d435"]) == pytest.approx(1.2, abs=0.01)
+    assert min(dist["d415"]) >= 0.45 + 0.07 - 1e-9  # never closer than the model's minimum range + clearance
+    # the original set-up stays a preset
+    T = sample_camera_poses(PLACEMENTS["kinect_v2"], [CAMERAS["kinect_v2"]] * 4, np.random.default_rng(1))
+    assert np.all((T[:, 2, 3] > 0.6 * np.sin(np.radians(35)) - 1e-9) & (T[:, 2, 3] < 0.95))
+
+
+def test_camera_mixture_per_view_and_per_scene() -> None:
+    from datagen.config import CAMERA_MIXTURE
+    from datagen.pipeline import view_cameras
+
+    cfg = GenConfig(views=4, cameras=tuple(CAMERAS[k] for k in CAMERA_MIXTURE), camera_weights=tuple(CAMERA_MIXTURE.values()),
+                    camera_per_view=True)
+    rng = np.random.default_rng(0)
+    names = [m.name for _ in range(400) for m in view_cameras(cfg, rng)]
+    for k, w in CAMERA_MIXTURE.items():
+        assert names.count(k) / len(names) == pytest.approx(w, abs=0.04), k
+    per_scene = replace(cfg, camera_per_view=False)
+    assert all(len({m.name for m in view_cameras(per_scene, rng)}) == 1 for _ in range(50))
+
+
+def test_original_random_streams_are_unchanged() -> None:
+    from datagen.pipeline import scene_rngs
+
+    r = scene_rngs(7, 3, 2)
+    ss = np.random.SeedSequence([7, 3]).spawn(7)  # pick, drop, grasp, cloud, cameras, view0, view1
+    for name, child in zip(["pick", "drop", "grasp", "cloud", "cameras", "view0", "view1"], ss):
+        assert r[name].random() == np.random.default_rng(child).random(), name
+
+
+def test_bin_walls_hold_the_dropped_objects() -> None:
+    from datagen.layout import sample_layout
+
+    lay = sample_layout(LayoutConfig(bin_probability=1.0, bin_inner_half_range=(0.1, 0.1)), 0.4, 0.12, np.random.default_rng(3))
+    assets = [procedural_asset(n) for n in ("box_cube", "cyl_can", "sq_round", "box_small", "cyl_short", "sq_pillow", "box_flat")]
+    r = drop_objects(assets, SceneConfig(scene_type="simple"), np.random.default_rng(0), lay)
+    assert r.on_table.all()
+    c, s = np.cos(lay.bin_yaw), np.sin(lay.bin_yaw)
+    local = r.poses[:, :2, 3] @ np.array([[c, -s], [s, c]])  # centres in the bin frame
+    assert np.all(np.abs(local) < 0.1)  # every object rests inside the 20 cm bin
+    free = drop_objects(assets, SceneConfig(scene_type="simple"), np.random.default_rng(0))
+    assert np.abs(free.poses[:, :2, 3]).max() > 0.1  # without walls they spread further
+
+
+def test_grasps_through_a_wall_collide() -> None:
+    from datagen.layout import BIN_ID, BOX, Obstacles
+
+    asset = procedural_asset("box_small")  # 4 x 5 x 6 cm on the table
+    Tobj = np.eye(4)
+    Tobj[2, 3] = 0.03
+    a, y = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0])
+    R = np.stack([a, y, np.cross(a, y)], axis=1)
+    origin = np.array([0.0, 0.0, 0.062])  # fingers straddle the 4 cm side, at |x| in [0.04, 0.05]
+    wall_pose = np.eye(4)
+    wall_pose[:3, 3] = [0.0525, 0.0, 0.05]
+    wall = Obstacles(np.array([BOX], np.int8), np.array([[0.015, 0.3, 0.1]]), wall_pose[None], np.array([BIN_ID], np.int16),
+                     np.full((1, 3), 0.5))
+    assert not SceneCollider([asset], Tobj[None], 0.4, 0.05, GRIPPER).collides(origin, R)
+    assert SceneCollider([asset], Tobj[None], 0.4, 0.05, GRIPPER, wall).collides(origin, R)
+    # a wall is no object: the closing line ending on it gives no antipodal contact
+    v = asset.vertices + Tobj[:3, 3]
+    meshes = SceneMeshes([v], [asset.faces], np.full((2, 3), 0.5), 0.4, 0.05, wall)
+    o2 = np.array([[0.0525, 0.0, 0.07 + GRIPPER.depth / 2]])  # closing centre inside the wall's top
+    _, oid, ok = antipodal_scores(meshes, o2 - [0, 0, 0.03], R[None], GRIPPER)
+    assert not ok[0] and oid[0] == -1
+
+
+REAL_ARGS = ["--scenes", "1", "--views", "2", "--objects", "procedural", "--scene-type", "simple", "--no-progress",
+             "--preset", "real", "--bins", "1", "--distractors", "1", "--camera", "d435"]
+
+
+@pytest.fixture(scope="module")
+def real_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("real")
+    assert main(["--out", str(out), "--seed", "5"] + REAL_ARGS) == 0
+    return out
+
+
+def _obstacle_samples(scene: dict, n: int = 40000) -> np.ndarray:
+    """Dense surface samples of the stored obstacles, built independently with trimesh."""
+    pts = []
+    for kind, size, T in zip(scene["obstacle_kind"], scene["obstacle_size"].astype(np.float64), scene["obstacle_pose"].astype(np.float64)):
+        m = trimesh.creation.box(extents=size) if kind == 0 else trimesh.creation.cylinder(radius=size[0], height=size[2])
+        m.apply_transform(T)
+        pts.append(np.asarray(trimesh.sample.sample_surface(m, n, seed=2)[0]))
+    return np.concatenate(pts)
+
+
+def test_bins_and_distractors_in_views_scene_cloud_and_labels(real_dataset: Path) -> None:
+    scene = _load(real_dataset / scene_file_name(0))
+    assert set(scene) == set(SCENE_KEYS)
+    assert list(scene["camera_models"]) == ["d435", "d435"]
+    ids = scene["obstacle_id"]
+    assert (ids == -1).sum() == 4 and (ids == -2).sum() >= 1
+    hx, hy = scene["table_half"]
+    assert 0.22 <= hx <= 0.6 and 0.22 <= hy <= 0.6
+    # the scene cloud holds the walls: each wall point lies on (in) a stored wall box
+    sp, sid = scene["scene_points"].astype(np.float64), scene["scene_object_id"]
+    wall_pts = sp[sid == -1]
+    assert len(wall_pts) > 1000
+    inside = np.zeros(len(wall_pts), bool)
+    for size, T in zip(scene["obstacle_size"][ids == -1].astype(np.float64), scene["obstacle_pose"][ids == -1].astype(np.float64)):
+        local = (wall_pts - T[:3, 3]) @ T[:3, :3]
+        inside |= np.all(np.abs(local) <= size / 2 + 1e-4, axis=1)
+    assert inside.all()
+    views = [_load(real_dataset / view_file_name(0, k)) for k in range(2)]
+    assert any((v["object_id"] == -1).sum() > 100 for v in views)  # the walls are seen
+    view = views[0]
+    np.testing.assert_allclose(view["camera_intrinsics"], np.array(CAMERAS["d435"].intrinsics(), np.float32))
+    # grasps hold objects only, and none passes through a wall or a distractor
+    T = view["grasp_poses"].astype(np.float64)
+    assert len(T) > 10 and np.all(view["grasp_object_id"] >= 1)
+    clear = _grasp_hits(wall_pts, T, ("palm", "left_finger", "right_finger", "closing")).sum(axis=1) == 0
+    T = np.concatenate([T[~clear], T[:: max(1, len(T) // 100)]])  # the grasps with wall points between the fingers, and a spread
+    hits = _grasp_hits(_obstacle_samples(scene), T, ("palm", "left_finger", "right_finger"))
+    assert hits.sum() == 0
+    hits = _grasp_hits(_scene_surface_points(scene, 30000), T, ("palm", "left_finger", "right_finger"))
+    assert hits.sum() == 0
+
+
+def test_real_preset_colours_and_exact_reproduction(real_dataset: Path, dataset: Path, tmp_path: Path) -> None:
+    from datagen.objects import procedural_asset as pa
+
+    same, other = tmp_path / "same", tmp_path / "other"
+    assert main(["--out", str(same), "--seed", "5"] + REAL_ARGS) == 0
+    for name in [scene_file_name(0), view_file_name(0, 0), view_file_name(0, 1)]:
+        assert (same / name).read_bytes() == (real_dataset / name).read_bytes(), name
+    assert main(["--out", str(other), "--seed", "6"] + REAL_ARGS) == 0
+    a, b = _load(real_dataset / scene_file_name(0)), _load(other / scene_file_name(0))
+    # per-scene colours: not the objects' name colours, and another seed gives other colours
+    for s in (a, b):
+        name_colors = np.array([pa(str(n)).color for n in s["object_names"]])
+        assert np.abs(s["object_colors"][1:] - name_colors).max(axis=1).min() > 1e-3
+    assert np.abs(a["object_colors"][0] - b["object_colors"][0]).max() > 1e-3  # the table too
+    # the default keeps the name colours
+    d = _load(dataset / scene_file_name(0))
+    np.testing.assert_allclose(d["object_colors"][1:], [pa(str(n)).color for n in d["object_names"]], atol=1e-6)
+    assert len(d["obstacle_id"]) == 0 and list(d["table_half"]) == [0.4, 0.4]
