@@ -75,7 +75,10 @@ def array_headers(path: str | os.PathLike) -> dict[str, ArrayHeader]:
     try:
         if not zipfile.is_zipfile(path):
             with open(path, "rb") as f:
-                if f.read(6) != b"\x93NUMPY":
+                magic = f.read(6)
+                if magic.startswith(b"PK"):
+                    raise InputError(f"{path}: a truncated or damaged .npz (its zip directory is missing)")
+                if magic != b"\x93NUMPY":
                     raise InputError(f"{path}: not a numpy .npy/.npz file (truncated or another format)")
                 f.seek(0)
                 return {"": npy_header(f, os.path.getsize(path), path)}
@@ -329,29 +332,87 @@ def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | 
     return pts * scale, cols
 
 
+def read_image(path: str, what: str) -> np.ndarray:
+    """An image file as an array: ``.npy`` (2-D, or 3-D with 3/4 channels) or PNG/JPEG (open3d)."""
+    if not os.path.exists(path):
+        raise InputError(f"{what} {path}: no such file")
+    if path.lower().endswith(".npy"):
+        try:
+            with open(path, "rb") as f:
+                npy_header(f, os.path.getsize(path), f"{what} {path}")  # truncated / object arrays: named
+            a = np.load(path, allow_pickle=False)
+        except InputError:
+            raise
+        except Exception as e:  # noqa: BLE001  (numpy's many ways to fail on a damaged file)
+            raise InputError(f"{what} {path}: unreadable .npy ({_first_line(e)})") from None
+    else:
+        o3d = _o3d()
+        with open(path, "rb") as f:
+            sig = f.read(8)
+        if not (sig.startswith(b"\x89PNG") or sig.startswith(b"\xff\xd8")):
+            raise InputError(f"{what} {path}: not a PNG or JPEG image (nor a .npy array)")
+        img = o3d.io.read_image(path)
+        a = np.asarray(img)
+        if a.size == 0:
+            raise InputError(f"{what} {path}: unreadable image (truncated or damaged)")
+    if a.dtype.kind not in "uif" or a.ndim not in (2, 3):
+        raise InputError(f"{what} {path}: expected a 2-D numeric image, got dtype {a.dtype} and shape {a.shape}")
+    return a
+
+
+def read_depth(path: str, depth_scale: float = 1000.0) -> np.ndarray:
+    """``(H, W)`` float64 depth in metres (0 = no reading) from a uint16 PNG or a ``.npy`` array
+    (values / ``depth_scale`` = metres; float ``.npy`` in metres take ``depth_scale`` 1)."""
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"--depth-scale must be a positive number of depth units per metre, got {depth_scale}")
+    a = read_image(path, "--depth")
+    if a.ndim == 3:
+        if a.shape[2] != 1:
+            raise InputError(f"--depth {path}: a depth image has one channel, this one has {a.shape[2]}")
+        a = a[:, :, 0]
+    d = a.astype(np.float64) / depth_scale
+    d[~np.isfinite(d) | (d < 0)] = 0.0
+    if not (d > 0).any():
+        raise InputError(f"--depth {path}: no pixel has a depth reading (all zero)")
+    return d
+
+
+def depth_to_cloud(depth: np.ndarray, intrinsics: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Back-projects ``(H, W)`` metres with pinhole ``(fx, fy, cx, cy)`` pixels (OpenCV camera frame).
+
+    Returns:
+        ``(points (N, 3) metres, pixels (N,) flat pixel index v * W + u)`` of the pixels with a reading.
+    """
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    if not all(np.isfinite([fx, fy, cx, cy])) or fx <= 0 or fy <= 0:
+        raise InputError(f"--intrinsics: fx and fy must be positive and all four finite, got {intrinsics}")
+    flat = np.flatnonzero(depth.reshape(-1) > 0)
+    v, u = np.divmod(flat, depth.shape[1])
+    z = depth.reshape(-1)[flat]
+    return np.column_stack([(u - cx) * z / fx, (v - cy) * z / fy, z]), flat
+
+
 def cloud_from_depth(depth_path: str, intrinsics: tuple[float, float, float, float], depth_scale: float = 1000.0,
                      rgb_path: str | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Camera-frame cloud from a depth image (values / depth_scale = metres) and pinhole intrinsics."""
-    o3d = _o3d()
-    for p in (depth_path, rgb_path):
-        if p is not None and not os.path.exists(p):
-            raise InputError(f"{p}: no such file")
-    depth = np.asarray(o3d.io.read_image(depth_path), dtype=np.float64)
-    if depth.ndim != 2 or depth.size == 0:
-        raise InputError(f"{depth_path}: not a single-channel depth image")
-    fx, fy, cx, cy = intrinsics
-    if fx <= 0 or fy <= 0:
-        raise InputError("--intrinsics: fx and fy must be positive")
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u] / depth_scale
-    pts = np.column_stack([(u - cx) * z / fx, (v - cy) * z / fy, z])
+    """Camera-frame cloud (and colours in [0, 1]) from a depth image and pinhole intrinsics
+    (:func:`read_depth`, :func:`depth_to_cloud`)."""
+    depth = read_depth(depth_path, depth_scale)
+    pts, flat = depth_to_cloud(depth, intrinsics)
     cols = None
     if rgb_path:
-        rgb = np.asarray(o3d.io.read_image(rgb_path))
-        if rgb.shape[:2] != depth.shape:
-            raise InputError(f"{rgb_path}: size {rgb.shape[:2]} differs from the depth image {depth.shape}")
-        cols = rgb[v, u, :3].astype(np.float64) / 255.0
+        cols = pixel_colors(read_image(rgb_path, "--rgb"), depth.shape, rgb_path)[flat]
     return pts, cols
+
+
+def pixel_colors(rgb: np.ndarray, shape: tuple[int, int], path: str) -> np.ndarray:
+    """``(H * W, 3)`` rgb in [0, 1] of an image that must have the depth image's ``shape``."""
+    if rgb.shape[:2] != tuple(shape):
+        raise InputError(f"--rgb {path}: size {rgb.shape[1]} x {rgb.shape[0]} differs from the depth image's "
+                         f"{shape[1]} x {shape[0]}")
+    if rgb.ndim != 3 or rgb.shape[2] < 3:
+        raise InputError(f"--rgb {path}: expected a colour image with 3 channels, got shape {rgb.shape}")
+    c = rgb[:, :, :3].reshape(-1, 3).astype(np.float64)
+    return c / (65535.0 if rgb.dtype == np.uint16 else 255.0 if rgb.dtype.kind in "ui" else 1.0)
 
 
 def check_cloud(points: np.ndarray, name: str = "the cloud") -> np.ndarray:
@@ -365,35 +426,6 @@ def check_cloud(points: np.ndarray, name: str = "the cloud") -> np.ndarray:
     if ext > 20.0:
         raise InputError(f"{name} spans {ext:.0f} units: it looks like millimetres; pass --scale 0.001 to use metres")
     return finite
-
-
-def table_frame(points: np.ndarray, seed: int = 0, distance: float = 0.01) -> np.ndarray:
-    """``T_world_input (4, 4)``: z along the dominant plane's normal (towards the sensor at the
-    input origin), the plane at z = 0, origin under the inliers' centroid. Raises if no plane is found."""
-    o3d = _o3d()
-    o3d.utility.random.seed(seed)
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    if len(points) < 100:
-        raise InputError(f"too few points ({len(points)}) to find the table plane; need at least 100")
-    (a, b, c, d), inliers = pc.segment_plane(distance_threshold=distance, ransac_n=3, num_iterations=1000)
-    if len(inliers) < max(100, 0.1 * len(points)):
-        raise InputError("no table plane found (the largest plane holds under 10% of the points); "
-                         "pass --extrinsics T.txt (camera to world, z up, table at z = 0)")
-    n = np.array([a, b, c], float)
-    n /= np.linalg.norm(n)
-    p0 = points[inliers].mean(axis=0)
-    if np.dot(n, -p0) < 0:  # the sensor is at the input origin: the normal points to it
-        n = -n
-    x = np.array([1.0, 0.0, 0.0]) - n[0] * n
-    if np.linalg.norm(x) < 1e-6:
-        x = np.array([0.0, 1.0, 0.0]) - n[1] * n
-    x /= np.linalg.norm(x)
-    y = np.cross(n, x)
-    R = np.stack([x, y, n])  # rows: world axes in input coordinates
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ p0
-    return T
 
 
 def read_extrinsics(path: str) -> np.ndarray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .cloud_io import InputError, array_headers, load_arrays
 from .geometry.gripper import GripperConfig
 from .model.targets import SceneTargets
 
@@ -33,10 +34,88 @@ def dataset_gripper(root: str | os.PathLike) -> GripperConfig | None:
     m = os.path.join(os.fspath(root), "manifest.json")
     if not os.path.exists(m):
         return None
-    with open(m) as f:
-        data = json.load(f)
-    g = data.get("gripper")
-    return GripperConfig.from_dict(g) if g else None
+    g = read_manifest(root).get("gripper")
+    try:
+        return GripperConfig.from_dict(g) if g else None
+    except (TypeError, ValueError, KeyError) as e:
+        raise InputError(f"{m}: its 'gripper' is not a valid GripperConfig ({e})") from None
+
+
+def read_manifest(root: str | os.PathLike) -> dict:
+    """The dataset's ``manifest.json`` as a dict (``{}`` when there is none); a damaged one raises
+    :class:`~regnet.cloud_io.InputError` naming it."""
+    m = os.path.join(os.fspath(root), "manifest.json")
+    if not os.path.exists(m):
+        return {}
+    try:
+        with open(m, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise InputError(f"{m}: not a readable generator manifest ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{m}: not a generator manifest (a JSON {type(data).__name__}, not an object)")
+    return data
+
+
+VIEW_ARRAYS = {"points": ("N", 3), "colors": ("N", 3), "object_id": ("N",), "confidence": ("N",),
+               "grasp_poses": ("G", 4, 4), "grasp_scores": ("G",)}
+"""The arrays a view file needs for training and evaluation: name -> shape (letters: sizes that must agree)."""
+SCENE_ARRAYS = {"scene_points": ("M", 3), "scene_normals": ("M", 3)}
+"""The arrays of the scene file a view names in ``scene_file`` (the complete cloud and its normals)."""
+FINITE_ARRAYS = ("points", "confidence", "grasp_poses", "grasp_scores")
+"""View arrays decoded by :func:`check_view_file` to check that they hold no NaN or inf."""
+
+
+def _check_shapes(path: str, heads: dict, spec: dict[str, tuple]) -> dict[str, int]:
+    """Checks the headers ``heads`` against ``spec``; returns the sizes its letters stand for."""
+    sizes: dict[str, int] = {}
+    for name, want in spec.items():
+        if name not in heads:
+            raise InputError(f"{path}: not a generator view file: no '{name}' array (it has {', '.join(sorted(heads)) or 'none'})")
+        shape, dtype = heads[name]
+        if dtype.kind not in "fiu":
+            raise InputError(f"{path}: '{name}' holds {dtype} values, not real numbers")
+        if len(shape) != len(want) or any(isinstance(w, int) and s != w for s, w in zip(shape, want)):
+            raise InputError(f"{path}: '{name}' has shape {shape}, expected ({', '.join(map(str, want))})")
+        for s, w in zip(shape, want):
+            if isinstance(w, str) and sizes.setdefault(w, s) != s:
+                raise InputError(f"{path}: '{name}' has {s} rows where the file's other arrays have {sizes[w]}")
+    return sizes
+
+
+def check_view_file(path: str | os.PathLike, need_scene: bool = False) -> None:
+    """Checks one view file before training or evaluation reads it: a complete ``.npz`` (every array's
+    header against its stored size), the arrays of :data:`VIEW_ARRAYS` with agreeing shapes and at
+    least one point, no NaN or inf in :data:`FINITE_ARRAYS`, and the scene file it names (required when
+    ``need_scene``; training only drops the collision label without one). Raises
+    :class:`~regnet.cloud_io.InputError` naming the file and what is wrong."""
+    path = os.fspath(path)
+    heads = array_headers(path)
+    if _check_shapes(path, heads, VIEW_ARRAYS)["N"] == 0:
+        raise InputError(f"{path}: the view holds no points")
+    arrays = load_arrays(path, FINITE_ARRAYS + ("scene_file",))
+    for name in FINITE_ARRAYS:
+        if not np.isfinite(arrays[name]).all():
+            raise InputError(f"{path}: '{name}' holds NaN or inf")
+    scene = arrays.get("scene_file")
+    if scene is None or scene.dtype.kind != "U" or scene.ndim != 0:
+        if need_scene:
+            raise InputError(f"{path}: names no scene file ('scene_file'), which the evaluation needs")
+        return
+    sf = os.path.join(os.path.dirname(path), str(scene))
+    if not os.path.exists(sf):
+        if need_scene:
+            raise InputError(f"{path}: its scene file {sf} is missing")
+        return
+    _check_shapes(sf, array_headers(sf), SCENE_ARRAYS if need_scene else {"scene_points": ("M", 3)})
+
+
+def check_view_files(files: list[str], need_scene: bool = False, progress: bool = False) -> None:
+    """:func:`check_view_file` for every file (a tqdm bar when ``progress``); the first bad file raises."""
+    from tqdm import tqdm
+
+    for f in tqdm(files, desc="checking views", disable=not progress or len(files) < 200, leave=False):
+        check_view_file(f, need_scene)
 
 
 @dataclass

@@ -16,23 +16,32 @@ where GPUs exist); each process reads its own shard of every epoch.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 import time
+import typing
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
-from .data import ViewDataset, collate, dataset_gripper, view_files
+from .checkpoint import CheckpointError, checkpoint_meta, read_checkpoint, save_checkpoint
+from .cli import ArgumentParser, run
+from .cloud_io import InputError
+from .data import ViewDataset, check_view_files, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
 from .model.config import VARIANTS, ModelConfig
 from .model.network import RegNet
+from .model.targets import SceneTargets
 from .raster import curve_image, write_curve_png  # noqa: F401  (curve_image: the loss plot, re-exported)
 
 LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
@@ -48,8 +57,176 @@ def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[
     return tr, va
 
 
-def _rng_state() -> dict:
-    return {"torch": torch.get_rng_state()}
+LR_SCHEDULES = ("step", "cosine")
+
+RESUMABLE = ("epochs", "max_steps", "save_every", "workers", "device", "quiet", "resume", "out")
+"""TrainConfig fields that may differ when a run is resumed: a longer ``--epochs`` or another
+``--max-steps`` cap (both only with ``--lr-schedule step``: the cosine schedule is fixed by the run's total
+steps), ``--save-every``, ``--workers`` (the same batches either way), ``--device`` and ``--quiet``.
+``--init`` may be left out (the weights come from last.pt). Every other change is refused."""
+
+
+def _flag(default: Any, help: str, **argparse_kw: Any) -> Any:
+    """A :class:`TrainConfig` field: its default, its ``--help`` text and further argparse settings."""
+    return field(default=default, metadata={"help": help, **argparse_kw})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: the command line of ``python -m regnet.train`` (a flag per field, ``--batch-size``
+    for ``batch_size``; :meth:`parser` derives it) and the record kept in every checkpoint's meta
+    (``meta["train_config"]``, :meth:`to_dict`). Invalid values raise :class:`InputError` naming the flag."""
+
+    data: tuple[str, ...] = _flag((), "generator output folder(s); several are trained on together (same gripper)",
+                                  nargs="+", metavar="DIR", required=True)
+    out: str = _flag("", "run folder (checkpoints, metrics.jsonl, loss.png)", required=True)
+    preset: str = _flag("small", "model size (ModelConfig.preset)", choices=("small", "paper"))
+    variant: str = _flag("w_rn", "Table III variant", choices=VARIANTS)
+    points: int | None = _flag(None, "override the preset's input size N (at least its first set-abstraction "
+                                     "level's centroids: 2048 for small, 5120 for paper)")
+    assignment: str = _flag("min_loss", "ground truth of each centre (ModelConfig.target_assignment; 'nearest' = "
+                                        "the paper's)", choices=("min_loss", "nearest"))
+    crop_margin: float | None = _flag(None, "grow the RN's crop past the closing area by M metres, in [0, 0.1] "
+                                            "(ModelConfig.refine_crop_margin)", metavar="M")
+    refine_samples: int | None = _flag(None, "override the preset's RN points per proposal (>= 1)")
+    epochs: int = _flag(20, "passes over the training views (>= 1)")
+    batch_size: int = _flag(4, "views per step (>= 1)")
+    lr: float = _flag(1e-3, "Adam's learning rate (finite, > 0)")
+    lr_schedule: str = _flag("step", "'step': halved every 5 epochs (the paper); 'cosine': linear warm-up over "
+                                     "--warmup-steps, then cosine decay to --lr-floor x --lr at the run's last step",
+                             choices=LR_SCHEDULES)
+    warmup_steps: int = _flag(50, "steps of linear warm-up of the cosine schedule (>= 0)")
+    lr_floor: float = _flag(0.01, "the cosine schedule's last learning rate, as a fraction of --lr, in [0, 1]")
+    seed: int = _flag(0, "seed of the initial weights, the split, the data order and every sample (0 <= seed < 2^31)")
+    val_fraction: float = _flag(0.0, "share of the scenes held out of training, in [0, 1) (counted in the meta)")
+    max_steps: int = _flag(0, "cap the steps per epoch (0 = all; for smoke tests)")
+    no_augment: bool = _flag(False, "no colour augmentation")
+    resume: bool = _flag(False, "continue the run in --out from its last.pt, with the same settings (except "
+                                "those of regnet.train.RESUMABLE)")
+    init: str | None = _flag(None, "start from the weights of this checkpoint (fine-tuning; a fresh optimiser)")
+    save_every: int = _flag(0, "also save the weights every STEPS steps of an epoch (epoch_XXX_step_YYYYY.pt)",
+                            metavar="STEPS")
+    device: str = _flag("cpu", "where the model, batches and targets live", choices=("cpu", "cuda"))
+    bf16: bool = _flag(False, "bf16 autocast of the forward pass (weights, gradients and losses stay fp32)")
+    workers: int = _flag(0, "DataLoader processes loading the next batches while the model computes "
+                            "(0 = in this process; the same batches either way)")
+    quiet: bool = _flag(False, "no progress bar, no per-epoch lines")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "data", tuple(str(d) for d in self.data))
+        problems = [
+            (bool(self.data), "data", "give at least one generator output folder"),
+            (bool(self.out), "out", "give the run folder"),
+            (self.preset in ("small", "paper"), "preset", "must be small or paper"),
+            (self.variant in VARIANTS, "variant", f"must be one of {', '.join(VARIANTS)}"),
+            (self.assignment in ("min_loss", "nearest"), "assignment", "must be min_loss or nearest"),
+            (self.lr_schedule in LR_SCHEDULES, "lr_schedule", f"must be one of {', '.join(LR_SCHEDULES)}"),
+            (self.device in ("cpu", "cuda"), "device", "must be cpu or cuda"),
+            (self.epochs >= 1, "epochs", "must be >= 1"),
+            (self.batch_size >= 1, "batch_size", "must be >= 1"),
+            (math.isfinite(self.lr) and self.lr > 0, "lr", "must be a finite number > 0"),
+            (self.warmup_steps >= 0, "warmup_steps", "must be >= 0"),
+            (math.isfinite(self.lr_floor) and 0 <= self.lr_floor <= 1, "lr_floor", "must be in [0, 1]"),
+            (0 <= self.seed < 2**31, "seed", "must be in [0, 2^31)"),
+            (math.isfinite(self.val_fraction) and 0 <= self.val_fraction < 1, "val_fraction", "must be in [0, 1)"),
+            (self.max_steps >= 0, "max_steps", "must be >= 0 (0 = every step of an epoch)"),
+            (self.save_every >= 0, "save_every", "must be >= 0 (0 = only at the end of each epoch)"),
+            (self.workers >= 0, "workers", "must be >= 0"),
+            (self.crop_margin is None or (math.isfinite(self.crop_margin) and 0 <= self.crop_margin <= 0.1),
+             "crop_margin", "must be in [0, 0.1] metres"),
+            (self.refine_samples is None or self.refine_samples >= 1, "refine_samples", "must be >= 1"),
+        ]
+        for ok, name, what in problems:
+            if not ok:
+                raise InputError(f"{_flag_name(name)} {getattr(self, name)}: {what}")
+        if self.points is not None:
+            need = ModelConfig.preset(self.preset).sa[0].npoint
+            if self.points < need:
+                raise InputError(f"--points {self.points}: the {self.preset} preset needs at least {need} points "
+                                 "(its first set-abstraction level samples that many centroids)")
+        try:
+            self.model_config()
+        except ValueError as e:
+            raise InputError(f"these settings make no valid model: {e}") from None
+
+    def model_config(self) -> ModelConfig:
+        """The :class:`ModelConfig` of the preset, variant and overrides."""
+        overrides: dict[str, Any] = {"target_assignment": self.assignment}
+        if self.points is not None:
+            overrides["num_points"] = self.points
+        if self.crop_margin is not None:
+            overrides["refine_crop_margin"] = self.crop_margin
+        if self.refine_samples is not None:
+            overrides["refine_samples"] = self.refine_samples
+        return ModelConfig.preset(self.preset, variant=self.variant, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (tuples as lists), as stored in the checkpoints."""
+        return {f.name: list(v) if isinstance(v, tuple) else v for f in fields(self) for v in [getattr(self, f.name)]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        """Inverse of :meth:`to_dict` (keys this version does not know are ignored)."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    @classmethod
+    def parser(cls) -> ArgumentParser:
+        """The command line: one flag per field, its help and default from the field."""
+        p = ArgumentParser(prog="python -m regnet.train", description="Train REGNet on datagen views.")
+        hints = typing.get_type_hints(cls)
+        for f in fields(cls):
+            kw = dict(f.metadata)
+            kind = hints[f.name]
+            if kind is bool:
+                p.add_argument(_flag_name(f.name), action="store_true", **kw)
+                continue
+            args = [a for a in typing.get_args(kind) if a not in (type(None), Ellipsis)]
+            if not kw.get("required"):
+                kw["default"] = f.default
+                if f.default is not None:
+                    kw["help"] += " (default: %(default)s)"
+            p.add_argument(_flag_name(f.name), type=args[0] if args else kind, **kw)
+        return p
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "TrainConfig":
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+    def resume_conflicts(self, stored: dict[str, Any]) -> list[str]:
+        """``--flag STORED (now NEW)`` for each setting of ``stored`` (the :meth:`to_dict` of the run being
+        resumed; keys it lacks are not compared) that differs and may not change (:data:`RESUMABLE`)."""
+        free = set(RESUMABLE) - ({"epochs", "max_steps"} if self.lr_schedule == "cosine" else set())
+        mine = self.to_dict()
+        mine["data"] = [os.path.abspath(d) for d in self.data]
+        out = []
+        for k, v in stored.items():
+            if k == "data" and isinstance(v, list):
+                v = [os.path.abspath(str(d)) for d in v]
+            if k in mine and k not in free and mine[k] != v and not (k == "init" and mine[k] is None):
+                out.append(f"{_flag_name(k)} {_show(v)} (now {_show(mine[k])})")
+        return out
+
+
+def _flag_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def _show(v: Any) -> str:
+    return " ".join(map(str, v)) if isinstance(v, list) else str(v)
+
+
+def learning_rate(cfg: TrainConfig, epoch: int, step: int, steps_per_epoch: int) -> float:
+    """The learning rate of step ``step`` (0-based) of ``epoch``: ``step``: lr / 2^(epoch // 5);
+    ``cosine``: lr (g + 1) / warmup for the first ``warmup_steps`` global steps g, then from lr down to
+    ``lr_floor * lr`` along half a cosine, reached at the run's last step (epochs x steps_per_epoch)."""
+    if cfg.lr_schedule == "step":
+        return cfg.lr * 0.5 ** (epoch // 5)
+    g, total = epoch * steps_per_epoch + step, cfg.epochs * steps_per_epoch
+    if g < cfg.warmup_steps:
+        return cfg.lr * (g + 1) / cfg.warmup_steps
+    t = min(1.0, (g - cfg.warmup_steps) / max(1, total - 1 - cfg.warmup_steps))
+    return cfg.lr * (cfg.lr_floor + (1 - cfg.lr_floor) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
 def _ddp() -> tuple[int, int]:
@@ -60,85 +237,200 @@ def _ddp() -> tuple[int, int]:
     return 0, 1
 
 
-def train(args: argparse.Namespace) -> dict:
-    rank, world = _ddp()
-    out = Path(args.out)
+def data_files(cfg: TrainConfig, progress: bool = False) -> tuple[list[str], GripperConfig]:
+    """The view files of every ``--data`` folder, each checked (:func:`~regnet.data.check_view_file`),
+    and the gripper they share; raises :class:`InputError` naming the first bad folder or file."""
     files, grippers = [], []
-    for root in args.data:
+    for root in cfg.data:
+        if not os.path.isdir(root):
+            raise InputError(f"--data {root} is not a folder")
         found = view_files(root)
         if not found:
-            raise SystemExit(f"regnet.train: no generator view files (*_view_*.npz) under --data {root}")
+            raise InputError(f"--data {root}: no generator view files (*_view_*.npz) in it")
         files += found
         grippers.append(dataset_gripper(root) or GripperConfig())
-    gripper = grippers[0]
-    if any(g != gripper for g in grippers[1:]):
-        raise SystemExit("regnet.train: the --data folders were generated with different grippers "
+    if any(g != grippers[0] for g in grippers[1:]):
+        raise InputError("the --data folders were generated with different grippers "
                          f"({', '.join(str(g) for g in grippers)}); train on one gripper at a time")
-    overrides = {"target_assignment": args.assignment}
-    if args.points:
-        overrides["num_points"] = args.points
-    if args.crop_margin is not None:
-        overrides["refine_crop_margin"] = args.crop_margin
-    if args.refine_samples:
-        overrides["refine_samples"] = args.refine_samples
-    cfg = ModelConfig.preset(args.preset, variant=args.variant, **overrides)
-    torch.manual_seed(args.seed)
-    model = RegNet(cfg, gripper)
-    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=5, gamma=0.5)
-    start_epoch, history = 0, []
-    last = out / "last.pt"
-    if args.init:
-        try:
-            blob = read_checkpoint(args.init)
-        except CheckpointError as e:
-            raise SystemExit(f"regnet.train: --init: {e}") from None
-        loaded, fresh = init_from(model, blob["state_dict"])
-        n_bb = sum(k.startswith("backbone.") for k in model.state_dict())
-        if sum(k.startswith("backbone.") for k in loaded) < n_bb / 2:
-            raise SystemExit(f"regnet.train: --init {args.init} does not fit this model (fewer than half of the "
-                             "backbone tensors have the same name and shape)")
-        if fresh and rank == 0 and not args.quiet:
-            print(f"regnet.train: --init left {len(fresh)} tensors at their initial values (not in {args.init} "
-                  f"with this shape): {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''}", flush=True)
-    if args.resume:
-        if not last.exists():
-            raise SystemExit(f"regnet.train: --resume given but {last} does not exist")
-        try:
-            blob = read_checkpoint(last)
-        except CheckpointError as e:
-            raise SystemExit(f"regnet.train: {e}") from None
-        if ModelConfig.from_json(blob["model_config"]) != cfg:
-            raise SystemExit(f"regnet.train: {last} was trained with another model configuration "
-                             "(--preset/--variant/--points/--assignment/--crop-margin/--refine-samples)")
+    check_view_files(files, progress=progress)
+    return files, grippers[0]
+
+
+def prepare_out(out: Path, cfg: TrainConfig, model: RegNet) -> None:
+    """Creates ``out``, proves it writable (a temporary file made and removed), checks that the disk
+    holds the run's checkpoints (estimated from the model's size) and removes the ``*.pt.*.tmp`` files
+    an earlier run killed while saving left behind."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write there ({e.strerror or e})") from None
+    weights = sum(t.numel() * t.element_size() for t in model.state_dict().values())
+    need = weights * (cfg.epochs + 2 * 3)  # an epoch_XXX.pt per epoch, last.pt (weights + Adam) and its temp copy
+    free = shutil.disk_usage(out).free
+    if free < need:
+        raise InputError(f"--out {out}: {free / 1e6:.0f} MB free, the run's checkpoints need about {need / 1e6:.0f} MB")
+    for stale in out.glob("*.pt.*.tmp"):
+        stale.unlink(missing_ok=True)
+
+
+def _save(path: Path, model: RegNet, meta: dict, extra: dict | None = None) -> None:
+    try:
+        save_checkpoint(path, model, meta=meta, extra_state=extra)
+    except OSError as e:  # a full disk or a folder removed under the run: the temp file is gone already
+        raise InputError(f"--out {path.parent}: cannot write {path.name} ({e.strerror or e})") from None
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"--out {path.parent}: cannot write {path.name} ({e.strerror or e})") from None
+
+
+class Resumed(NamedTuple):
+    """Where a resumed run goes on: its next epoch and the history so far."""
+
+    epoch: int
+    history: list[dict]
+
+
+def resume_from(last: Path, cfg: TrainConfig, model: RegNet, opt: torch.optim.Optimizer) -> Resumed:
+    """Loads the weights, optimiser and random state of ``last`` into ``model`` and ``opt`` after checking
+    that it is a run's own last.pt trained with the same settings; raises InputError / CheckpointError."""
+    if not last.exists():
+        epochs = sorted(last.parent.glob("epoch_[0-9][0-9][0-9].pt"))
+        if epochs:
+            raise InputError(f"--resume: {last} is missing (the run was stopped while writing it?) and "
+                             f"{epochs[-1].name} holds weights only: start again without --resume, or "
+                             f"fine-tune with --init {epochs[-1]}")
+        raise InputError(f"--resume: no run to continue in --out {last.parent} (no last.pt)")
+    blob = read_checkpoint(last)
+    if "extra_state" not in blob:
+        raise InputError(f"--resume: {last} holds weights only, no optimiser state (a copy of an epoch_XXX.pt?): "
+                         "restore the run's own last.pt, or fine-tune from it with --init")
+    meta = checkpoint_meta(blob, last)
+    stored = meta.get("train_config", meta.get("args", {}))
+    conflicts = cfg.resume_conflicts(stored if isinstance(stored, dict) else {})
+    if conflicts:
+        free = ", ".join(_flag_name(k) for k in RESUMABLE if k not in ("resume", "out"))
+        raise InputError(f"--resume: {last} was trained with other settings: {'; '.join(conflicts)}; resume with "
+                         f"the run's settings (only {free} may change)")
+    try:
+        stored_model = ModelConfig.from_json(blob["model_config"])
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"{last} holds an invalid configuration: {e}") from None
+    if stored_model != model.config:
+        diff = [f.name for f in fields(ModelConfig) if getattr(stored_model, f.name) != getattr(model.config, f.name)]
+        raise InputError(f"--resume: {last} was trained with another model configuration (ModelConfig "
+                         f"{', '.join(diff)}: --preset/--variant/--points/--assignment/--crop-margin/--refine-samples)")
+    try:
         model.load_state_dict(blob["state_dict"])
         ex = blob["extra_state"]
         opt.load_state_dict(ex["optimizer"])
-        sched.load_state_dict(ex["scheduler"])
         torch.set_rng_state(ex["rng"]["torch"])
-        start_epoch = int(ex["epoch"]) + 1
-        history = json.loads(blob["meta"]).get("history", [])
-    ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
-    train_files, val_files = split_files(files, args.val_fraction, args.seed)
-    ds = ViewDataset(args.data[0], cfg.num_points, gripper, augment=not args.no_augment, seed=args.seed, files=train_files)
+        epoch = int(ex["epoch"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{last}: its training state is damaged ({' '.join(str(e).split())[:200]})") from None
+    history = meta.get("history", [])
+    return Resumed(epoch + 1, history if isinstance(history, list) else [])
+
+
+def init_weights(model: RegNet, init: str) -> list[str]:
+    """``--init``: copies the matching tensors of checkpoint ``init`` into ``model``; returns the names
+    left at their initial values. Refuses a checkpoint that fits under half of the backbone."""
+    loaded, fresh = init_from(model, read_checkpoint(init)["state_dict"])
+    n_bb = sum(k.startswith("backbone.") for k in model.state_dict())
+    if sum(k.startswith("backbone.") for k in loaded) < n_bb / 2:
+        raise InputError(f"--init {init} does not fit this model (fewer than half of the backbone tensors have "
+                         "the same name and shape)")
+    return fresh
+
+
+def epoch_batches(n: int, cfg: TrainConfig, epoch: int, rank: int = 0, world: int = 1) -> list[np.ndarray]:
+    """The view indices of each step of ``epoch`` on process ``rank`` (a seeded permutation, sharded, cut
+    into batches, capped at ``max_steps``)."""
+    order = np.random.default_rng([cfg.seed, epoch]).permutation(n)[rank::world]
+    batches = [order[i : i + cfg.batch_size] for i in range(0, len(order), cfg.batch_size)]
+    return batches[: cfg.max_steps] if cfg.max_steps else batches
+
+
+def epoch_loader(ds: ViewDataset, batches: list[np.ndarray], cfg: TrainConfig) -> torch.utils.data.DataLoader:
+    """The epoch's collated batches ``(xyz, rgb, [SceneTargets])`` in the order of ``batches``, loaded by
+    ``cfg.workers`` processes ahead of the model (two batches each); every item is sampled from its own
+    (seed, epoch, index) generator, so any number of workers gives the same batches. Its shuffling
+    generator is seeded apart from torch's global one, which the run's dropout uses."""
+    return torch.utils.data.DataLoader(
+        ds, batch_sampler=[b.tolist() for b in batches], collate_fn=collate, num_workers=cfg.workers,
+        prefetch_factor=2 if cfg.workers else None, generator=torch.Generator().manual_seed(cfg.seed))
+
+
+def _targets_to(targets: list[SceneTargets], device: torch.device) -> list[SceneTargets]:
+    if device.type == "cpu":
+        return targets
+    return [dataclasses.replace(t, **{f.name: getattr(t, f.name).to(device) for f in fields(t)
+                                      if isinstance(getattr(t, f.name), torch.Tensor)}) for t in targets]
+
+
+def _device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: no CUDA device is available to torch here (use --device cpu)")
+    return torch.device(name)
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Runs (or, with ``resume``, continues) the run ``cfg``; returns ``{"history": [one record per epoch]}``.
+
+    Every setting, data file and the output folder are checked before the first step; problems raise
+    :class:`InputError` or :class:`CheckpointError` with one line saying what is wrong."""
+    rank, world = _ddp()
+    device = _device(cfg.device)
+    out = Path(cfg.out)
+    files, gripper = data_files(cfg, progress=rank == 0 and not cfg.quiet)
+    train_files, val_files = split_files(files, cfg.val_fraction, cfg.seed)
+    if not train_files:
+        raise InputError(f"--val-fraction {cfg.val_fraction} holds out every scene of --data: none is left to train on")
+    mcfg = cfg.model_config()
+    torch.manual_seed(cfg.seed)
+    model = RegNet(mcfg, gripper).to(device)
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-    log_path = out / "metrics.jsonl"
-    for epoch in range(start_epoch, args.epochs):
+        prepare_out(out, cfg, model)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    start_epoch, history = 0, []
+    if cfg.init:
+        fresh = init_weights(model, cfg.init)
+        if fresh and rank == 0 and not cfg.quiet:
+            print(f"regnet.train: --init left {len(fresh)} tensors at their initial values (not in {cfg.init} "
+                  f"with this shape): {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''}", flush=True)
+    if cfg.resume:
+        start_epoch, history = resume_from(out / "last.pt", cfg, model, opt)
+    ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
+    ds = ViewDataset(cfg.data[0], mcfg.num_points, gripper, augment=not cfg.no_augment, seed=cfg.seed, files=train_files)
+    meta_base = {"data": [os.path.abspath(d) for d in cfg.data], "val_files": len(val_files),
+                 "train_files": len(train_files), "train_config": cfg.to_dict()}
+    steps_per_epoch = len(epoch_batches(len(ds), cfg, 0, rank, world))
+    for epoch in range(start_epoch, cfg.epochs):
         ds.epoch = epoch
-        order = np.random.default_rng([args.seed, epoch]).permutation(len(ds))[rank::world]
-        batches = [order[i : i + args.batch_size] for i in range(0, len(order), args.batch_size)]
-        if args.max_steps:
-            batches = batches[: args.max_steps]
-        gen = torch.Generator().manual_seed(args.seed * 1000 + epoch * 10 + rank)
+        batches = epoch_batches(len(ds), cfg, epoch, rank, world)
+        loader = epoch_loader(ds, batches, cfg)
+        gen = torch.Generator().manual_seed(cfg.seed * 1000 + epoch * 10 + rank)
         model.train()
         sums: dict[str, float] = {}
-        t0, step = time.time(), 0
-        bar = tqdm(batches, desc=f"epoch {epoch}", disable=rank != 0 or args.quiet, leave=False)
-        for b in bar:
-            xyz, rgb, targets = collate([ds[int(i)] for i in b])
-            res = ddp_model(xyz, rgb if cfg.use_rgb else None, targets, generator=gen)
-            loss = res.losses["total"]
+        t0, lr = time.time(), cfg.lr
+        bar = tqdm(loader, desc=f"epoch {epoch}", disable=rank != 0 or cfg.quiet, leave=False, total=len(batches))
+        for step, (xyz, rgb, targets) in enumerate(bar, 1):
+            lr = learning_rate(cfg, epoch, step - 1, steps_per_epoch)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            xyz, rgb = xyz.to(device), rgb.to(device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                res = ddp_model(xyz, rgb if mcfg.use_rgb else None, _targets_to(targets, device), generator=gen)
+            loss = res.losses["total"].float()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -146,30 +438,26 @@ def train(args: argparse.Namespace) -> dict:
                 if k in res.losses:
                     sums[k] = sums.get(k, 0.0) + float(res.losses[k].detach())
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
-            step += 1
-            if args.save_every and step % args.save_every == 0 and rank == 0:
+            if cfg.save_every and step % cfg.save_every == 0 and rank == 0:
                 # weights only (no optimiser state): for metric-versus-training curves, not for --resume
-                save_checkpoint(out / f"epoch_{epoch:03d}_step_{step:05d}.pt", model,
-                                meta={"epoch": epoch, "step": step, "views_seen": step * args.batch_size * world,
-                                      "seconds": round(time.time() - t0, 2), "args": _args_meta(args)})
-        sched.step()
-        rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2),
-               "lr": opt.param_groups[0]["lr"], **{k: v / max(1, len(batches)) for k, v in sums.items()}}
+                _save(out / f"epoch_{epoch:03d}_step_{step:05d}.pt", model,
+                      {"epoch": epoch, "step": step, "views_seen": step * cfg.batch_size * world,
+                       "seconds": round(time.time() - t0, 2), "train_config": cfg.to_dict()})
+        rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2), "lr": lr,
+               **{k: v / max(1, len(batches)) for k, v in sums.items()}}
         if world > 1:
-            t = torch.tensor([rec.get(k, 0.0) for k in LOSS_KEYS])
+            t = torch.tensor([rec.get(k, 0.0) for k in LOSS_KEYS], device=device)
             dist.all_reduce(t)
             rec.update({k: float(v) / world for k, v in zip(LOSS_KEYS, t) if k in rec})
         history.append(rec)
         if rank == 0:
-            meta = {"history": history, "data": [os.path.abspath(d) for d in args.data], "val_files": len(val_files),
-                    "train_files": len(train_files), "args": _args_meta(args)}
-            extra = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": _rng_state(), "epoch": epoch}
-            save_checkpoint(out / f"epoch_{epoch:03d}.pt", model, meta=meta)
-            save_checkpoint(last, model, meta=meta, extra_state=extra)
-            with open(log_path, "a") as f:
-                f.write(json.dumps(rec) + "\n")
+            meta = {**meta_base, "history": history}
+            extra = {"optimizer": opt.state_dict(), "rng": {"torch": torch.get_rng_state()}, "epoch": epoch}
+            _save(out / f"epoch_{epoch:03d}.pt", model, meta)
+            _save(out / "last.pt", model, meta, extra)
+            _write_atomic(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in history))
             write_curve_png(out / "loss.png", {k: [h.get(k, float("nan")) for h in history] for k in ("total", "score", "grn", "refine")})
-            if not args.quiet:
+            if not cfg.quiet:
                 print(json.dumps(rec), flush=True)
     if dist.is_initialized():
         dist.barrier()
@@ -188,44 +476,21 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[l
     return sorted(take), sorted(k for k in own if k not in take)
 
 
-def _args_meta(args: argparse.Namespace) -> dict:
-    """The command line of a run, as stored in its checkpoints' meta."""
-    return {k: v for k, v in vars(args).items() if k != "func"}
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m regnet.train", description="Train REGNet on datagen views.")
-    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
-                   help="generator output folder(s); several are trained on together (same gripper)")
-    p.add_argument("--out", required=True, help="run folder (checkpoints, metrics.jsonl, loss.png)")
-    p.add_argument("--preset", default="small", choices=["small", "paper"])
-    p.add_argument("--variant", default="w_rn", choices=list(VARIANTS))
-    p.add_argument("--points", type=int, default=None, help="override the preset's input size")
-    p.add_argument("--assignment", default="min_loss", choices=["min_loss", "nearest"],
-                   help="ground truth of each centre (ModelConfig.target_assignment; 'nearest' = the paper's)")
-    p.add_argument("--crop-margin", type=float, default=None, metavar="M",
-                   help="grow the RN's crop past the closing area by M metres (ModelConfig.refine_crop_margin)")
-    p.add_argument("--refine-samples", type=int, default=None, help="override the preset's RN points per proposal")
-    p.add_argument("--epochs", type=int, default=20)
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--val-fraction", type=float, default=0.0, help="scenes held out of training (kept in the meta)")
-    p.add_argument("--max-steps", type=int, default=0, help="cap the steps per epoch (0 = all; for smoke tests)")
-    p.add_argument("--no-augment", action="store_true", help="no colour augmentation")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
-    p.add_argument("--init", help="start from the weights of this checkpoint (fine-tuning; a fresh optimiser)")
-    p.add_argument("--save-every", type=int, default=0, metavar="STEPS",
-                   help="also save the weights every STEPS steps of an epoch (epoch_XXX_step_YYYYY.pt)")
-    p.add_argument("--quiet", action="store_true")
-    args = p.parse_args(argv)
-    if args.epochs < 1 or args.batch_size < 1:
-        p.error("--epochs and --batch-size must be >= 1")
-    for d in args.data:
-        if not os.path.isdir(d):
-            p.error(f"--data {d} is not a folder")
-    train(args)
-    return 0
+    """``python -m regnet.train``: exit 0, or 2 with one line on stderr for bad input (``--verbose``: and
+    the traceback), 130 after Ctrl-C (every file written so far is complete: resume with ``--resume``)."""
+    p = TrainConfig.parser()
+
+    def body(args: argparse.Namespace) -> int:
+        train(TrainConfig.from_args(args))
+        return 0
+
+    try:
+        return run(p, argv, body)
+    except KeyboardInterrupt:
+        print(f"{p.prog}: interrupted; the checkpoints written so far are complete (continue with --resume)",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -42,11 +42,26 @@ def test_training_lowers_the_loss_and_writes_checkpoints(data, tmp_path):
     assert model.config.num_points == 2048 and len(meta["history"]) == 6
 
 
-def test_resume_continues_a_killed_run_exactly(data, tmp_path):
+def test_resume_continues_a_killed_run_exactly(data, tmp_path, monkeypatch):
+    import regnet.train as T
+
     full, part = tmp_path / "full", tmp_path / "part"
-    assert train_main(["--data", str(data), "--out", str(full), "--epochs", "2", *COMMON]) == 0
-    assert train_main(["--data", str(data), "--out", str(part), "--epochs", "1", *COMMON]) == 0
-    assert train_main(["--data", str(data), "--out", str(part), "--epochs", "2", "--resume", *COMMON]) == 0
+    run = ["--epochs", "2", "--lr-schedule", "cosine", "--warmup-steps", "1", *COMMON]
+    assert train_main(["--data", str(data), "--out", str(full), *run]) == 0
+    lrs = [r["lr"] for r in _history(full)]
+    assert lrs[0] > lrs[1] > 0  # the per-step cosine schedule decays the rate
+    real = T._write_atomic
+
+    def interrupt(*a):  # Ctrl-C right after epoch 0's checkpoints
+        real(*a)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(T, "_write_atomic", interrupt)
+    assert train_main(["--data", str(data), "--out", str(part), *run]) == 130
+    monkeypatch.setattr(T, "_write_atomic", real)
+    (part / "epoch_001.pt.x1y2.tmp").write_bytes(b"torn")  # what a SIGKILL during a save leaves
+    assert train_main(["--data", str(data), "--out", str(part), "--resume", *run]) == 0
+    assert not list(part.glob("*.tmp"))  # stale temp files are cleaned up
     a, _ = load_checkpoint(full / "last.pt")
     b, _ = load_checkpoint(part / "last.pt")
     for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
@@ -68,18 +83,143 @@ def test_two_process_ddp_run(data, tmp_path):
     load_checkpoint(run / "last.pt")
 
 
+def _fails(capsys, argv: list[str], *words: str) -> str:
+    """Runs the command; asserts exit 2 and one stderr line holding every word."""
+    code = train_main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
 def test_bad_input(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        train_main(["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r")])
-    assert "is not a folder" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="no generator view files"):
-        train_main(["--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    _fails(capsys, ["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r")], "is not a folder")
+    _fails(capsys, ["--data", str(tmp_path), "--out", str(tmp_path / "r")], "no generator view files", str(tmp_path))
     (tmp_path / "x_view_0.npz").write_bytes(b"")  # a name that matches, nothing inside
-    with pytest.raises(SystemExit, match="--resume given but"):
-        train_main(["--data", str(tmp_path), "--out", str(tmp_path / "r2"), "--resume"])
+    _fails(capsys, ["--data", str(tmp_path), "--out", str(tmp_path / "r2")], "x_view_0.npz")
+    _fails(capsys, ["--data", str(tmp_path), "--out", str(tmp_path / "r"), "--batch-size", "x"], "--batch-size")
 
 
-def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path):
+@pytest.mark.parametrize("flags, words", [
+    (["--lr", "nan"], "--lr nan"),
+    (["--lr", "-1"], "--lr -1"),
+    (["--points", "10"], "--points 10"),
+    (["--val-fraction", "1"], "--val-fraction 1"),
+    (["--val-fraction", "2"], "--val-fraction 2"),
+    (["--max-steps", "-1"], "--max-steps -1"),
+    (["--epochs", "0"], "--epochs 0"),
+    (["--seed", "-1"], "--seed -1"),
+    (["--crop-margin", "inf"], "--crop-margin inf"),
+    (["--workers", "-2"], "--workers -2"),
+])
+def test_bad_settings_are_refused_before_any_data_is_read(flags, words, tmp_path, capsys):
+    _fails(capsys, ["--data", str(tmp_path / "never-read"), "--out", str(tmp_path / "r"), *flags], words)
+    assert not (tmp_path / "r").exists()
+
+
+def test_settings_that_need_the_data_or_the_machine(data, tmp_path, capsys):
+    _fails(capsys, ["--data", str(data), "--out", str(tmp_path / "r"), "--val-fraction", "0.9", *COMMON],
+           "--val-fraction 0.9", "none is left")  # 2 scenes: 0.9 holds out both
+    if not torch.cuda.is_available():
+        _fails(capsys, ["--data", str(data), "--out", str(tmp_path / "r"), "--device", "cuda", *COMMON], "--device cuda")
+    blocker = tmp_path / "file"
+    blocker.write_text("in the way")  # --out below a file: not creatable (mode 555 does not stop root)
+    _fails(capsys, ["--data", str(data), "--out", str(blocker / "run"), *COMMON], "--out", "cannot write")
+
+
+def test_a_full_disk_is_refused_before_training(data, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: SimpleNamespace(total=10**9, used=10**9 - 1000, free=1000))
+    _fails(capsys, ["--data", str(data), "--out", str(tmp_path / "r"), *COMMON], "MB free")
+    assert not list((tmp_path / "r").glob("*.pt"))
+
+
+def test_resume_refuses_other_settings_and_foreign_checkpoints(data, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    one = ["--data", str(data), "--out", str(run), "--epochs", "1", "--max-steps", "1", *COMMON]
+    _fails(capsys, [*one, "--resume"], "no run to continue")
+    assert train_main(one) == 0
+    err = _fails(capsys, [*one, "--resume", "--seed", "3", "--lr", "0.01", "--batch-size", "1"], "--resume")
+    assert "--seed 0 (now 3)" in err and "--lr 0.001 (now 0.01)" in err and "--batch-size 2 (now 1)" in err
+    _fails(capsys, [*one, "--resume", "--points", "4096"], "--points 2048 (now 4096)")
+    # a longer run and another step cap are fine on resume (step schedule)
+    assert train_main([*one, "--resume", "--epochs", "2", "--max-steps", "2"]) == 0
+    assert [r["steps"] for r in _history(run)] == [1, 2]
+    # last.pt replaced by a copy of an epoch file (weights only): refused, with the way out
+    shutil.copy(run / "epoch_000.pt", run / "last.pt")
+    _fails(capsys, [*one, "--resume", "--epochs", "3"], "holds weights only", "--init")
+    # killed while writing the first last.pt: refused clearly
+    (run / "last.pt").unlink()
+    _fails(capsys, [*one, "--resume", "--epochs", "3"], "last.pt is missing", "--init")
+
+
+def test_data_files_are_checked_before_the_first_step(data, tmp_path, capsys):
+    import shutil
+
+    import numpy as np
+
+    bad = tmp_path / "bad"
+    shutil.copytree(data, bad)
+    views = sorted(bad.glob("*_view_*.npz"))
+    raw = views[-1].read_bytes()
+    views[-1].write_bytes(raw[: len(raw) // 2])  # a truncated view
+    _fails(capsys, ["--data", str(bad), "--out", str(tmp_path / "r"), *COMMON], views[-1].name, "truncated")
+    assert not (tmp_path / "r").exists()  # nothing was trained or written
+    with np.load(views[0]) as d:
+        arrays = {k: d[k] for k in d.files}
+    views[-1].write_bytes(raw)
+    np.savez(views[0], **{k: v for k, v in arrays.items() if k != "grasp_poses"})
+    _fails(capsys, ["--data", str(bad), "--out", str(tmp_path / "r"), *COMMON], views[0].name, "'grasp_poses'")
+    arrays["points"][3] = np.nan
+    np.savez(views[0], **arrays)
+    _fails(capsys, ["--data", str(bad), "--out", str(tmp_path / "r"), *COMMON], views[0].name, "NaN")
+    (bad / "manifest.json").write_text("{not json")
+    _fails(capsys, ["--data", str(bad), "--out", str(tmp_path / "r"), *COMMON], "manifest.json")
+
+
+def test_zero_and_two_workers_give_the_same_batches(data):
+    from regnet.data import ViewDataset, view_files
+    from regnet.geometry.gripper import GripperConfig
+    from regnet.train import TrainConfig, epoch_batches, epoch_loader
+
+    files = view_files(data)
+    got = []
+    for workers in (0, 2):
+        cfg = TrainConfig(data=(str(data),), out="unused", points=2048, batch_size=3, workers=workers, seed=4)
+        ds = ViewDataset(data, 2048, GripperConfig(), augment=True, seed=cfg.seed, files=files)
+        ds.epoch = 1
+        got.append(list(epoch_loader(ds, epoch_batches(len(ds), cfg, 1), cfg)))
+    assert len(got[0]) == 2  # 4 views at batch 3
+    for (x0, c0, t0), (x1, c1, t1) in zip(*got):
+        assert torch.equal(x0, x1) and torch.equal(c0, c1)
+        assert all(torch.equal(a.confidence, b.confidence) for a, b in zip(t0, t1))
+
+
+def test_train_config_is_the_command_line_and_round_trips():
+    from regnet.train import TrainConfig
+
+    p = TrainConfig.parser()
+    cfg = TrainConfig.from_args(p.parse_args(["--data", "a", "b", "--out", "o", "--batch-size", "3", "--no-augment"]))
+    assert cfg.data == ("a", "b") and cfg.batch_size == 3 and cfg.no_augment and cfg.lr == 1e-3
+    assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert "Adam's learning rate" in p.format_help()  # help text from the field
+
+
+def test_bf16_training_lowers_the_loss(data, tmp_path):
+    run = tmp_path / "bf16"
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "4", "--lr", "3e-3", "--bf16", *COMMON]) == 0
+    h = _history(run)
+    assert h[-1]["total"] < 0.85 * h[0]["total"], [r["total"] for r in h]
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path, capsys):
     base = tmp_path / "base"
     assert train_main(["--data", str(data), "--out", str(base), "--epochs", "1", *COMMON]) == 0
     ft = tmp_path / "ft"
@@ -92,9 +232,9 @@ def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path):
     src = load_checkpoint(base / "last.pt")[0].state_dict()
     got = load_checkpoint(ds / "last.pt")[0].state_dict()
     assert "rn.cls.1.weight" not in got and got["grn.reg.1.weight"].shape != src["grn.reg.1.weight"].shape
-    with pytest.raises(SystemExit, match="does not fit this model"):  # another preset: nothing of the backbone fits
-        train_main(["--data", str(data), "--out", str(tmp_path / "bad"), "--epochs", "1", "--init", str(base / "last.pt"),
-                    *COMMON, "--preset", "paper", "--points", "8192"])
+    assert train_main(["--data", str(data), "--out", str(tmp_path / "bad"), "--epochs", "1", "--init",
+                       str(base / "last.pt"), *COMMON, "--preset", "paper", "--points", "8192"]) == 2
+    assert "does not fit this model" in capsys.readouterr().err  # another preset: nothing of the backbone fits
 
 
 def test_save_every_writes_intermediate_weights(data, tmp_path):
@@ -105,7 +245,7 @@ def test_save_every_writes_intermediate_weights(data, tmp_path):
     (a, _), (b, meta) = (load_checkpoint(p) for p in steps)
     a, b = a.state_dict(), b.state_dict()
     assert any(not torch.equal(a[k], b[k]) for k in a)  # weights after step 1 differ from those after step 2
-    assert meta["views_seen"] == 4 and meta["step"] == 2 and meta["args"]["save_every"] == 1
+    assert meta["views_seen"] == 4 and meta["step"] == 2 and meta["train_config"]["save_every"] == 1
 
 
 def test_loss_curve_has_a_written_legend():
@@ -139,7 +279,7 @@ def test_views_carry_the_complete_scene_cloud_for_the_collision_label(data, tmp_
     assert t2.scene_points is None
 
 
-def test_several_data_folders_train_together_and_must_share_a_gripper(data, tmp_path):
+def test_several_data_folders_train_together_and_must_share_a_gripper(data, tmp_path, capsys):
     run = tmp_path / "two"
     assert train_main(["--data", str(data), str(data), "--out", str(run), "--epochs", "1", *COMMON]) == 0
     _, meta = load_checkpoint(run / "last.pt")
@@ -151,5 +291,5 @@ def test_several_data_folders_train_together_and_must_share_a_gripper(data, tmp_
     m = json.loads((data / "manifest.json").read_text())
     m["gripper"]["width"] = 0.1
     (other / "manifest.json").write_text(json.dumps(m))
-    with pytest.raises(SystemExit, match="different grippers"):
-        train_main(["--data", str(data), str(other), "--out", str(tmp_path / "bad"), "--epochs", "1", *COMMON])
+    _fails(capsys, ["--data", str(data), str(other), "--out", str(tmp_path / "bad"), "--epochs", "1", *COMMON],
+           "different grippers")
