@@ -38,27 +38,31 @@ def test_convex_fragments_match_a_ray_cast():
     """Covered pixel centres and depths of random planar quads against a per-pixel ray-plane brute force."""
     rng = np.random.default_rng(0)
     W, H, f = 40, 30, 35.0
-    for _ in range(20):
+    quads = []
+    for _ in range(50):
         c = rng.uniform([-0.3, -0.2, 1.0], [0.3, 0.2, 2.0])
         a, b = rng.normal(size=3), rng.normal(size=3)
         ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
-        quad = c + 0.3 * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)  # convex, planar, either winding
-        xy = f * quad[:, :2] / quad[:, 2:] + [W / 2, H / 2]
-        frag = convex_fragments(xy[None], quad[None, :, 2], W, H)
+        quads.append(c + 0.3 * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b))  # convex, planar, any winding
+    quads = np.array(quads)
+    xy = f * quads[..., :2] / quads[..., 2:] + [W / 2, H / 2]
+    frag = convex_fragments(xy, quads[..., 2], W, H)  # all at once: fragments name their polygon
+    ys, xs = np.divmod(np.arange(W * H), W)
+    centres = np.column_stack([xs + 0.5, ys + 0.5])
+    rays = np.column_stack([(centres - [W / 2, H / 2]) / f, np.ones(W * H)])
+    for i, quad in enumerate(quads):
+        pix, depth = frag.pixel[frag.polygon == i], frag.depth[frag.polygon == i]
+        d = xy[i][None] - centres[:, None]  # (pixels, 4, 2)
+        e = d[..., 0] * np.roll(d[..., 1], -1, axis=1) - d[..., 1] * np.roll(d[..., 0], -1, axis=1)
+        inside = (e >= 0).all(1) | (e <= 0).all(1)
+        clear = np.abs(e).min(1) > 1e-6  # a centre on an edge may go either way
+        covered = np.zeros(W * H, bool)
+        covered[pix] = True
+        assert len(np.unique(pix)) == len(pix)
+        np.testing.assert_array_equal(covered[clear], inside[clear])
         n = np.cross(quad[1] - quad[0], quad[2] - quad[0])
-        got = dict(zip(frag.pixel.tolist(), frag.depth.tolist()))
-        for y in range(H):
-            for x in range(W):
-                ray = np.array([(x + 0.5 - W / 2) / f, (y + 0.5 - H / 2) / f, 1.0])
-                t = (n @ quad[0]) / (n @ ray)
-                p = xy - [x + 0.5, y + 0.5]
-                e = p[:, 0] * np.roll(p[:, 1], -1) - p[:, 1] * np.roll(p[:, 0], -1)
-                inside = (e >= 0).all() or (e <= 0).all()
-                if np.abs(e).min() < 1e-6:
-                    continue  # centre on an edge: either answer is right
-                assert inside == (y * W + x in got)
-                if inside:
-                    assert got[y * W + x] == pytest.approx(t, rel=1e-9)
+        np.testing.assert_allclose(depth, (n @ quad[0]) / (rays[pix] @ n), rtol=1e-9)
+    assert 2000 < len(frag.pixel) < 50 * W * H  # the quads cover something, many cross the border
 
 
 def test_grippers_drawn_where_they_project_in_their_score_colour():
