@@ -194,7 +194,7 @@ def _render_tile(pts: np.ndarray, pcol: np.ndarray, quads: GripperQuads, qcol: n
         point_size = _auto_point_size(ij)
     off = np.arange(point_size) - (point_size - 1) // 2
     px, py = np.broadcast_arrays(ij[:, 0, None, None] + off[None, :, None], ij[:, 1, None, None] + off[None, None, :])
-    px, py = px.reshape(len(ij), -1), py.reshape(len(ij), -1)
+    px, py = px.reshape(len(ij), point_size ** 2), py.reshape(len(ij), point_size ** 2)
     ok = (px >= 0) & (px < width) & (py >= 0) & (py < height)
     pix = (py * width + px)[ok]
     pdepth = np.broadcast_to(zf[:, None], ok.shape)[ok]
@@ -322,7 +322,9 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
         if k == len(views) - 1:
             label = f"{len(grasps)} grasps"
             draw_text(tile, label, width - 8 - text_width(label), 8)
-            _draw_colorbar(tile, width - _COLORBAR_WIDTH + 8, 44, max(20, height // 2))
+            bar = min(height // 2, height - 44 - 10)
+            if bar >= 10 and width >= 2 * _COLORBAR_WIDTH:  # no room for a bar in a thumbnail
+                _draw_colorbar(tile, width - _COLORBAR_WIDTH + 8, 44, bar)
         tiles.append(tile)
     return np.concatenate(tiles, axis=1)
 

@@ -214,3 +214,15 @@ def test_html_page_renders_grippers_in_headless_chromium(tmp_path):
     assert (img[40:120, :100] == 255).all()  # white background left, under the status line
     grey = (np.abs(img - img[..., :1]) < 6).all(-1) & (img[..., 0] > 60) & (img[..., 0] < 200)
     assert grey.sum() > 2000  # the table's points
+
+
+def test_empty_scenes_and_thumbnails_still_draw():
+    g = GripperConfig()
+    none = GraspSet.from_poses(np.zeros((0, 4, 4)), gripper=g)
+    one = GraspSet.from_poses(_level(np.zeros((1, 3))), scores=np.array([1.0]), gripper=g)
+    blank = render_grasps(np.zeros((0, 3)), None, none, g, 160, 120)
+    assert blank.shape == (120, 160, 3) and (blank[60:, :80] == 255).all()  # nothing but labels and the bar
+    alone = render_grasps(np.zeros((0, 3)), None, one, g, 160, 120, views=("top",))
+    assert _is_shade_of(alone[60, 48], score_colors(np.array([1.0]))[0])  # the gripper alone fills the frame
+    assert render_grasps(np.zeros((5, 3)), None, one, g, 12, 9).shape == (9, 12, 3)  # no room for the bar
+    assert "__REGNET_SCENE__" not in scene_html(np.zeros((0, 3)), None, none, g)
