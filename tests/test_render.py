@@ -190,6 +190,14 @@ def test_interrupted_export_leaves_nothing(tmp_path, monkeypatch):
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+def _browser(tmp_path) -> list[str]:
+    """Headless Chromium, offline, a private profile, an 800 x 600 window, 5 s of virtual time for scripts;
+    WebGL through its software rasteriser (there is no GPU)."""
+    return [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
+            "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600", "--virtual-time-budget=5000"]
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (Debian: apt-get install chromium); .ci/run installs it")
 def test_html_page_renders_grippers_in_headless_chromium(tmp_path):
     g = GripperConfig()
@@ -199,9 +207,7 @@ def test_html_page_renders_grippers_in_headless_chromium(tmp_path):
                              scores=np.ones(3), gripper=g)
     page = tmp_path / "scene.html"
     export_scene(page, table, np.full((5000, 3), 0.55), gs, g)
-    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
-             "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={tmp_path / 'profile'}", "--window-size=800,600", "--virtual-time-budget=5000"]
+    flags = _browser(tmp_path)
     dom = subprocess.run(flags + ["--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120).stdout
     title = re.search(r"<title>(.*?)</title>", dom, re.S).group(1)
     assert title == "regnet grasps: ok (5000 points, 3 grasps)", title
@@ -226,3 +232,39 @@ def test_empty_scenes_and_thumbnails_still_draw():
     assert _is_shade_of(alone[60, 48], score_colors(np.array([1.0]))[0])  # the gripper alone fills the frame
     assert render_grasps(np.zeros((5, 3)), None, one, g, 12, 9).shape == (9, 12, 3)  # no room for the bar
     assert "__REGNET_SCENE__" not in scene_html(np.zeros((0, 3)), None, none, g)
+
+
+_DRAG_AND_ZOOM = """<script>
+setTimeout(function () {
+  const c = document.getElementById("view"), opt = (x, y, s) => ({clientX: x, clientY: y, shiftKey: s, bubbles: true});
+  c.dispatchEvent(new MouseEvent("mousedown", opt(400, 300, false)));
+  window.dispatchEvent(new MouseEvent("mousemove", opt(520, 250, false)));
+  window.dispatchEvent(new MouseEvent("mouseup", opt(520, 250, false)));
+  c.dispatchEvent(new WheelEvent("wheel", {deltaY: -300, bubbles: true, cancelable: true}));
+  c.dispatchEvent(new MouseEvent("mousedown", opt(400, 300, true)));
+  window.dispatchEvent(new MouseEvent("mousemove", opt(380, 330, true)));
+  window.dispatchEvent(new MouseEvent("mouseup", opt(380, 330, true)));
+  requestAnimationFrame(() => { document.title += " | moved"; });
+}, 200);
+</script>
+</body>"""
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium binary (Debian: apt-get install chromium); .ci/run installs it")
+def test_html_page_orbits_pans_and_zooms_with_the_mouse(tmp_path):
+    g = GripperConfig()
+    table = np.column_stack([np.random.default_rng(0).uniform(-0.2, 0.2, (3000, 2)), np.zeros(3000)])
+    gs = GraspSet.from_poses(_level(np.array([[-0.05, 0.0, 0.05]])), scores=np.ones(1), gripper=g)
+    page = scene_html(table, None, gs, g)
+    flags = _browser(tmp_path)
+    shots = []
+    for name, text in (("still", page), ("moved", page.replace("</body>", _DRAG_AND_ZOOM))):
+        (tmp_path / f"{name}.html").write_text(text)
+        dom = subprocess.run(flags + ["--dump-dom", (tmp_path / f"{name}.html").as_uri()], capture_output=True,
+                             text=True, timeout=120).stdout
+        assert "regnet grasps: ok" in dom and "error" not in re.search(r"<title>(.*?)</title>", dom, re.S).group(1)
+        subprocess.run(flags + [f"--screenshot={tmp_path / name}.png", (tmp_path / f"{name}.html").as_uri()],
+                       capture_output=True, timeout=120, check=True)
+        shots.append(np.asarray(import_open3d().io.read_image(str(tmp_path / f"{name}.png")))[..., :3].astype(int))
+    assert "| moved" in dom  # the handlers ran to the end without an error
+    assert (np.abs(shots[0] - shots[1]).sum(-1) > 60).mean() > 0.05  # and the view changed
