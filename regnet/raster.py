@@ -190,9 +190,10 @@ def convex_fragments(xy: np.ndarray, depth: np.ndarray, width: int, height: int,
 _SERIES_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
 
 
-def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 360) -> np.ndarray:
+def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 360, x_unit: str = "epochs") -> np.ndarray:
     """A headless line plot ``(height, width, 3) uint8`` (log scale, one colour per
-    series, legend with the names top right); no plotting library needed."""
+    series, legend with the names top right, the log axis' range top and bottom
+    left, the number of values (``x_unit``) bottom right); no plotting library needed."""
     img = np.full((height, width, 3), 255, np.uint8)
     m = 30
     img[height - m, m : width - m] = 0
@@ -212,6 +213,10 @@ def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 
                 draw_line(img, p0, p1, c, thickness=2)
             img[12 + 14 * k : 16 + 14 * k, width - 130 : width - 110] = c  # legend: swatch and name
             draw_text(img, name, width - 104, 9 + 14 * k)
+        draw_text(img, f"{10 ** hi:.3g}", m + 4, m - 14)
+        draw_text(img, f"{10 ** lo:.3g}", m + 4, height - m - 14)
+        steps = f"{max(len(s) for s in series.values())} {x_unit}"
+        draw_text(img, steps, width - m - text_width(steps), height - m + 6)
     return img
 
 
