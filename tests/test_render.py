@@ -268,3 +268,17 @@ def test_html_page_orbits_pans_and_zooms_with_the_mouse(tmp_path):
         shots.append(np.asarray(import_open3d().io.read_image(str(tmp_path / f"{name}.png")))[..., :3].astype(int))
     assert "| moved" in dom  # the handlers ran to the end without an error
     assert (np.abs(shots[0] - shots[1]).sum(-1) > 60).mean() > 0.05  # and the view changed
+
+
+def test_text_glyphs_and_the_loss_plot_axis_labels():
+    from regnet.raster import curve_image, draw_text, text_width
+
+    img = np.full((7, 20, 3), 255, np.uint8)
+    draw_text(img, "1.", 1, 1, scale=1)
+    ink = (img.sum(-1) == 0).astype(int)
+    np.testing.assert_array_equal(ink[1:6, 1:8], [[0, 1, 0, 0, 0, 0, 0], [1, 1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0, 0],
+                                                   [0, 1, 0, 0, 0, 0, 0], [1, 1, 1, 0, 0, 1, 0]])
+    assert ink.sum() == ink[1:6, 1:8].sum() and text_width("1.", 1) == 7
+    plot = curve_image({"total": [3.0, 2.0, 1.0]}, 320, 200)
+    for region in (plot[16:26, 34:80], plot[156:166, 34:80], plot[176:186, 200:290]):  # top, bottom, epochs
+        assert (region.sum(-1) == 0).sum() > 10
