@@ -20,9 +20,10 @@ __all__ = ["PRESETS", "build_parser", "gen_config", "main", "parse_shard"]
 #: name colours): the same views as before for the same seed. ``real`` covers common real set-ups.
 PRESETS: dict[str, dict[str, object]] = {
     "default": {"camera": "kinect_v2", "camera_per": "scene", "placement": "kinect_v2", "bins": 0.0,
-                "distractors": 0.0, "randomize_colors": False, "randomize_table": False, "cull_rays": False},
+                "distractors": 0.0, "randomize_colors": False, "randomize_table": False, "cull_rays": False,
+                "max_ray_width": 0},
     "real": {"camera": "mixed", "camera_per": "view", "placement": "wide", "bins": 0.4, "distractors": 0.5,
-             "randomize_colors": True, "randomize_table": True, "cull_rays": True},
+             "randomize_colors": True, "randomize_table": True, "cull_rays": True, "max_ray_width": 640},
 }
 
 
@@ -64,8 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     g = p.add_argument_group("cameras and scenes (defaults: --preset)")
     g.add_argument("--preset", default="default", choices=sorted(PRESETS),
-                   help="default: the original Kinect-v2 set-up; real: every option below turned on (mixed cameras, "
-                   "wide placement, bins 0.4, distractors 0.5, random colours and table, culled rays)")
+                   help="default: the original Kinect-v2 set-up; real: every option below turned on (mixed cameras "
+                   "per view, wide placement, bins 0.4, distractors 0.5, random colours and table, culled rays, "
+                   "1280 x 720 cameras cast at 640 x 360)")
     g.add_argument("--camera", choices=sorted(CAMERAS) + ["mixed"],
                    help="camera model (mixed: " + ", ".join(f"{k} {v:g}" for k, v in CAMERA_MIXTURE.items()) + ")")
     g.add_argument("--camera-per", choices=("scene", "view"), help="with --camera mixed: draw the model per scene or per view")
@@ -75,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--randomize-colors", action=argparse.BooleanOptionalAction, help="draw object, table, bin and distractor colours per scene")
     g.add_argument("--randomize-table", action=argparse.BooleanOptionalAction, help="draw the table size per scene (0.44-1.2 m sides)")
     g.add_argument("--cull-rays", action=argparse.BooleanOptionalAction, help="cast only the rays that can reach the workspace (faster, other random draws)")
+    g.add_argument("--max-ray-width", type=int, metavar="PX",
+                   help="cast cameras wider than PX at every 2nd (3rd, ...) pixel (same field of view; 0 = full resolution)")
     return p
 
 
@@ -85,6 +89,8 @@ def gen_config(args: argparse.Namespace) -> "GenConfig":
     from .config import CAMERA_MIXTURE, CAMERAS, PLACEMENTS, GenConfig, LayoutConfig, SceneConfig
 
     o = {k: (getattr(args, k) if getattr(args, k) is not None else v) for k, v in PRESETS[args.preset].items()}
+    if o["max_ray_width"] < 0:
+        raise ValueError(f"--max-ray-width must be 0 or a positive number of pixels, got {o['max_ray_width']}")
     for name in ("bins", "distractors"):
         v = o[name]
         if not (v == v and 0.0 <= v <= 1.0):
@@ -98,7 +104,7 @@ def gen_config(args: argparse.Namespace) -> "GenConfig":
                      distractor_probability=float(o["distractors"]), randomize_colors=bool(o["randomize_colors"]))
     return GenConfig(seed=args.seed, views=args.views, scene=SceneConfig(scene_type=args.scene_type), cameras=cams,
                      camera_weights=weights, camera_per_view=o["camera_per"] == "view", placement=PLACEMENTS[o["placement"]],
-                     cull_rays=bool(o["cull_rays"]), layout=layout)
+                     cull_rays=bool(o["cull_rays"]), max_ray_width=int(o["max_ray_width"]), layout=layout)
 
 
 def _check_out_dir(out: Path) -> None:

@@ -13,7 +13,7 @@ project), passed next to these configs.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 __all__ = [
@@ -145,6 +145,18 @@ class CameraConfig:
     def intrinsics(self) -> list[list[float]]:
         """The 3x3 intrinsic matrix ``K`` as nested lists (pixels)."""
         return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+
+    def decimated(self, max_width: int) -> "CameraConfig":
+        """The same camera cast at every ``s``-th pixel, ``s = ceil(width / max_width)`` (itself when
+        ``max_width`` is 0 or ``s`` is 1): same field of view and metric noise, ``s`` times fewer
+        pixels per row and column (intrinsics and pixel-unit noise scaled by ``1/s``)."""
+        s = -(-self.width // max_width) if max_width > 0 else 1
+        if s <= 1:
+            return self
+        n = self.noise
+        return replace(self, width=self.width // s, height=self.height // s, fx=self.fx / s, fy=self.fy / s,
+                       cx=(self.cx + 0.5) / s - 0.5, cy=(self.cy + 0.5) / s - 0.5,
+                       noise=replace(n, lateral_px=n.lateral_px / s, lateral_angle_px=n.lateral_angle_px / s))
 
 
 def _stereo_noise(a1: float, min_range: float) -> NoiseConfig:
@@ -378,8 +390,12 @@ class GenConfig:
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     """View placement (see :data:`PLACEMENTS`)."""
     cull_rays: bool = False
-    """Cast only the pixels whose rays can reach the workspace (its projected bounding box plus 8 px):
-    the same kind of views ~2-4x faster at 1280 x 720, but other random draws than the full-image cast."""
+    """Cast only the pixels whose rays can reach the workspace (its projected bounding box plus 8 px)
+    and run the noise model only on hits within 3 cm of it: the same kind of views, faster, but other
+    random draws than the full-image cast."""
+    max_ray_width: int = 0
+    """Cast cameras wider than this at a decimated resolution (:meth:`CameraConfig.decimated`; the
+    view stores the decimated intrinsics); 0 = every camera at its full resolution."""
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     """Table size, bins, distractors and colours."""
     scene_cloud_margin: float = 0.1
@@ -398,6 +414,8 @@ class GenConfig:
         if not math.isfinite(self.scene_points_per_m2) or self.scene_points_per_m2 <= 0:
             raise ValueError("scene_points_per_m2 must be positive")
         check_seed(self.seed)
+        if int(self.max_ray_width) != self.max_ray_width or self.max_ray_width < 0:
+            raise ValueError(f"max_ray_width must be a non-negative integer, got {self.max_ray_width!r}")
         if not self.cameras or len(self.cameras) != len(self.camera_weights):
             raise ValueError("cameras and camera_weights must be non-empty and of the same length")
         w = self.camera_weights

@@ -107,7 +107,8 @@ def generate_scene(job: Job, index: int) -> dict:
     sp, sn, sid = sample_scene_cloud(meshes, cfg.scene_points_per_m2, cfg.workspace, rngs["cloud"], cfg.scene_cloud_margin)
     models = view_cameras(cfg, rngs["camera_models"])
     cams = sample_camera_poses(cfg.placement, models, rngs["cameras"])
-    views = [render_view(meshes, cams[k], models[k], cfg.workspace, rngs[f"view{k}"], cfg.cull_rays) for k in range(cfg.views)]
+    cast = [m.decimated(cfg.max_ray_width) for m in models]
+    views = [render_view(meshes, cams[k], cast[k], cfg.workspace, rngs[f"view{k}"], cfg.cull_rays) for k in range(cfg.views)]
     t1 = time.perf_counter()
     tm["render"] = t1 - t0
     confs = [point_confidence(v.points, G.centers, cfg.grasp.d_th) for v in views]
@@ -128,7 +129,7 @@ def generate_scene(job: Job, index: int) -> dict:
             "confidence": c.astype(np.float16),
             **grasp_arrays,
             "camera_pose": v.camera_pose.astype(np.float32),
-            "camera_intrinsics": np.asarray(models[k].intrinsics(), np.float32),
+            "camera_intrinsics": np.asarray(cast[k].intrinsics(), np.float32),
             "scene_file": np.array(scene_name),
             "scene_index": np.array(index, np.int32),
             "view_index": np.array(k, np.int32),

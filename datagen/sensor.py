@@ -247,6 +247,18 @@ def _neighbour_extrema(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mn, mx
 
 
+#: With culled rays, hits farther than this outside the workspace are dropped before the noise model, metres.
+CULL_MARGIN = 0.03
+
+
+def _in_box(p: np.ndarray, ws: WorkspaceConfig, margin: float = 0.0) -> np.ndarray:
+    """(N,) True where the (N, 3) points lie in the workspace box grown by ``margin`` metres."""
+    keep = (p[:, 0] >= ws.x_range[0] - margin) & (p[:, 0] <= ws.x_range[1] + margin)
+    keep &= (p[:, 1] >= ws.y_range[0] - margin) & (p[:, 1] <= ws.y_range[1] + margin)
+    keep &= (p[:, 2] >= ws.z_range[0] - margin) & (p[:, 2] <= ws.z_range[1] + margin)
+    return keep
+
+
 def rotate(points: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``points @ R.T`` for (N, 3) points without BLAS (an N x 3 BLAS product is slow and erratic when its
     threads compete for busy cores; this is a single-threaded loop, bit-identical for float64)."""
@@ -281,8 +293,11 @@ def render_view(
     R, o = T_wc[:3, :3], T_wc[:3, 3]
     d_world = rotate(d_cam, R)
     t, obj, nrm, part = scene.cast(np.broadcast_to(o, d_world.shape), d_world)
-    valid = np.isfinite(t)
-    vi = np.flatnonzero(valid)  # from here on only the pixels that hit something
+    hits = np.flatnonzero(np.isfinite(t))
+    vi = hits  # from here on only the pixels that hit something
+    if cull:  # ... and whose noise-free point is near the workspace (noise moves points by millimetres)
+        p0 = o + d_world[hits] * t[hits, None]
+        vi = hits[_in_box(p0, workspace, CULL_MARGIN)]
     z = t[vi]  # camera-frame depth (d_cam z = 1)
     dv_ = d_world[vi]
     cos_t = np.abs(np.sum(dv_ * nrm[vi], axis=1)) / np.linalg.norm(dv_, axis=1)
@@ -301,7 +316,7 @@ def render_view(
         dv = rng.normal(0.0, 1.0, nv) * lat
         keep = theta < np.deg2rad(noise.grazing_max_deg)
         zc = np.full(n_pix, 1e3)
-        zc[vi] = z
+        zc[hits] = t[hits]
         mn, mx = _neighbour_extrema(zc.reshape(H, W))
         far_side = (zc - mn.ravel() > noise.edge_jump)[vi]
         near_side = (mx.ravel() - zc > noise.edge_jump)[vi]
@@ -315,10 +330,7 @@ def render_view(
         keep = z > 0
         pc = d_cam[vi] * z[:, None]
     pw = rotate(pc, R) + o
-    ws = workspace
-    keep &= (pw[:, 0] >= ws.x_range[0]) & (pw[:, 0] <= ws.x_range[1])
-    keep &= (pw[:, 1] >= ws.y_range[0]) & (pw[:, 1] <= ws.y_range[1])
-    keep &= (pw[:, 2] >= ws.z_range[0]) & (pw[:, 2] <= ws.z_range[1])
+    keep &= _in_box(pw, workspace)
     idx = np.flatnonzero(keep)
     oid = obj[vi][idx]
     shade = 0.7 + 0.3 * cos_t[idx]

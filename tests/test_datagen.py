@@ -571,7 +571,14 @@ def test_bins_and_distractors_in_views_scene_cloud_and_labels(real_dataset: Path
     views = [_load(real_dataset / view_file_name(0, k)) for k in range(2)]
     assert any((v["object_id"] == -1).sum() > 100 for v in views)  # the walls are seen
     view = views[0]
-    np.testing.assert_allclose(view["camera_intrinsics"], np.array(CAMERAS["d435"].intrinsics(), np.float32))
+    # --preset real casts the 1280 x 720 D435 at 640 x 360 (same field of view) and says so in the view
+    cast = CAMERAS["d435"].decimated(640)
+    assert (cast.width, cast.height) == (640, 360) and cast.fx == pytest.approx(CAMERAS["d435"].fx / 2)
+    np.testing.assert_allclose(view["camera_intrinsics"], np.array(cast.intrinsics(), np.float32))
+    full = CAMERAS["d435"]  # the corner pixels' rays: the same field of view
+    assert (0 - 0.5 - cast.cx) / cast.fx == pytest.approx((0 - 0.5 - full.cx) / full.fx)
+    assert (cast.height - 0.5 - cast.cy) / cast.fy == pytest.approx((full.height - 0.5 - full.cy) / full.fy)
+    assert CAMERAS["azure_kinect"].decimated(640) is CAMERAS["azure_kinect"] and full.decimated(0) is full
     # grasps hold objects only, and none passes through a wall or a distractor
     T = view["grasp_poses"].astype(np.float64)
     assert len(T) > 10 and np.all(view["grasp_object_id"] >= 1)
