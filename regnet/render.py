@@ -69,12 +69,14 @@ class GripperQuads(NamedTuple):
 
 
 def gripper_quads(grasps: GraspSet, gripper: GripperConfig) -> GripperQuads:
-    """The 3 boxes x 6 faces of every grasp (``Q = 18 n``) as :class:`GripperQuads`."""
+    """The faces of every grasp's boxes (palm and two fingers: ``Q = 3 x 6 n``, grasp by grasp,
+    box by box in :meth:`GripperConfig.gripper_mesh_boxes` order) as :class:`GripperQuads`."""
     n = len(grasps)
-    corners = gripper_corners(grasps, gripper)[:, :, _BOX_QUADS]  # (n, 3, 6, 4, 3)
+    corners = gripper_corners(grasps, gripper)[:, :, _BOX_QUADS]  # (n, parts, 6, 4, 3)
+    parts = corners.shape[1]
     normals = np.einsum("nij,fj->nfi", grasps.poses[:, :3, :3], _BOX_NORMALS)  # (n, 6, 3)
-    normals = np.broadcast_to(normals[:, None], (n, 3, 6, 3))
-    return GripperQuads(corners.reshape(-1, 4, 3), normals.reshape(-1, 3), np.repeat(np.arange(n), 18))
+    normals = np.broadcast_to(normals[:, None], (n, parts, 6, 3))
+    return GripperQuads(corners.reshape(-1, 4, 3), normals.reshape(-1, 3), np.repeat(np.arange(n), 6 * parts))
 
 
 class Camera(NamedTuple):
