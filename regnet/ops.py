@@ -1,12 +1,16 @@
-"""Point-cloud kernels of PointNet++ and REGNet as torch custom ops (CPU).
+"""Point-cloud kernels of PointNet++ and REGNet as torch custom ops.
 
 Each op is declared once with :func:`torch.library.custom_op` under the
 namespace ``regnet`` (so ``torch.ops.regnet.<name>`` works, also inside
 ``torch.compile``), has a fake implementation for shape propagation, and the
-two feature gathers have autograd formulas. The work is done by the compiled
-module ``regnet._C`` (C++17 + Eigen, no libtorch) on zero-copy numpy views of
-contiguous CPU tensors, with the GIL released and ``torch.get_num_threads()``
-threads.
+two feature gathers have autograd formulas. On CPU the work is done by the
+compiled module ``regnet._C`` (C++17 + Eigen, no libtorch) on zero-copy numpy
+views of contiguous tensors, with the GIL released and
+``torch.get_num_threads()`` threads. On CUDA tensors the same ops dispatch to
+the pure-torch implementations of :mod:`regnet.ops_torch` (same semantics; the
+package ships no CUDA code). Ops with several outputs return named tuples
+(:class:`BallQuery`, :class:`ThreeNN`, :class:`ClosingArea`), which unpack as
+plain tuples.
 
 Conventions shared by every op:
 
@@ -22,13 +26,48 @@ Conventions shared by every op:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
+from . import ops_torch
 from ._ext import C
 
+
+class BallQuery(NamedTuple):
+    """:func:`ball_query`'s result."""
+
+    idx: Tensor
+    """``(B, M, nsample)`` int64 indices into ``xyz``."""
+    count: Tensor
+    """``(B, M)`` int64 hits, capped at ``nsample``."""
+
+
+class ThreeNN(NamedTuple):
+    """:func:`three_nn`'s result."""
+
+    dist2: Tensor
+    """``(B, n, 3)`` float32 squared distances, ascending (m^2)."""
+    idx: Tensor
+    """``(B, n, 3)`` int64 indices into ``known``."""
+
+
+class ClosingArea(NamedTuple):
+    """:func:`crop_closing_area`'s result."""
+
+    local: Tensor
+    """``(B, K, P, 3)`` float32 grasp-frame coordinates (metres)."""
+    idx: Tensor
+    """``(B, K, P)`` int64 indices into ``xyz``."""
+    count: Tensor
+    """``(B, K)`` int64 points inside (not capped)."""
+
+
 __all__ = [
+    "BallQuery",
+    "ThreeNN",
+    "ClosingArea",
     "furthest_point_sample",
     "ball_query",
     "three_nn",
@@ -48,8 +87,8 @@ def _tensor(t: object, name: str, dtype: torch.dtype, ndim: int, last: int | Non
         raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
     if t.dtype != dtype:
         raise TypeError(f"{name} must have dtype {dtype}, got {t.dtype}")
-    if t.device.type not in ("cpu", "meta"):
-        raise ValueError(f"{name} must be a CPU tensor (regnet's kernels are CPU-only), got device {t.device}")
+    if t.device.type not in ("cpu", "cuda", "meta"):
+        raise ValueError(f"{name} must be a CPU or CUDA tensor, got device {t.device}")
     if t.dim() != ndim:
         raise ValueError(f"{name} must have {ndim} dimensions, got shape {tuple(t.shape)}")
     if last is not None and t.shape[-1] != last:
@@ -62,6 +101,8 @@ def _points(t: object, name: str) -> Tensor:
 
 
 def _same_batch(a: Tensor, an: str, b: Tensor, bn: str) -> None:
+    if a.device != b.device and "meta" not in (a.device.type, b.device.type):
+        raise ValueError(f"{an} and {bn} must be on the same device, got {a.device} and {b.device}")
     if a.shape[0] != b.shape[0]:
         raise ValueError(f"{an} and {bn} must have the same batch size, got {a.shape[0]} and {b.shape[0]}")
 
@@ -196,8 +237,8 @@ def ball_query(xyz: Tensor, new_xyz: Tensor, radius: float, nsample: int) -> tup
     """
     _check_ball(xyz, new_xyz, radius, nsample)
     if _eager(xyz, new_xyz):
-        return _ball_query_impl(xyz, new_xyz, float(radius), nsample)
-    return torch.ops.regnet.ball_query(xyz, new_xyz, float(radius), nsample)
+        return BallQuery(*_ball_query_impl(xyz, new_xyz, float(radius), nsample))
+    return BallQuery(*torch.ops.regnet.ball_query(xyz, new_xyz, float(radius), nsample))
 
 
 # --------------------------------------------------------------------------- three-NN
@@ -243,8 +284,8 @@ def three_nn(unknown: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
     """
     _check_three_nn(unknown, known)
     if _eager(unknown, known):
-        return _three_nn_impl(unknown, known)
-    return torch.ops.regnet.three_nn(unknown, known)
+        return ThreeNN(*_three_nn_impl(unknown, known))
+    return ThreeNN(*torch.ops.regnet.three_nn(unknown, known))
 
 
 def three_nn_weights(dist2: Tensor, eps: float = 1e-10) -> Tensor:
@@ -512,8 +553,8 @@ def crop_closing_area(
     _check_frames(xyz, center, rotation)
     _check_box(box_min, box_max)
     if _eager(xyz, center, rotation, box_min, box_max):
-        return _crop_impl(xyz, center, rotation, box_min, box_max, max_points)
-    return torch.ops.regnet.crop_closing_area(xyz, center, rotation, box_min, box_max, max_points)
+        return ClosingArea(*_crop_impl(xyz, center, rotation, box_min, box_max, max_points))
+    return ClosingArea(*torch.ops.regnet.crop_closing_area(xyz, center, rotation, box_min, box_max, max_points))
 
 
 def _check_counts(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: Tensor) -> None:
@@ -558,3 +599,16 @@ def gripper_point_counts(xyz: Tensor, center: Tensor, rotation: Tensor, boxes: T
     if _eager(xyz, center, rotation, boxes):
         return _counts_impl(xyz, center, rotation, boxes)
     return torch.ops.regnet.gripper_point_counts(xyz, center, rotation, boxes)
+
+
+# --------------------------------------------------------------------------- CUDA
+
+
+_OPS = {"furthest_point_sample": _fps, "ball_query": _ball_query, "three_nn": _three_nn,
+        "three_interpolate": _three_interpolate, "three_interpolate_backward": _three_interpolate_backward,
+        "group_points": _group_points, "group_points_backward": _group_points_backward,
+        "crop_closing_area": _crop, "gripper_point_counts": _counts}
+CUDA_KERNELS = {name: getattr(ops_torch, name) for name in _OPS}
+"""The CUDA kernel of every ``regnet::`` op: its pure-torch implementation of the same name."""
+for _name, _op in _OPS.items():
+    _op.register_kernel("cuda")(CUDA_KERNELS[_name])

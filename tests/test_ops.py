@@ -1,4 +1,5 @@
-"""regnet.ops against brute-force pure-torch references, opcheck and bad input."""
+"""regnet.ops (the C++ kernels) against the library's pure-torch implementations
+(regnet.ops_torch, the ops' CUDA kernels), opcheck and bad input."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from regnet import ops
+from regnet import ops_torch as pure
 from regnet import testing as T
 
 SETTINGS = settings(max_examples=25, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
@@ -44,7 +46,7 @@ def make_cloud(kind: str, seed: int, B: int, N: int) -> torch.Tensor:
 def test_fps_matches_reference(kind, seed, B, N, frac):
     xyz = make_cloud(kind, seed, B, N)
     npoint = max(1, int(frac * N))
-    assert torch.equal(ops.furthest_point_sample(xyz, npoint), T.fps_reference(xyz, npoint))
+    assert torch.equal(ops.furthest_point_sample(xyz, npoint), pure.furthest_point_sample(xyz, npoint))
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -58,7 +60,7 @@ def test_fps_large_cloud_both_paths(threads):
         got_b = ops.furthest_point_sample(xyz, 300)
     finally:
         torch.set_num_threads(old)
-    ref = T.fps_reference(xyz, 300)
+    ref = pure.furthest_point_sample(xyz, 300)
     assert torch.equal(got, ref[:1])
     assert torch.equal(got_b, ref)
 
@@ -83,7 +85,7 @@ def test_fps_non_contiguous_input():
     base = random_cloud(np.random.default_rng(1), 2, 200)
     strided = base.transpose(1, 2).contiguous().transpose(1, 2)  # same values, non-contiguous
     assert not strided.is_contiguous()
-    assert torch.equal(ops.furthest_point_sample(strided, 50), T.fps_reference(base, 50))
+    assert torch.equal(ops.furthest_point_sample(strided, 50), pure.furthest_point_sample(base, 50))
 
 
 # --------------------------------------------------------------------------- ball query
@@ -107,7 +109,7 @@ def test_ball_query_matches_reference(kind, seed, B, N, M, radius, nsample):
     far = make_cloud(kind, seed + 2, B, M - M // 2) * 3.0
     new_xyz = torch.cat([pick, far], dim=1)
     idx, count = ops.ball_query(xyz, new_xyz, radius, nsample)
-    ridx, rcount = T.ball_query_reference(xyz, new_xyz, radius, nsample)
+    ridx, rcount = pure.ball_query(xyz, new_xyz, radius, nsample)
     assert torch.equal(count, rcount)
     assert torch.equal(idx, ridx)
 
@@ -129,7 +131,7 @@ def test_ball_query_large_scene_all_regimes():
     centres = xyz[:, ops.furthest_point_sample(xyz, 300)[0]]
     for r in (0.02, 0.08, 0.32):
         idx, count = ops.ball_query(xyz, centres, r, 64)
-        ridx, rcount = T.ball_query_reference(xyz, centres, r, 64)
+        ridx, rcount = pure.ball_query(xyz, centres, r, 64)
         assert torch.equal(count, rcount) and torch.equal(idx, ridx), r
 
 
@@ -142,7 +144,7 @@ def test_three_nn_matches_reference(kind, seed, B, n, m):
     known = make_cloud(kind, seed, B, m)
     unknown = torch.cat([make_cloud(kind, seed + 1, B, n), make_cloud(kind, seed + 2, B, 3) * 5.0], dim=1)
     d, i = ops.three_nn(unknown, known)
-    rd, ri = T.three_nn_reference(unknown, known)
+    rd, ri = pure.three_nn(unknown, known)
     assert torch.equal(i, ri)
     assert torch.equal(d, rd)
 
@@ -151,7 +153,7 @@ def test_three_nn_large_scene():
     xyz = torch.from_numpy(T.tabletop_cloud(8000, 8, 5))[None]
     known = xyz[:, ops.furthest_point_sample(xyz, 1600)[0]]
     d, i = ops.three_nn(xyz, known)
-    rd, ri = T.three_nn_reference(xyz, known)
+    rd, ri = pure.three_nn(xyz, known)
     assert torch.equal(i, ri) and torch.equal(d, rd)
 
 
@@ -176,7 +178,7 @@ def test_three_interpolate_matches_reference_with_grads(seed, B, C, m, n):
     idx = torch.randint(0, m, (B, n, 3), generator=g)
     w = torch.rand(B, n, 3, generator=g, requires_grad=True)
     out = ops.three_interpolate(f, idx, w)
-    ref = T.three_interpolate_reference(f, idx, w)
+    ref = pure.three_interpolate(f, idx, w)
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
     go = torch.randn(B, C, n, generator=g)
     gf, gw = torch.autograd.grad(out, (f, w), go)
@@ -193,7 +195,7 @@ def test_group_points_matches_reference_with_grads(seed, B, C, N, M, K):
     f = torch.randn(B, C, N, generator=g, requires_grad=True)
     idx = torch.randint(0, N, (B, M, K), generator=g)
     out = ops.group_points(f, idx)
-    ref = T.group_points_reference(f, idx)
+    ref = pure.group_points(f, idx)
     assert torch.equal(out, ref)
     go = torch.randn(B, C, M, K, generator=g)
     (gf,) = torch.autograd.grad(out, (f,), go)
@@ -235,7 +237,7 @@ def test_crop_closing_area_matches_reference(kind, seed, B, N, K, max_points):
     lo = torch.tensor([0.0, -0.04, -0.005]) * (3 if kind == "quantized" else 1)
     hi = torch.tensor([0.03, 0.04, 0.005]) * (3 if kind == "quantized" else 1)
     loc, idx, count = ops.crop_closing_area(xyz, center, R, lo, hi, max_points)
-    rloc, ridx, rcount = T.crop_closing_area_reference(xyz, center, R, lo, hi, max_points)
+    rloc, ridx, rcount = pure.crop_closing_area(xyz, center, R, lo, hi, max_points)
     assert torch.equal(count, rcount)
     assert torch.equal(idx, ridx)
     assert torch.equal(loc, rloc)
@@ -272,7 +274,7 @@ def test_gripper_point_counts_matches_reference(kind, seed, B, N, K):
          [[0.0, -0.05, -0.005], [0.06, -0.04, 0.005]], [[0.0, -0.04, -0.005], [0.06, 0.04, 0.005]]]
     ) * s
     got = ops.gripper_point_counts(xyz, center, R, boxes)
-    assert torch.equal(got, T.gripper_point_counts_reference(xyz, center, R, boxes))
+    assert torch.equal(got, pure.gripper_point_counts(xyz, center, R, boxes))
 
 
 # --------------------------------------------------------------------------- opcheck and compile
@@ -415,7 +417,7 @@ def test_fps_two_thread_path_stays_exact_when_the_other_core_is_busy():
     hog = subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\nwhile time.time()-t<20: pass"])
     try:
         xyz = torch.from_numpy(T.tabletop_cloud(6000, 6, 9))[None]
-        ref = T.fps_reference(xyz, 400)
+        ref = pure.furthest_point_sample(xyz, 400)
         old = torch.get_num_threads()
         torch.set_num_threads(2)
         try:
@@ -452,3 +454,65 @@ def test_ops_do_not_import_dynamo_in_eager_inference():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+# --------------------------------------------------------------------------- the pure-torch (CUDA) path
+
+
+def test_every_op_has_its_pure_torch_cuda_kernel():
+    for name, fn in ops.CUDA_KERNELS.items():
+        assert fn is getattr(pure, name)
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(f"regnet::{name}", "CUDA"), name
+    assert set(ops.CUDA_KERNELS) >= {n for n in ops.__all__ if n[0].islower() and n != "three_nn_weights"}
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), B=st.integers(1, 3), C=st.integers(1, 6), N=st.integers(1, 60),
+       M=st.integers(0, 20), K=st.integers(1, 9))
+def test_pure_torch_backward_kernels_match_the_cpp_ones(seed, B, C, N, M, K):
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randint(N, (B, M, K), generator=g)
+    grad = torch.randn(B, C, M, K, generator=g)
+    torch.testing.assert_close(pure.group_points_backward(grad, idx, N),
+                               torch.ops.regnet.group_points_backward(grad, idx, N))
+    idx3 = torch.randint(N, (B, M, 3), generator=g)  # repeated indices: the scatter must add
+    w = torch.rand(B, M, 3, generator=g)
+    g3 = torch.randn(B, C, M, generator=g)
+    torch.testing.assert_close(pure.three_interpolate_backward(g3, idx3, w, N),
+                               torch.ops.regnet.three_interpolate_backward(g3, idx3, w, N))
+
+
+def test_pure_torch_queries_chunk_without_changing_results(monkeypatch):
+    xyz = torch.from_numpy(T.tabletop_cloud(3000, 5, 2))[None]
+    centres = xyz[:, ops.furthest_point_sample(xyz, 200)[0]]
+    rot = torch.from_numpy(T.random_rotations(200, 3)).float()[None]
+    boxes = torch.tensor([[[-0.02, -0.04, -0.005], [0.02, 0.04, 0.005]], [[-0.05, -0.01, -0.01], [0.0, 0.01, 0.01]]])
+    whole = (pure.ball_query(xyz, centres, 0.05, 32), pure.three_nn(xyz, centres),
+             pure.crop_closing_area(xyz, centres, rot, boxes[0, 0], boxes[0, 1], 16),
+             pure.gripper_point_counts(xyz, centres, rot, boxes))
+    monkeypatch.setattr(pure, "CHUNK_ELEMENTS", 5000)  # a few rows per chunk
+    chunked = (pure.ball_query(xyz, centres, 0.05, 32), pure.three_nn(xyz, centres),
+               pure.crop_closing_area(xyz, centres, rot, boxes[0, 0], boxes[0, 1], 16),
+               pure.gripper_point_counts(xyz, centres, rot, boxes))
+    for a, b in zip(whole, chunked):
+        for x, y in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
+            assert torch.equal(x, y)
+    assert torch.equal(chunked[3], ops.gripper_point_counts(xyz, centres, rot, boxes))
+
+
+def test_multi_output_ops_return_named_tuples():
+    xyz = torch.from_numpy(T.tabletop_cloud(500, 3, 1))[None]
+    q = xyz[:, :20]
+    bq = ops.ball_query(xyz, q, 0.05, 8)
+    idx, count = bq  # tuple unpacking keeps working
+    assert isinstance(bq, ops.BallQuery) and bq.idx is idx and bq.count is count and count.shape == (1, 20)
+    nn = ops.three_nn(q, xyz)
+    assert isinstance(nn, ops.ThreeNN) and torch.equal(nn.dist2[..., 0], torch.zeros(1, 20)) and nn.idx.shape == (1, 20, 3)
+    rot = torch.eye(3).expand(1, 20, 3, 3).contiguous()
+    crop = ops.crop_closing_area(xyz, q, rot, [-0.01] * 3, [0.01] * 3, 4)
+    assert isinstance(crop, ops.ClosingArea) and crop.local.shape == (1, 20, 4, 3) and bool((crop.count >= 1).all())
+    with torch.enable_grad():  # the dispatcher path wraps its tuples too
+        f = torch.rand(1, 4, 500, requires_grad=True)
+        assert isinstance(ops.ball_query(xyz.requires_grad_(), q, 0.05, 8), ops.BallQuery)
+        ops.group_points(f, idx).sum().backward()
+    assert f.grad is not None
