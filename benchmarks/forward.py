@@ -46,7 +46,7 @@ def grasp_agreement(a, b, top: int = 50, dist: float = 0.01, angle_deg: float = 
     if len(b) == 0 or len(a) == 0:
         return float(len(a) == len(b))
     b = b[: min(top, len(b))]
-    d = np.linalg.norm(b.centers[:, None] - a.centers[None], axis=-1)
+    d = np.linalg.norm(b.origins[:, None] - a.origins[None], axis=-1)
     ok = []
     for i in range(len(b)):
         near = np.nonzero(d[i] < dist)[0]

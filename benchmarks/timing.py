@@ -10,9 +10,10 @@ The split follows the authors' timing code (REGNet-V2's; V1 has none):
 * processing time: everything else a user pays for a result: pre-processing
   (sampling the input to N points, building the tensors) and post-processing
   (decoding to grasp poses, the score threshold, the top 1,000 by score, the
-  view collision check through ``gripper_point_counts``, NMS).
+  view rule of :mod:`regnet.geometry.rules` through ``gripper_point_counts``, NMS).
 
-Rows: REGNet (w/ RN), w/o RN, direct-single (S4G-like) and the
+Rows: the :data:`TIMED_VARIANTS` of the Table III registry (REGNet (w/ RN),
+w/o RN, direct-single (S4G-like)) and the
 sample-and-evaluate baseline (GPD / PointNetGPD family, all "processing").
 Without trained weights the score threshold is skipped and the grasps are
 tiled to 1,000 before the top-k, so that post-processing does the same work
@@ -35,11 +36,16 @@ import torch
 from regnet import GripperConfig, ModelConfig, RegNet, load_checkpoint
 from regnet.baselines import sample_and_evaluate
 from regnet.geometry.grasp_set import GraspSet
+from regnet.geometry.rules import view_valid
+from regnet.model.config import VARIANTS
 from regnet.model.network import prepare_cloud
-from regnet.postprocess import postprocess, view_valid
+from regnet.postprocess import postprocess
 from regnet.testing import tabletop_cloud
 
 from .kernels import environment
+
+TIMED_VARIANTS = ("w_rn", "wo_rn", "direct_single")
+"""The :data:`regnet.model.config.VARIANTS` timed (rows labelled by their ``label``)."""
 
 PAPER = {  # Table I of the paper (GPU), ms: forward, processing, total
     "REGNet (w/ RN)": (224.02, 768.23, 992.25),
@@ -101,7 +107,7 @@ def time_network(name: str, model: RegNet, clouds, runs: int, bf16: bool, traine
             # check, and NMS over all of them (random poses rarely pass the check).
             if len(gs) == 0:  # untrained RN refined nothing: use the proposals
                 st = out.stage2
-                gs = model.to_grasp_set(st.center[0], st.r[0], st.theta[0], st.score[0])
+                gs = model.to_grasp_set(st.closing_centers[0], st.r[0], st.theta[0], st.score[0])
             if 0 < len(gs) < top_k:
                 gs = GraspSet.concatenate([gs] * (-(-top_k // len(gs))))
             gs = gs.top_k(top_k)
@@ -177,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides["num_centers_test"] = min(1024, overrides["sa"][-1].npoint * 4)
     precisions = [True] if args.bf16 else [False] if args.fp32 else [False, True]
     models: list[tuple[str, RegNet, bool]] = []
-    for name, variant in (("REGNet (w/ RN)", "w_rn"), ("w/o RN", "wo_rn"), ("direct-single (S4G-like)", "direct_single")):
+    for variant in TIMED_VARIANTS:
+        name = VARIANTS[variant].label
         if variant == "w_rn" and args.weights:
             m, _ = load_checkpoint(args.weights)
             models.append((name, m.eval(), True))

@@ -4,7 +4,9 @@ For sampled surface points of the observed cloud: estimate the normal and the
 Darboux frame (normal, principal curvature direction) from the neighbourhood,
 place gripper candidates around it (rotations about the normal, back-offs
 along the approach), reject those that collide with the observed cloud
-(:func:`regnet.postprocess.view_valid`), and score the survivors with the
+(:func:`regnet.geometry.rules.view_valid`, without its fingertip table rule:
+the sampler does not assume a table height; the evaluation applies it), and
+score the survivors with the
 antipodal score of the authors' evaluation computed from the estimated
 normals of the closing-area points: mean |n_y| on the left contact set times
 mean |n_y| on the right one (sets within min(y-span/3, 5 mm) of each jaw).
@@ -20,7 +22,7 @@ import torch
 from . import ops
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .postprocess import kernel_inputs, view_valid
+from .geometry.rules import CLOSING_BOX, kernel_inputs, view_valid
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,7 @@ def sample_and_evaluate(points: np.ndarray, gripper: GripperConfig, cfg: SampleC
             T[:, :3, 3] = p - x * b
             poses.append(T)
     cand = GraspSet.from_poses(np.concatenate(poses), gripper=gripper)
-    cand = cand[view_valid(pts, cand, gripper, cfg.min_closing_points)]
+    cand = cand[view_valid(pts, cand, gripper, table_z=None, min_closing_points=cfg.min_closing_points)]
     if len(cand) == 0:
         return cand
     return cand.with_scores(antipodal_scores(pts, normals, cand, gripper)).sort()
@@ -97,7 +99,7 @@ def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, 
                      max_points: int = 256) -> np.ndarray:
     """The authors' antipodal score of each grasp from point normals (in [0, 1])."""
     xyz, c, R = kernel_inputs(points, grasps)
-    box = gripper.boxes()["closing"].astype(np.float32)
+    box = gripper.boxes()[CLOSING_BOX].astype(np.float32)
     local, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], max_points)
     local, idx, count = local[0].numpy(), idx[0].numpy(), count[0].numpy()
     n_local = np.einsum("kpi,kij->kpj", normals[idx], grasps.rotations)  # normals in the grasp frame

@@ -12,15 +12,22 @@ from hypothesis import strategies as st
 
 from regnet.geometry import (
     BOX_NAMES,
+    CLOSING_BOX,
     COLUMNS,
     DEGENERATE_EPS,
     GRASPNET_COLUMNS,
+    HAND_BOXES,
+    TABLE_TIP_MARGIN,
+    VIEW_BOXES,
     GraspSet,
     GripperConfig,
     canonicalize_r_theta,
     check_rotation,
     closing_center_from_origin,
+    fingertips_above_table,
     grasp_pose,
+    gripper_counts,
+    hand_free,
     horizontal_basis,
     invert_pose,
     origin_from_closing_center,
@@ -28,11 +35,14 @@ from regnet.geometry import (
     points_in_box,
     points_world_to_grasp,
     pose_to_center_rotation,
+    pose_to_origin_rotation,
     project_to_rotation,
     r_theta_from_rotation,
     random_rotations,
     rotation_distance,
     rotation_from_r_theta,
+    tips_above_table,
+    view_valid,
     wrap_angle,
 )
 
@@ -174,16 +184,22 @@ class TestGripperConfig:
         with pytest.raises(ValueError, match="thumb"):
             g.boxes_array(["palm", "thumb"])
 
-    def test_refine_box_is_front_half_of_closing_box(self) -> None:
+    def test_refine_box_is_the_closing_area_about_its_centre_grown_by_the_margin(self) -> None:
         g = GripperConfig()
-        rb = g.refine_box()
-        closing = g.boxes()["closing"]
-        np.testing.assert_allclose(rb[:, 0], [0.0, g.depth / 2])
-        np.testing.assert_allclose(rb[:, 1:], closing[:, 1:])
-        assert points_in_box(np.array([0.02, 0.03, 0.004]), rb)
-        assert not points_in_box(np.array([0.031, 0.0, 0.0]), rb)
-        assert not points_in_box(np.array([0.0, 0.0, 0.0]), rb)  # strict, like the authors
-        assert points_in_box(np.array([0.0, 0.0, 0.0]), rb, strict=False)
+        boxes = g.boxes()
+        shift = np.array([g.closing_center_offset, 0.0, 0.0])  # grasp frame -> frame centred at the closing centre
+        np.testing.assert_array_equal(g.refine_box(), boxes["closing"] - shift)
+        np.testing.assert_array_equal(g.refine_box(0.0), [[-0.03, -0.04, -0.005], [0.03, 0.04, 0.005]])
+        np.testing.assert_allclose(g.refine_box(0.01), [[-0.04, -0.06, -0.015], [0.04, 0.06, 0.015]], atol=1e-15)
+        p = np.random.default_rng(0).uniform(-0.08, 0.08, (4000, 3))  # grasp-frame points
+        np.testing.assert_array_equal(points_in_box(p - shift, g.refine_box()), points_in_box(p, boxes["closing"]))
+        wide = g.refine_box(0.002)
+        for name in ("closing", "left_finger", "right_finger"):  # a margin > 0 covers both fingers
+            inside = points_in_box(p, boxes[name])
+            assert inside.any() and points_in_box(p[inside] - shift, wide).all()
+        assert not points_in_box(np.array([-0.03, 0.0, 0.0]), g.refine_box())  # strict faces
+        with pytest.raises(ValueError, match="margin"):
+            g.refine_box(-0.01)
 
     def test_closing_center_offset_is_closing_box_centre(self) -> None:
         g = GripperConfig(depth=0.05)
@@ -366,14 +382,18 @@ class TestPosesAndCentres:
         T = grasp_pose(c, R)
         assert T.shape == (10, 4, 4)
         np.testing.assert_array_equal(T[:, 3], np.tile([0, 0, 0, 1.0], (10, 1)))
-        c2, R2 = pose_to_center_rotation(T)
+        c2, R2 = pose_to_origin_rotation(T)
         np.testing.assert_array_equal(c2, c)
         np.testing.assert_array_equal(R2, R)
         np.testing.assert_allclose(invert_pose(T) @ T, np.broadcast_to(np.eye(4), T.shape), atol=1e-12)
         bad = T.copy()
         bad[0, 3, 0] = 0.5
         with pytest.raises(ValueError, match="last row"):
-            pose_to_center_rotation(bad)
+            pose_to_origin_rotation(bad)
+        with pytest.warns(DeprecationWarning, match="pose_to_origin_rotation"):  # the old name still works
+            c3, R3 = pose_to_center_rotation(T)
+        np.testing.assert_array_equal(c3, c)
+        np.testing.assert_array_equal(R3, R)
 
     def test_origin_closing_centre_round_trip(self) -> None:
         rng = np.random.default_rng(6)
@@ -459,16 +479,17 @@ class TestGraspSetBasics:
         g = GripperConfig(depth=0.05)
         gs = _make_set(7, gripper=g)
         assert len(gs) == 7 and gs.array.shape == (7, len(COLUMNS)) and gs.array.dtype == np.float64
-        assert gs.centers.shape == (7, 3) and gs.rotations.shape == (7, 3, 3)
+        assert gs.origins.shape == (7, 3) and gs.rotations.shape == (7, 3, 3)
+        np.testing.assert_array_equal(gs.origins, gs.poses[:, :3, 3])
         assert gs.poses.shape == (7, 4, 4)
         np.testing.assert_array_equal(gs.approach, gs.rotations[:, :, 0])
         np.testing.assert_array_equal(gs.closing_axis, gs.rotations[:, :, 1])
         np.testing.assert_allclose(gs.minor_axis, np.cross(gs.approach, gs.closing_axis), atol=1e-12)
         np.testing.assert_allclose(gs.depths, 0.05)  # default from the gripper
-        np.testing.assert_allclose(gs.closing_centers, gs.centers + 0.025 * gs.approach)
+        np.testing.assert_allclose(gs.closing_centers, gs.origins + 0.025 * gs.approach)
         assert gs.object_ids.dtype == np.int64
         with pytest.raises(ValueError):
-            gs.centers[0, 0] = 1.0  # read-only storage
+            gs.origins[0, 0] = 1.0  # read-only storage
         with pytest.raises(ValueError):
             gs.scores[0] = 1.0
 
@@ -477,12 +498,27 @@ class TestGraspSetBasics:
         c = rng.normal(size=(30, 3))
         r, t = canonicalize_r_theta(rng.normal(size=(30, 3)), rng.uniform(-np.pi, np.pi, 30))
         gs = GraspSet.from_r_theta(c, r, t, scores=0.5)
-        np.testing.assert_array_equal(gs.centers, c)
+        np.testing.assert_array_equal(gs.origins, c)
         np.testing.assert_allclose(gs.rotations, rotation_from_r_theta(r, t), atol=1e-15)
         np.testing.assert_allclose(gs.r, r / np.linalg.norm(r, axis=1, keepdims=True), atol=1e-12)
         assert _angle_diff(gs.theta, t).max() < 1e-9
         np.testing.assert_allclose(gs.widths, GripperConfig().width)
         np.testing.assert_array_equal(gs.object_ids, -1)
+        np.testing.assert_array_equal(GraspSet.from_r_theta(origins=c, r=r, theta=t).array[:, :12], gs.array[:, :12])
+
+    def test_deprecated_centers_names_warn_and_mean_origins(self) -> None:
+        rng = np.random.default_rng(13)
+        c = rng.normal(size=(5, 3))
+        r, t = rng.normal(size=(5, 3)), rng.uniform(-np.pi, np.pi, 5)
+        with pytest.warns(DeprecationWarning, match="origins"):
+            old = GraspSet.from_r_theta(centers=c, r=r, theta=t)
+        np.testing.assert_array_equal(old.array, GraspSet.from_r_theta(c, r, t).array)
+        with pytest.warns(DeprecationWarning, match="GraspSet.origins"):
+            np.testing.assert_array_equal(old.centers, old.origins)
+        with pytest.raises(TypeError, match="both origins and"):
+            GraspSet.from_r_theta(c, r, t, centers=c)
+        with pytest.raises(TypeError, match="missing required argument.*theta"):
+            GraspSet.from_r_theta(c, r)
 
     def test_indexing(self) -> None:
         gs = _make_set(10)
@@ -544,8 +580,8 @@ class TestGraspSetBasics:
         rng = np.random.default_rng(seed)
         T = grasp_pose(rng.normal(size=3), random_rotations(1, rng)[0])
         moved = gs.transform(T)
-        d0 = np.linalg.norm(gs.centers[:, None] - gs.centers[None], axis=-1)
-        d1 = np.linalg.norm(moved.centers[:, None] - moved.centers[None], axis=-1)
+        d0 = np.linalg.norm(gs.origins[:, None] - gs.origins[None], axis=-1)
+        d1 = np.linalg.norm(moved.origins[:, None] - moved.origins[None], axis=-1)
         np.testing.assert_allclose(d0, d1, atol=1e-12)
         np.testing.assert_allclose(
             rotation_distance(gs.rotations[:, None], gs.rotations[None]),
@@ -609,7 +645,7 @@ class TestNMS:
     def test_greedy_suppressed_grasps_do_not_suppress(self) -> None:
         c = np.array([[0.0, 0, 0], [0.02, 0, 0], [0.04, 0, 0]])
         gs = GraspSet.from_poses(grasp_pose(c, np.tile(np.eye(3), (3, 1, 1))), scores=[0.9, 0.8, 0.7])
-        np.testing.assert_allclose(gs.nms(0.03).centers, c[[0, 2]])
+        np.testing.assert_allclose(gs.nms(0.03).origins, c[[0, 2]])
 
     def test_empty(self) -> None:
         assert len(GraspSet.empty().nms()) == 0
@@ -653,7 +689,7 @@ class TestGraspSetIO:
         np.testing.assert_allclose(arr[:, 2], 0.02, rtol=1e-6)
         np.testing.assert_allclose(arr[:, 3], gs.depths, rtol=1e-6)
         np.testing.assert_allclose(arr[:, 4:13].reshape(-1, 3, 3), gs.rotations, atol=1e-7)
-        np.testing.assert_allclose(arr[:, 13:16], gs.centers, atol=1e-7)
+        np.testing.assert_allclose(arr[:, 13:16], gs.origins, atol=1e-7)
         np.testing.assert_array_equal(arr[:, 16], gs.object_ids)
         back = GraspSet.from_graspnet_array(arr, gripper=g)
         np.testing.assert_allclose(back.array, gs.array, atol=1e-6)
@@ -708,7 +744,7 @@ class TestGraspSetValidation:
             GraspSet.from_poses(T, object_ids=[0.5, 1, 2])
         with pytest.raises(ValueError, match="widths"):
             GraspSet.from_poses(T, widths=-0.01)
-        with pytest.raises(ValueError, match="centers"):
+        with pytest.raises(ValueError, match="origins"):
             GraspSet.from_r_theta(np.zeros((3, 2)), np.ones((3, 3)), np.zeros(3))
         with pytest.raises(ValueError, match="theta"):
             GraspSet.from_r_theta(np.zeros((3, 3)), np.ones((3, 3)), np.zeros(2))
@@ -721,9 +757,97 @@ class TestGraspSetValidation:
 
     def test_empty_set_operations(self) -> None:
         e = GraspSet.empty()
-        assert len(e) == 0 and e.poses.shape == (0, 4, 4) and e.centers.shape == (0, 3)
+        assert len(e) == 0 and e.poses.shape == (0, 4, 4) and e.origins.shape == (0, 3)
         assert e.to_graspnet_array().shape == (0, 17)
         assert len(e.sort()) == 0 and len(e.top_k(3)) == 0
         assert e.r.shape == (0, 3) and e.theta.shape == (0,)
         assert len(e.transform(np.eye(4))) == 0
         assert len(GraspSet.from_graspnet_array(np.zeros((0, 17)))) == 0
+
+
+# --------------------------------------------------------------------------- the gripper rules
+
+
+def _brute_counts(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig) -> dict[str, np.ndarray]:
+    """Points strictly inside each box of every grasp, by transforming the cloud into each grasp frame."""
+    local = np.stack([points_world_to_grasp(points, o, R) for o, R in zip(grasps.origins, grasps.rotations)])
+    return {name: points_in_box(local, box).sum(axis=1) for name, box in gripper.boxes().items()}
+
+
+def _top_down_pair() -> tuple[np.ndarray, GraspSet]:
+    """Two top-down grasps, each around its own block of object points (no table points observed):
+    grasp 0 has its fingertips 2 cm above the table plane z = 0, grasp 1 reaches 1 cm below it."""
+    R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach -z, closing y, minor +x
+    g = np.meshgrid(np.linspace(-0.004, 0.004, 3), np.linspace(-0.02, 0.02, 5), np.linspace(-0.02, 0.02, 5))
+    block = np.stack([a.ravel() for a in g], axis=1)  # 75 points in a 8 x 40 x 40 mm block
+    heights = (0.08, 0.05)  # finger-base heights; fingertips at height - 0.06
+    points = np.concatenate([block + [0.5 * i, 0.0, h - 0.03] for i, h in enumerate(heights)])
+    T = np.stack([grasp_pose(np.array([0.5 * i, 0.0, h]), R) for i, h in enumerate(heights)])
+    return points, GraspSet.from_poses(T, scores=[0.9, 0.8], gripper=GripperConfig())
+
+
+class TestRules:
+    def test_box_groups_name_the_hand_and_the_closing_area(self) -> None:
+        assert HAND_BOXES == ("palm", "left_finger", "right_finger") and CLOSING_BOX == "closing"
+        assert set(VIEW_BOXES) == set(BOX_NAMES) == set(GripperConfig().boxes())
+        assert tuple(GripperConfig().gripper_mesh_boxes()) == HAND_BOXES
+
+    def test_counts_by_name_and_view_rule_match_brute_force(self) -> None:
+        from regnet.testing import tabletop_cloud
+
+        g = GripperConfig()
+        rng = np.random.default_rng(3)
+        pts = tabletop_cloud(3000, 5, 1).astype(np.float64)
+        objects = pts[pts[:, 2] > 0.01]
+        origins = objects[rng.integers(0, len(objects), 300)] + rng.normal(0, 0.03, (300, 3))
+        gs = GraspSet.from_poses(grasp_pose(origins, random_rotations(300, rng)), gripper=g)
+        counts, ref = gripper_counts(pts, gs, g, VIEW_BOXES), _brute_counts(pts, gs, g)
+        assert tuple(counts) == VIEW_BOXES
+        for name in VIEW_BOXES:
+            np.testing.assert_array_equal(counts[name], ref[name])
+        hand = sum(ref[n] for n in HAND_BOXES) == 0
+        np.testing.assert_array_equal(hand_free(pts, gs, g), hand)
+        tips_z = (gs.origins + gs.approach * g.depth)[:, 2]
+        for table_z, k in ((None, 16), (0.0, 16), (0.0, 4), (0.03, 16)):
+            want = hand & (ref["closing"] >= k)
+            if table_z is not None:
+                want &= tips_z - g.height / 2 > table_z - TABLE_TIP_MARGIN
+            got = view_valid(pts, gs, g, table_z=table_z, min_closing_points=k)
+            np.testing.assert_array_equal(got, want)
+        assert 0 < view_valid(pts, gs, g, None, 4).sum() and view_valid(pts, gs, g, None, 4).sum() < len(gs)
+        assert view_valid(pts, gs[:0], g).shape == (0,) and gripper_counts(pts, gs[:0], g)["palm"].shape == (0,)
+
+    def test_fingertip_table_rule(self) -> None:
+        points, gs = _top_down_pair()
+        g = gs.gripper
+        np.testing.assert_array_equal(fingertips_above_table(gs, g), [True, False])
+        np.testing.assert_array_equal(fingertips_above_table(gs, g, table_z=-0.02), [True, True])
+        # the margin: a fingertip line at z = 0 has its lower face at -height/2, within -TABLE_TIP_MARGIN
+        assert not tips_above_table(np.array(-1e-4), g) and tips_above_table(np.array(1e-4), g)
+        np.testing.assert_array_equal(view_valid(points, gs, g, table_z=None), [True, True])
+        np.testing.assert_array_equal(view_valid(points, gs, g), [True, False])
+
+    def test_a_grasp_through_the_table_is_rejected_everywhere(self) -> None:
+        import torch
+
+        from regnet.evaluate import evaluate_grasps
+        from regnet.model import coding
+        from regnet.model.targets import SceneTargets, scene_free
+        from regnet.postprocess import postprocess
+
+        points, gs = _top_down_pair()
+        g = gs.gripper
+        # inference's post-processing (table at z = 0 in the network's frame)
+        np.testing.assert_array_equal(postprocess(gs, points, g, score_threshold=None, nms=False).array, gs[:1].array)
+        assert len(postprocess(gs, points, g, score_threshold=None, nms=False, table_z=None)) == 2
+        # the evaluation's view-valid count (the scene holds the same points, so both are scene-free)
+        normals = np.tile([0.0, 1.0, 0.0], (len(points), 1))
+        t = evaluate_grasps(gs, points, points, normals, g)
+        assert (t.predicted, t.view_valid, t.scene_valid) == (2, 1, 1)
+        # the RN's collision label, from the closing-area centres the network regresses
+        r, theta = coding.r_theta_from_rotation(torch.tensor(gs.rotations, dtype=torch.float32))
+        c = torch.tensor(gs.closing_centers, dtype=torch.float32)
+        target = SceneTargets(torch.ones(1), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0),
+                              torch.from_numpy(points).float())
+        free = scene_free(c, r, theta, torch.zeros(2, dtype=torch.long), [target], g)
+        assert free.tolist() == [True, False]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -60,6 +61,22 @@ def test_torch_frames_match_numpy_geometry():
     r_n, t_n = frames.r_theta_from_rotation(R_np)
     np.testing.assert_allclose(r_c.numpy(), r_n, atol=1e-9)
     np.testing.assert_allclose(np.cos(t_c.numpy() - t_n), 1.0, atol=1e-9)
+    # the other twins: same names, same results
+    y = r / np.linalg.norm(r, axis=1, keepdims=True)
+    for a, b in zip(coding.horizontal_basis(torch.from_numpy(y)), frames.horizontal_basis(y)):
+        np.testing.assert_allclose(a.numpy(), b, atol=1e-10)
+    assert bool(coding.horizontal_basis(torch.from_numpy(y))[2][:3].all())  # the vertical axes are degenerate
+    np.testing.assert_allclose(coding.wrap_angle(torch.from_numpy(3 * theta)).numpy(), frames.wrap_angle(3 * theta),
+                               atol=1e-12)
+    rc, tc = coding.canonicalize_r_theta(torch.from_numpy(r), torch.from_numpy(theta))
+    rn, tn = frames.canonicalize_r_theta(r, theta)
+    np.testing.assert_allclose(rc.numpy(), rn, atol=1e-12)
+    np.testing.assert_allclose(np.cos(tc.numpy() - tn), 1.0, atol=1e-12)
+    g = GripperConfig(depth=0.05)
+    o = rng.normal(size=(2000, 3))
+    c_t = coding.closing_center_from_origin(torch.from_numpy(o), R_t, g)
+    np.testing.assert_allclose(c_t.numpy(), frames.closing_center_from_origin(o, R_np, g), atol=1e-10)
+    np.testing.assert_allclose(coding.origin_from_closing_center(c_t, R_t, g).numpy(), o, atol=1e-12)
 
 
 def test_anchor_sets():
@@ -78,7 +95,7 @@ def test_grn_encoding_decodes_back_exactly(num_anchors):
     n = 1000
     r = torch.randn(n, 3, generator=g, dtype=torch.float64)
     theta = (torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
-    r, theta = coding.canonicalize(r / r.norm(dim=1, keepdim=True), theta)
+    r, theta = coding.canonicalize_r_theta(r / r.norm(dim=1, keepdim=True), theta)
     c = torch.randn(n, 3, generator=g, dtype=torch.float64) * 0.05
     s = torch.rand(n, generator=g, dtype=torch.float64)
     p_a = c + torch.randn(n, 3, generator=g, dtype=torch.float64) * 0.02
@@ -104,7 +121,7 @@ def test_refine_encoding_decodes_back_exactly_and_handles_the_flip():
     n = 1000
     r = torch.randn(n, 3, generator=g, dtype=torch.float64)
     theta = (torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
-    r, theta = coding.canonicalize(r / r.norm(dim=1, keepdim=True), theta)
+    r, theta = coding.canonicalize_r_theta(r / r.norm(dim=1, keepdim=True), theta)
     # proposals near the ground truth, half of them expressed with the opposite sign of r
     r2 = r + 0.05 * torch.randn(n, 3, generator=g, dtype=torch.float64)
     t2 = theta + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
@@ -137,11 +154,11 @@ def test_shapes_and_dtypes_of_every_stage(B):
     assert out.center_idx.shape == (B, K) and out.center_idx.dtype == torch.int64
     assert out.anchor_logits.shape == (B, K, 8)
     assert out.residuals.shape == (B, K, 8, 8)
-    assert out.stage2.center.shape == (B, K, 3) and out.stage2.r.shape == (B, K, 3) and out.stage2.theta.shape == (B, K)
+    assert out.stage2.closing_centers.shape == (B, K, 3) and out.stage2.r.shape == (B, K, 3) and out.stage2.theta.shape == (B, K)
     k2 = int(out.refine_mask.sum())
     assert k2 > 0
     assert out.refine_logits.shape == (k2, 2) and out.refine_residuals.shape == (k2, 8)
-    assert out.refined.center.shape == (k2, 3)
+    assert out.refined.closing_centers.shape == (k2, 3)
     torch.testing.assert_close(out.stage2.r.norm(dim=-1), torch.ones(B, K))
     assert bool((out.stage2.r[..., 0] >= 0).all())
     for k, v in out.losses.items():
@@ -181,10 +198,12 @@ def test_every_table_iii_variant_runs_and_trains(variant):
     out = model(xyz, rgb if cfg.use_rgb else None, targets)
     assert torch.isfinite(out.losses["total"])
     out.losses["total"].backward()
-    assert (model.rn is not None) == (variant in ("w_rn", "xyz_only"))
-    assert (out.anchor_logits is not None) == (variant not in ("direct_region", "direct_single"))
-    if variant == "xyz_only":
-        assert model.backbone.sa[0].mlp[0].weight.shape[1] == 3
+    switch = {"use_rgb": True, "use_anchors": True, "use_refine": True, "region_features": True}
+    switch.update(VARIANTS[variant].switches)  # the registry's switches are what the network builds
+    assert (model.rn is not None) == switch["use_refine"]
+    assert (out.anchor_logits is not None) == switch["use_anchors"]
+    assert model.backbone.sa[0].mlp[0].weight.shape[1] == (6 if switch["use_rgb"] else 3)
+    assert cfg.region_features == switch["region_features"] and cfg.variant == variant
 
 
 def test_paper_preset_layer_sizes():
@@ -225,8 +244,9 @@ def test_small_model_overfits_a_known_scene_and_detects_its_grasps():
         opt.step()
         losses.append(float(out.losses["total"].detach()))
     assert np.mean(losses[:5]) / np.mean(losses[-5:]) > 10.0
-    gs = model.detect(s["points"], s["colors"], num_centers=64)
-    assert len(gs) >= 16, model.last_stages
+    gs, stages = model.detect_with_stages(s["points"], s["colors"], num_centers=64)
+    assert len(gs) >= 16, stages
+    assert stages["kept"] == len(gs) and stages["input_points"] == 2048 and not hasattr(model, "last_stages")
     d = np.linalg.norm(gs.closing_centers[:, None] - s["grasp_centers"][None], axis=-1)
     R_gt = s["grasp_poses"][:, :3, :3]
     ang = np.stack([rotation_distance(np.broadcast_to(R, R_gt.shape), R_gt) for R in gs.rotations])
@@ -321,6 +341,8 @@ def test_model_config_round_trip_and_validation():
             cfg = ModelConfig.preset(name, variant=v)
             assert ModelConfig.from_json(cfg.to_json()) == cfg
             assert cfg.variant == v
+    assert list(VARIANTS) == ["w_rn", "wo_rn", "direct_region", "direct_single", "xyz_only"]
+    assert ModelConfig.preset("small", "xyz_only", use_refine=False).variant == "custom"  # no registry entry
     with pytest.raises(ValueError, match="unknown preset"):
         ModelConfig.preset("huge")
     with pytest.raises(ValueError, match="unknown variant"):
@@ -350,7 +372,7 @@ def _two_grasp_targets():
     """Two ground-truth grasps 1 cm and 2 cm from a centre at the origin, with different closing axes."""
     r = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     return SceneTargets(
-        confidence=torch.ones(4), centers=torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.02, 0.0]]), r=r,
+        confidence=torch.ones(4), closing_centers=torch.tensor([[0.01, 0.0, 0.0], [0.0, 0.02, 0.0]]), r=r,
         theta=torch.tensor([0.3, -1.2]), scores=torch.tensor([0.9, 0.4]),
     )
 
@@ -370,7 +392,7 @@ def test_min_loss_assignment_picks_the_grasp_the_prediction_is_closest_to(use_an
         """GRN output that is exactly ground truth j under its own anchor."""
         res = torch.zeros(1, 1, M, 8)
         a = int(coding.assign_anchor(t.r[j], dirs)) if use_anchors else 0
-        res[0, 0, a] = coding.encode_grn(t.centers[j], t.r[j], t.theta[j], t.scores[j], p_a[0, 0],
+        res[0, 0, a] = coding.encode_grn(t.closing_centers[j], t.r[j], t.theta[j], t.scores[j], p_a[0, 0],
                                          dirs[a] if use_anchors else None, S)
         logits = torch.zeros(1, 1, M)
         return logits, res
@@ -381,7 +403,7 @@ def test_min_loss_assignment_picks_the_grasp_the_prediction_is_closest_to(use_an
         m = match_min_loss(p_a, *prediction_of(j), [t], 0.04, dirs, S, lambdas)
         assert bool(m.valid[0, 0])
         torch.testing.assert_close(m.r[0, 0], t.r[j])
-        torch.testing.assert_close(m.center[0, 0], t.centers[j])
+        torch.testing.assert_close(m.closing_centers[0, 0], t.closing_centers[j])
         assert float(m.score[0, 0]) == pytest.approx(float(t.scores[j]))
     # outside the radius nothing matches, whatever the prediction
     m = match_min_loss(p_a, *prediction_of(1), [t], 0.015, dirs, S, lambdas)
@@ -396,7 +418,7 @@ def test_min_loss_assignment_equals_brute_force_loss_minimum():
     g = torch.Generator().manual_seed(3)
     G, K = 30, 6
     r = torch.nn.functional.normalize(torch.randn(G, 3, generator=g), dim=-1)
-    r, th = coding.canonicalize(r, (torch.rand(G, generator=g) * 2 - 1) * math.pi)
+    r, th = coding.canonicalize_r_theta(r, (torch.rand(G, generator=g) * 2 - 1) * math.pi)
     t = SceneTargets(torch.ones(8), torch.rand(G, 3, generator=g) * 0.06, r, th, torch.rand(G, generator=g))
     p_a = torch.rand(1, K, 3, generator=g) * 0.06
     res = torch.randn(1, K, 8, 8, generator=g) * 0.5
@@ -406,10 +428,10 @@ def test_min_loss_assignment_equals_brute_force_loss_minimum():
     m = match_min_loss(p_a, logits, res, [t], cfg.match_radius, model.anchor_dirs, cfg.center_scale,
                        (cfg.lambda_cls, cfg.lambda_center, cfg.lambda_r, cfg.lambda_theta))
     for k in range(K):
-        d = (t.centers - p_a[0, k]).norm(dim=-1)
+        d = (t.closing_centers - p_a[0, k]).norm(dim=-1)
         best, arg = math.inf, None
         for j in torch.nonzero(d <= cfg.match_radius).squeeze(1).tolist():
-            one = SceneTargets(t.confidence, t.centers[j : j + 1], t.r[j : j + 1], t.theta[j : j + 1], t.scores[j : j + 1])
+            one = SceneTargets(t.confidence, t.closing_centers[j : j + 1], t.r[j : j + 1], t.theta[j : j + 1], t.scores[j : j + 1])
             mm = match_centers_all(p_a[:, k : k + 1], one)
             loss = model._grn_loss(logits[:, k : k + 1], res[:, k : k + 1], p_a[:, k : k + 1], mm)
             # the choice leaves the score term out
@@ -418,7 +440,7 @@ def test_min_loss_assignment_equals_brute_force_loss_minimum():
                 best, arg = v, j
         assert bool(m.valid[0, k]) == (arg is not None)
         if arg is not None:
-            torch.testing.assert_close(m.center[0, k], t.centers[arg])
+            torch.testing.assert_close(m.closing_centers[0, k], t.closing_centers[arg])
 
 
 def match_centers_all(p_a, t):
@@ -437,13 +459,14 @@ def test_refine_labels_against_the_whole_ground_truth_set():
     # 3: at grasp 0's centre with grasp 1's axis (close in centre, wrong in orientation to 0, > 2.5 cm from 1)
     a = math.radians(10)
     r_turned = torch.tensor([math.cos(a), math.sin(a), 0.0])
-    c2 = torch.stack([t.centers[1], t.centers[0] + torch.tensor([0.0, 0.0, 0.01]), torch.tensor([0.5, 0.5, 0.5]),
-                      t.centers[0] + torch.tensor([0.0, -0.02, 0.0])])
+    cc = t.closing_centers
+    c2 = torch.stack([cc[1], cc[0] + torch.tensor([0.0, 0.0, 0.01]), torch.tensor([0.5, 0.5, 0.5]),
+                      cc[0] + torch.tensor([0.0, -0.02, 0.0])])
     r2 = torch.stack([t.r[1], r_turned, t.r[0], t.r[1]])
     t2 = torch.stack([t.theta[1], t.theta[0], t.theta[0], t.theta[1]])
     y, m = match_refine(c2, r2, t2, torch.zeros(4, dtype=torch.int64), [t], *thr)
     assert y.tolist() == [True, True, False, False]
-    torch.testing.assert_close(m.center[:2], torch.stack([t.centers[1], t.centers[0]]))
+    torch.testing.assert_close(m.closing_centers[:2], torch.stack([cc[1], cc[0]]))
     # the same proposals in cloud 1 of a batch whose cloud 1 has no grasps: all negative
     empty = SceneTargets(torch.ones(4), torch.zeros(0, 3), torch.zeros(0, 3), torch.zeros(0), torch.zeros(0))
     y, _ = match_refine(c2, r2, t2, torch.ones(4, dtype=torch.int64), [t, empty], *thr)
@@ -511,12 +534,25 @@ def test_wider_refine_crop_keeps_the_closing_count_and_adds_the_finger_surroundi
         tiny(refine_crop_margin=-0.01)
 
 
+@pytest.mark.parametrize("margin", [0.0, 0.01, 0.02])
+def test_the_network_crops_the_boxes_of_its_gripper(margin):
+    """The RN's crop and the closing-area count use GripperConfig.refine_box (one definition)."""
+    g = GripperConfig(width=0.07, depth=0.05, finger_thickness=0.012, height=0.02)
+    model = RegNet(tiny(refine_crop_margin=margin), g)
+    f32 = lambda a: torch.from_numpy(a.astype(np.float32))  # noqa: E731
+    for lo, hi, box in ((model.closing_lo, model.closing_hi, g.refine_box()),
+                        (model.crop_lo, model.crop_hi, g.refine_box(margin))):
+        assert torch.equal(lo, f32(box[0])) and torch.equal(hi, f32(box[1]))
+    # the closing box about the closing centre is the grasp frame's closing box moved by depth / 2
+    np.testing.assert_allclose(g.refine_box()[0] + [g.closing_center_offset, 0, 0], g.boxes()["closing"][0])
+
+
 def gt_stage(t: SceneTargets, B: int):
     """The ground-truth grasps of one scene as a stage-2 proposal set ``(B, K)``."""
     from regnet.model.network import Stage
 
-    k = min(16, t.centers.shape[0])
-    c = t.centers[:k].float()[None].expand(B, -1, -1)
+    k = min(16, t.closing_centers.shape[0])
+    c = t.closing_centers[:k].float()[None].expand(B, -1, -1)
     r = t.r[:k].float()[None].expand(B, -1, -1)
     th = t.theta[:k].float()[None].expand(B, -1)
     return Stage(c, r, th, torch.ones(B, k))
@@ -547,7 +583,7 @@ def test_refined_grasps_are_kept_and_ordered_by_the_configured_rank():
 def test_scene_quality_score_target_reaches_every_refined_proposal(target):
     """One proposal on a ground-truth grasp (y = 1, quality 0.8), one far from it (y = 0, quality 0)."""
     model = RegNet(tiny(refine_score_target=target, target_assignment="min_loss"))
-    gt = SceneTargets(confidence=torch.ones(4), centers=torch.tensor([[0.0, 0.0, 0.2]]),
+    gt = SceneTargets(confidence=torch.ones(4), closing_centers=torch.tensor([[0.0, 0.0, 0.2]]),
                       r=torch.tensor([[1.0, 0.0, 0.0]]), theta=torch.tensor([0.3]), scores=torch.tensor([0.8]))
     c2 = torch.tensor([[0.0, 0.0, 0.2], [0.3, 0.0, 0.2]])
     r2 = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
@@ -565,3 +601,31 @@ def test_scene_quality_score_target_reaches_every_refined_proposal(target):
     else:  # pulled down towards 0: its refined score 0.6 must drop by 0.6
         torch.testing.assert_close(losses["refine_score"], torch.tensor(0.5 * 0.6 ** 2 / 2))
         assert float(g[1]) > 0.0
+
+
+def test_fused_training_max_is_the_same_function_with_the_same_gradients(monkeypatch):
+    """The backbone in training mode with the neighbour max before BN's affine map and ReLU, or after them."""
+    from regnet.model import backbone
+
+    cfg = tiny(use_rgb=True)
+    xyz, rgb, _, _ = scene_batch(2, cfg.num_points)
+    base = backbone.PointNet2(cfg).train()
+    with torch.no_grad():  # BN scales of both signs: the min branch must be taken where the scale is negative
+        for m in base.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.weight.copy_(torch.linspace(-1.0, 1.5, m.weight.numel()))
+                m.bias.copy_(torch.linspace(-0.2, 0.3, m.bias.numel()))
+    runs = []
+    for fused in (False, True):
+        monkeypatch.setattr(backbone, "FUSED_TRAINING_MAX", fused)
+        net = copy.deepcopy(base)
+        out = net(xyz, rgb)
+        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+        runs.append((out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()},
+                     {k: b.clone() for k, b in net.named_buffers()}))
+    (o0, g0, b0), (o1, g1, b1) = runs
+    torch.testing.assert_close(o1, o0, rtol=1e-4, atol=1e-5)
+    for k in g0:
+        torch.testing.assert_close(g1[k], g0[k], rtol=1e-3, atol=1e-5, msg=k)
+    for k in b0:
+        torch.testing.assert_close(b1[k], b0[k], rtol=1e-5, atol=1e-6, msg=k)

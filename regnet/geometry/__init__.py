@@ -1,9 +1,11 @@
 """Grasp geometry for REGNet: gripper boxes, grasp frames and grasp sets.
 
-Pure numpy (float64), no dependency on the rest of :mod:`regnet`.
+Numpy (float64); only :mod:`.rules` counts points with the compiled kernels.
 
 * :mod:`.gripper` -- :class:`GripperConfig`, the gripper boxes in the grasp
   frame (x = approach, y = closing axis, z = x × y, origin at the finger base).
+* :mod:`.rules` -- the box groups by name, the fingertip table rule and the
+  view rule, used by inference, evaluation, timing and the RN's labels.
 * :mod:`.frames` -- the paper's ``(c, r, theta)`` representation, poses,
   origin <-> closing-centre conversion, rotation distances.
 * :mod:`.grasp_set` -- :class:`GraspSet`, a batch of grasps with NMS, I/O and
@@ -26,6 +28,7 @@ from .frames import (
     points_grasp_to_world,
     points_world_to_grasp,
     pose_to_center_rotation,
+    pose_to_origin_rotation,
     project_to_rotation,
     r_theta_from_rotation,
     random_rotations,
@@ -35,9 +38,29 @@ from .frames import (
 )
 from .grasp_set import COLUMNS, GRASPNET_COLUMNS, NUM_COLUMNS, GraspSet
 from .gripper import BOX_NAMES, GripperConfig, points_in_box
+from .rules import (
+    CLOSING_BOX,
+    HAND_BOXES,
+    TABLE_TIP_MARGIN,
+    VIEW_BOXES,
+    fingertips_above_table,
+    gripper_counts,
+    hand_free,
+    tips_above_table,
+    view_valid,
+)
 
 __all__ = [
     "BOX_NAMES",
+    "CLOSING_BOX",
+    "HAND_BOXES",
+    "TABLE_TIP_MARGIN",
+    "VIEW_BOXES",
+    "fingertips_above_table",
+    "gripper_counts",
+    "hand_free",
+    "tips_above_table",
+    "view_valid",
     "COLUMNS",
     "DEGENERATE_EPS",
     "GRASPNET_COLUMNS",
@@ -57,6 +80,7 @@ __all__ = [
     "points_in_box",
     "points_world_to_grasp",
     "pose_to_center_rotation",
+    "pose_to_origin_rotation",
     "project_to_rotation",
     "r_theta_from_rotation",
     "random_rotations",

@@ -59,6 +59,7 @@ return float64 arrays. Angles are in radians, lengths in metres.
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -80,6 +81,7 @@ __all__ = [
     "points_grasp_to_world",
     "points_world_to_grasp",
     "pose_to_center_rotation",
+    "pose_to_origin_rotation",
     "project_to_rotation",
     "random_rotations",
     "rotation_distance",
@@ -329,18 +331,18 @@ def r_theta_from_rotation(R: np.ndarray, canonical: bool = True) -> tuple[np.nda
 
 
 # ------------------------------------------------------------------ poses
-def grasp_pose(center: np.ndarray, R: np.ndarray) -> np.ndarray:
+def grasp_pose(origin: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Homogeneous pose ``T_world_grasp`` from a frame origin and rotation.
 
     Args:
-        center: ``(..., 3)`` grasp-frame origin in the world frame, metres
+        origin: ``(..., 3)`` grasp-frame origin in the world frame, metres
             (the finger base; see module docstring).
-        R: ``(..., 3, 3)`` rotation ``R_world_grasp``; broadcast with center.
+        R: ``(..., 3, 3)`` rotation ``R_world_grasp``; broadcast with origin.
 
     Returns:
         ``(..., 4, 4)`` float64 pose.
     """
-    c = _as_vectors(center, "center")
+    c = _as_vectors(origin, "origin")
     Rm = _as_rotations(R, "R")
     shape = np.broadcast_shapes(c.shape[:-1], Rm.shape[:-2])
     T = np.zeros(shape + (4, 4), dtype=np.float64)
@@ -351,6 +353,13 @@ def grasp_pose(center: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 def pose_to_center_rotation(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Deprecated name of :func:`pose_to_origin_rotation` (warns ``DeprecationWarning``)."""
+    warnings.warn("pose_to_center_rotation is deprecated: use pose_to_origin_rotation (it returns the frame origin)",
+                  DeprecationWarning, stacklevel=2)
+    return pose_to_origin_rotation(T)
+
+
+def pose_to_origin_rotation(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split ``T_world_grasp`` into origin and rotation.
 
     Args:
@@ -358,7 +367,7 @@ def pose_to_center_rotation(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             ``[0, 0, 0, 1]``.
 
     Returns:
-        ``(center (..., 3) metres, R (..., 3, 3))`` float64 copies.
+        ``(origin (..., 3) metres, R (..., 3, 3))`` float64 copies.
     """
     a = np.asarray(T, dtype=np.float64)
     if a.ndim < 2 or a.shape[-2:] != (4, 4):
@@ -379,17 +388,17 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
     Returns:
         ``(..., 4, 4)`` float64 inverses (uses ``R^T``, not a general inverse).
     """
-    c, R = pose_to_center_rotation(T)
+    c, R = pose_to_origin_rotation(T)
     Rt = np.swapaxes(R, -1, -2)
     return grasp_pose(-np.einsum("...ij,...j->...i", Rt, c), Rt)
 
 
-def points_world_to_grasp(points_world: np.ndarray, center: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Express world points in a grasp frame: ``p_grasp = R^T (p_world - c)``.
+def points_world_to_grasp(points_world: np.ndarray, origin: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Express world points in a grasp frame: ``p_grasp = R^T (p_world - origin)``.
 
     Args:
         points_world: ``(..., N, 3)`` points, world frame, metres.
-        center: ``(..., 3)`` grasp-frame origin, world frame, metres.
+        origin: ``(..., 3)`` grasp-frame origin, world frame, metres.
         R: ``(..., 3, 3)`` rotation ``R_world_grasp``.
 
     Returns:
@@ -397,24 +406,24 @@ def points_world_to_grasp(points_world: np.ndarray, center: np.ndarray, R: np.nd
         :meth:`GripperConfig.boxes`).
     """
     p = _as_vectors(points_world, "points_world")
-    c = _as_vectors(center, "center")
+    c = _as_vectors(origin, "origin")
     Rm = _as_rotations(R, "R")
     return np.einsum("...ji,...nj->...ni", Rm, p - c[..., None, :])
 
 
-def points_grasp_to_world(points_grasp: np.ndarray, center: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`points_world_to_grasp`: ``p_world = R p_grasp + c``.
+def points_grasp_to_world(points_grasp: np.ndarray, origin: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`points_world_to_grasp`: ``p_world = R p_grasp + origin``.
 
     Args:
         points_grasp: ``(..., N, 3)`` points, grasp frame, metres.
-        center: ``(..., 3)`` grasp-frame origin, world frame, metres.
+        origin: ``(..., 3)`` grasp-frame origin, world frame, metres.
         R: ``(..., 3, 3)`` rotation ``R_world_grasp``.
 
     Returns:
         ``(..., N, 3)`` float64 points in the world frame.
     """
     p = _as_vectors(points_grasp, "points_grasp")
-    c = _as_vectors(center, "center")
+    c = _as_vectors(origin, "origin")
     Rm = _as_rotations(R, "R")
     return np.einsum("...ij,...nj->...ni", Rm, p) + c[..., None, :]
 
@@ -455,21 +464,21 @@ def closing_center_from_origin(origin: np.ndarray, R: np.ndarray, gripper: "Grip
     return offset_along_approach(origin, R, gripper.closing_center_offset)
 
 
-def origin_from_closing_center(center: np.ndarray, R: np.ndarray, gripper: "GripperConfig") -> np.ndarray:
+def origin_from_closing_center(closing_center: np.ndarray, R: np.ndarray, gripper: "GripperConfig") -> np.ndarray:
     """Grasp-frame origin (finger base) from the closing-area centre.
 
     Inverse of :func:`closing_center_from_origin`:
-    ``origin = center - a * gripper.depth / 2``.
+    ``origin = closing_center - a * gripper.depth / 2``.
 
     Args:
-        center: ``(..., 3)`` closing-area centres, world, metres.
+        closing_center: ``(..., 3)`` closing-area centres, world, metres.
         R: ``(..., 3, 3)`` rotations ``R_world_grasp``.
         gripper: gripper whose ``closing_center_offset`` is used.
 
     Returns:
         ``(..., 3)`` frame origins, world frame, metres.
     """
-    return offset_along_approach(center, R, -gripper.closing_center_offset)
+    return offset_along_approach(closing_center, R, -gripper.closing_center_offset)
 
 
 # ------------------------------------------------------- rotation metrics

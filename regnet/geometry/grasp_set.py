@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -33,7 +34,7 @@ from .frames import (
     check_rotation,
     grasp_pose,
     offset_along_approach,
-    pose_to_center_rotation,
+    pose_to_origin_rotation,
     project_to_rotation,
     r_theta_from_rotation,
     rotation_distance,
@@ -173,36 +174,54 @@ class GraspSet:
             raise ValueError(f"T_world_grasp must have shape (n, 4, 4), got {T.shape}")
         if not np.all(np.isfinite(T)):
             raise ValueError("T_world_grasp contains NaN or infinite values")
-        origin, R = pose_to_center_rotation(T)
+        origin, R = pose_to_origin_rotation(T)
         check_rotation(R, name="T_world_grasp rotations")
         return cls._assemble(origin, R, widths, scores, depths, object_ids, gripper)
 
     @classmethod
     def from_r_theta(
         cls,
-        centers: np.ndarray,
-        r: np.ndarray,
-        theta: np.ndarray,
+        origins: np.ndarray | None = None,
+        r: np.ndarray | None = None,
+        theta: np.ndarray | None = None,
         widths: np.ndarray | float | None = None,
         scores: np.ndarray | float | None = None,
         depths: np.ndarray | float | None = None,
         object_ids: np.ndarray | int | None = None,
         gripper: GripperConfig | None = None,
+        centers: np.ndarray | None = None,
     ) -> "GraspSet":
-        """Build from the paper's representation ``(c, r, theta)``.
+        """Build from the paper's representation ``(c, r, theta)``, with the
+        authors' ``c``: the frame origin.
 
         Args:
-            centers: ``(n, 3)`` frame origins (finger base, the authors'
+            origins: ``(n, 3)`` frame origins (finger base, the authors'
                 ``c``), world frame, metres.
             r: ``(n, 3)`` closing-axis directions (normalised here).
             theta: ``(n,)`` approach angles about ``r``, radians
                 (see :func:`~regnet.geometry.frames.rotation_from_r_theta`).
             widths, scores, depths, object_ids, gripper: as in
                 :meth:`from_poses`.
+            centers: deprecated keyword for ``origins`` (warns
+                ``DeprecationWarning``).
+
+        Raises:
+            TypeError: ``origins``, ``r`` or ``theta`` missing, or both
+                ``origins`` and ``centers`` given.
+            ValueError: naming the offending argument.
         """
-        c = np.asarray(centers, dtype=np.float64)
+        if centers is not None:
+            if origins is not None:
+                raise TypeError("from_r_theta got both origins and its deprecated name centers")
+            warnings.warn("GraspSet.from_r_theta(centers=...) is deprecated: pass origins=",
+                          DeprecationWarning, stacklevel=2)
+            origins = centers
+        missing = [k for k, v in (("origins", origins), ("r", r), ("theta", theta)) if v is None]
+        if missing:
+            raise TypeError(f"from_r_theta missing required argument(s): {', '.join(missing)}")
+        c = np.asarray(origins, dtype=np.float64)
         if c.ndim != 2 or c.shape[1] != 3:
-            raise ValueError(f"centers must have shape (n, 3), got {c.shape}")
+            raise ValueError(f"origins must have shape (n, 3), got {c.shape}")
         n = c.shape[0]
         rr = np.asarray(r, dtype=np.float64)
         if rr.shape != (n, 3):
@@ -211,7 +230,7 @@ class GraspSet:
         if th.shape != (n,):
             raise ValueError(f"theta must have shape ({n},), got {th.shape}")
         if not np.all(np.isfinite(c)):
-            raise ValueError("centers contains NaN or infinite values")
+            raise ValueError("origins contains NaN or infinite values")
         R = rotation_from_r_theta(rr, th) if n else np.zeros((0, 3, 3))
         return cls._assemble(c, R, widths, scores, depths, object_ids, gripper)
 
@@ -329,16 +348,23 @@ class GraspSet:
         return self._gripper
 
     @property
-    def centers(self) -> np.ndarray:
+    def origins(self) -> np.ndarray:
         """``(n, 3)`` frame origins (finger base) in the world frame, metres;
-        read-only view. This is the authors' grasp ``c``."""
+        read-only view. This is the authors' grasp ``c`` and the pose's translation."""
         return self._data[:, _ORIGIN]
+
+    @property
+    def centers(self) -> np.ndarray:
+        """Deprecated name of :attr:`origins` (warns ``DeprecationWarning``)."""
+        warnings.warn("GraspSet.centers is deprecated: use GraspSet.origins (finger-base origins) or "
+                      "GraspSet.closing_centers (closing-area centres)", DeprecationWarning, stacklevel=2)
+        return self.origins
 
     @property
     def closing_centers(self) -> np.ndarray:
         """``(n, 3)`` centres of the closing areas, ``origin + a * depth / 2``,
-        world frame, metres (uses each grasp's own depth)."""
-        return offset_along_approach(self.centers, self.rotations, 0.5 * self.depths)
+        world frame, metres (uses each grasp's own depth): the paper's ``c``."""
+        return offset_along_approach(self.origins, self.rotations, 0.5 * self.depths)
 
     @property
     def rotations(self) -> np.ndarray:
@@ -383,7 +409,7 @@ class GraspSet:
     @property
     def poses(self) -> np.ndarray:
         """``(n, 4, 4)`` float64 poses ``T_world_grasp``; a fresh array."""
-        return grasp_pose(self.centers, self.rotations)
+        return grasp_pose(self.origins, self.rotations)
 
     def r_theta(self, canonical: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The paper's ``(r (n, 3), theta (n,) radians)``, canonical ``r_x >= 0``
@@ -429,10 +455,10 @@ class GraspSet:
         T = np.asarray(T_new_old, dtype=np.float64)
         if T.shape != (4, 4):
             raise ValueError(f"T_new_old must have shape (4, 4), got {T.shape}")
-        t, R = pose_to_center_rotation(T)
+        t, R = pose_to_origin_rotation(T)
         check_rotation(R, name="T_new_old rotation")
         data = np.array(self._data)
-        data[:, _ORIGIN] = self.centers @ R.T + t
+        data[:, _ORIGIN] = self.origins @ R.T + t
         data[:, _ROT] = np.einsum("ij,njk->nik", R, self.rotations).reshape(-1, 9)
         return GraspSet._trusted(data, self._gripper)
 
@@ -481,7 +507,7 @@ class GraspSet:
                 raise ValueError(f"{name} must be a finite non-negative number, got {v!r}")
         n = len(self)
         order = np.argsort(-self.scores, kind="stable")
-        c = self.centers[order]
+        c = self.origins[order]
         R = self.rotations[order]
         suppressed = np.zeros(n, dtype=bool)
         keep: list[int] = []
@@ -567,7 +593,7 @@ class GraspSet:
         out[:, 2] = g.height
         out[:, 3] = self.depths
         out[:, 4:13] = self._data[:, _ROT]
-        out[:, 13:16] = self.centers
+        out[:, 13:16] = self.origins
         out[:, 16] = self._data[:, _OBJ]
         return out.astype(np.float32)
 

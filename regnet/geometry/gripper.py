@@ -41,17 +41,16 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .rules import CLOSING_BOX, HAND_BOXES
+
 __all__ = [
     "BOX_NAMES",
     "GripperConfig",
     "points_in_box",
 ]
 
-#: Order of the boxes returned by :meth:`GripperConfig.boxes`.
-BOX_NAMES: tuple[str, ...] = ("palm", "left_finger", "right_finger", "closing")
-
-#: Physical parts of the hand (what collides), in drawing order.
-_PART_NAMES: tuple[str, ...] = ("palm", "left_finger", "right_finger")
+#: Order of the boxes returned by :meth:`GripperConfig.boxes` (the groups live in :mod:`.rules`).
+BOX_NAMES: tuple[str, ...] = HAND_BOXES + (CLOSING_BOX,)
 
 #: Largest value accepted for any length; anything bigger is assumed to be mm.
 _MAX_METRES = 1.0
@@ -206,18 +205,31 @@ class GripperConfig:
             return np.zeros((0, 2, 3), dtype=np.float32)
         return np.stack([all_boxes[n] for n in names]).astype(np.float32)
 
-    def refine_box(self) -> np.ndarray:
-        """Refine Network crop box in the grasp frame (the authors' RN box).
+    def refine_box(self, margin: float = 0.0) -> np.ndarray:
+        """The Refine Network's crop box, in the frame centred at the closing-area
+        centre (the grasp frame's axes, origin moved to ``origin + a * depth / 2``:
+        the paper's ``O_G``, where the network crops).
+
+        Args:
+            margin: metres by which the crop grows past the closing area on every
+                side, and by ``finger_thickness`` more along ``y`` so that it
+                covers both fingers (``ModelConfig.refine_crop_margin``); 0 is the
+                closing area itself.
 
         Returns:
-            ``(2, 3)`` float64 ``[min, max]``: ``0 < x < depth/2``,
-            ``|y| < width/2``, ``|z| < height/2`` (metres). The authors test
-            it with strict inequalities and keep a proposal if more than 5
-            points fall inside.
+            ``(2, 3)`` float64 ``[min, max]``, metres: with ``margin = 0``,
+            ``|x| < depth/2``, ``|y| < width/2``, ``|z| < height/2`` (the network
+            counts the points strictly inside for its ``> refine_min_points``
+            rule). The authors crop only the front half, ``0 < x < depth/2`` from
+            the finger base, and keep a proposal with more than 5 points there.
         """
-        hw = 0.5 * self.width
-        hh = 0.5 * self.height
-        return _box((0.0, -hw, -hh), (0.5 * self.depth, hw, hh))
+        box = self.boxes()[CLOSING_BOX] - np.array([self.closing_center_offset, 0.0, 0.0])
+        if margin < 0 or not math.isfinite(margin):
+            raise ValueError(f"margin must be a finite length >= 0 metres, got {margin!r}")
+        if margin > 0:
+            grow = np.array([margin, margin + self.finger_thickness, margin])
+            box = np.stack([box[0] - grow, box[1] + grow])
+        return box
 
     @property
     def bounding_radius(self) -> float:
@@ -240,7 +252,7 @@ class GripperConfig:
         """
         all_boxes = self.boxes()
         out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for name in _PART_NAMES:
+        for name in HAND_BOXES:
             lo, hi = all_boxes[name]
             out[name] = (0.5 * (lo + hi), 0.5 * (hi - lo))
         return out

@@ -1,7 +1,8 @@
 """The REGNet network: backbone, Score / Grasp Region / Refine networks, losses, targets."""
 
-from .config import VARIANTS, ModelConfig, SAConfig
-from .network import RegNet, RegNetOutput, prepare_cloud
+from .config import VARIANTS, ModelConfig, SAConfig, Variant
+from .network import Detection, RegNet, RegNetOutput, prepare_cloud
 from .targets import SceneTargets
 
-__all__ = ["VARIANTS", "ModelConfig", "RegNet", "RegNetOutput", "SAConfig", "SceneTargets", "prepare_cloud"]
+__all__ = ["VARIANTS", "Detection", "ModelConfig", "RegNet", "RegNetOutput", "SAConfig", "SceneTargets", "Variant",
+           "prepare_cloud"]

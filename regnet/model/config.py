@@ -15,14 +15,39 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
-VARIANTS = ("w_rn", "wo_rn", "direct_region", "direct_single", "xyz_only")
-"""Table III variants: full REGNet (w/ RN), without the Refine Network,
-direct regression from grasp-region features (no anchors, no RN), direct
-regression from single-point features (the S4G-like variant), and w/ RN on
-xyz only (no rgb)."""
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the paper's Table III: a name, its label and the
+    :class:`ModelConfig` switches it sets (every other field keeps the preset's value)."""
+
+    name: str
+    """Identifier (``--variant`` of ``regnet.train``, ``ModelConfig.preset(variant=)``)."""
+    label: str
+    """Row label in tables (Table III, the timing benchmark)."""
+    switches: dict[str, bool] = field(default_factory=dict)
+    """ModelConfig fields and the values this variant gives them."""
+
+
+VARIANTS: dict[str, Variant] = {v.name: v for v in (
+    Variant("w_rn", "REGNet (w/ RN)"),
+    Variant("wo_rn", "w/o RN", {"use_refine": False}),
+    Variant("direct_region", "direct-region", {"use_anchors": False, "use_refine": False}),
+    Variant("direct_single", "direct-single (S4G-like)",
+            {"use_anchors": False, "use_refine": False, "region_features": False}),
+    Variant("xyz_only", "w/ RN, xyz only", {"use_rgb": False}),
+)}
+"""The Table III variants by name, the one registry the training CLI, the
+timing benchmark and the tests read: full REGNet (w/ RN), without the Refine
+Network, direct regression from grasp-region features (no anchors, no RN),
+direct regression from single-point features (the S4G-like variant), and w/ RN
+on xyz only (no rgb)."""
+
+VARIANT_SWITCHES: tuple[str, ...] = tuple(sorted({k for v in VARIANTS.values() for k in v.switches}))
+"""The ModelConfig fields some variant switches (all True in the full model)."""
 REFINE_RANKS = ("score", "y_probability", "score_x_y_probability")
 """The orders of the refined grasps (:attr:`ModelConfig.refine_rank`)."""
 
@@ -192,14 +217,13 @@ class ModelConfig:
 
     @property
     def variant(self) -> str:
-        """The Table III name of this configuration."""
-        if not self.use_rgb:
-            return "xyz_only"
-        if not self.region_features:
-            return "direct_single"
-        if not self.use_anchors:
-            return "direct_region"
-        return "w_rn" if self.use_refine else "wo_rn"
+        """The name of the :data:`VARIANTS` entry whose switches this
+        configuration has (``"custom"`` for a combination no entry names)."""
+        have = {k: getattr(self, k) for k in VARIANT_SWITCHES}
+        for v in VARIANTS.values():
+            if have == {k: v.switches.get(k, True) for k in VARIANT_SWITCHES}:
+                return v.name
+        return "custom"
 
     def __post_init__(self) -> None:
         if self.num_points < 64:
@@ -258,16 +282,9 @@ class ModelConfig:
             )
         else:
             raise ValueError(f"unknown preset {name!r}; choose 'paper' or 'small'")
-        switches = {
-            "w_rn": {},
-            "wo_rn": {"use_refine": False},
-            "direct_region": {"use_anchors": False, "use_refine": False},
-            "direct_single": {"use_anchors": False, "use_refine": False, "region_features": False},
-            "xyz_only": {"use_rgb": False},
-        }
-        if variant not in switches:
+        if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
-        return dataclasses.replace(base, **switches[variant], **overrides)
+        return dataclasses.replace(base, **VARIANTS[variant].switches, **overrides)
 
     # ------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:

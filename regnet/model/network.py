@@ -9,12 +9,14 @@ feature -> refinement residuals and y (RN, eq. 5) -> refined grasps.
 :meth:`RegNet.forward` runs all stages on a batch and, given targets,
 returns the losses L1 (eq. 2), L2 (eq. 4) and L3 (eq. 6);
 :meth:`RegNet.detect` is the inference path for one cloud and returns a
-:class:`~regnet.geometry.GraspSet`.
+:class:`~regnet.geometry.GraspSet`; :meth:`RegNet.detect_with_stages` also
+returns what each stage kept (a :class:`Detection`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -74,10 +76,20 @@ class RefineNetwork(nn.Module):
 class Stage:
     """Grasps of one stage for the selected centres (tensors over ``(B, K)``)."""
 
-    center: Tensor
+    closing_centers: Tensor  # (..., 3) the paper's c, metres (GraspSet stores the finger-base origins)
     r: Tensor
     theta: Tensor
     score: Tensor
+
+
+class Detection(NamedTuple):
+    """What :meth:`RegNet.detect_with_stages` returns for one cloud."""
+
+    grasps: GraspSet
+    """The kept grasps, best first."""
+    stages: dict
+    """Counts per stage: ``input_points``, ``positives``, ``proposals``,
+    ``refined``, ``kept`` (ints), and ``reason`` (str) when no grasp is left."""
 
 
 @dataclass
@@ -113,16 +125,14 @@ class RegNet(nn.Module):
         self.grn = GraspRegionNetwork(cfg)
         self.rn = RefineNetwork(cfg) if cfg.use_refine else None
         self.register_buffer("anchor_dirs", coding.anchors(cfg.num_anchors), persistent=False)
-        g = self.gripper
-        half = g.depth / 2
-        # the gripper closing area in the frame centred at c (the paper's O_G)
-        self.register_buffer("closing_lo", torch.tensor([-half, -g.width / 2, -g.height / 2]), persistent=False)
-        self.register_buffer("closing_hi", torch.tensor([half, g.width / 2, g.height / 2]), persistent=False)
-        # the RN's crop: the closing area grown by the margin (and the fingers along y)
-        m = cfg.refine_crop_margin
-        grow = torch.tensor([m, m + g.finger_thickness, m]) if m > 0 else torch.zeros(3)
-        self.register_buffer("crop_lo", self.closing_lo - grow, persistent=False)
-        self.register_buffer("crop_hi", self.closing_hi + grow, persistent=False)
+        # the gripper closing area in the frame centred at c (the paper's O_G), and the RN's crop: the
+        # closing area grown by refine_crop_margin (and the fingers along y); both from GripperConfig.refine_box
+        f32 = lambda box: torch.from_numpy(box.astype(np.float32))  # noqa: E731
+        closing, crop = self.gripper.refine_box(0.0), self.gripper.refine_box(cfg.refine_crop_margin)
+        self.register_buffer("closing_lo", f32(closing[0]), persistent=False)
+        self.register_buffer("closing_hi", f32(closing[1]), persistent=False)
+        self.register_buffer("crop_lo", f32(crop[0]), persistent=False)
+        self.register_buffer("crop_hi", f32(crop[1]), persistent=False)
 
     # ------------------------------------------------------------------ stages
     def encode(self, xyz: Tensor, colors: Tensor | None) -> tuple[Tensor, Tensor]:
@@ -173,7 +183,7 @@ class RegNet(nn.Module):
             sel = logits.argmax(dim=-1)
         r = torch.gather(res, 2, sel[..., None, None].expand(-1, -1, 1, 8)).squeeze(2)
         c, rr, t, s = coding.decode_grn(r.float(), p_a, self._anchor_r(sel), self.config.center_scale)
-        rr, t = coding.canonicalize(rr, t)
+        rr, t = coding.canonicalize_r_theta(rr, t)
         return Stage(c, rr, t, s)
 
     def crop(self, xyz: Tensor, stage: Stage) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -182,7 +192,7 @@ class RegNet(nn.Module):
         ``count (B, K)`` (points in the closing area itself), ``R (B, K, 3, 3)``."""
         R = coding.rotation_from_r_theta(stage.r.detach(), stage.theta.detach()).float()
         pts = xyz.float().contiguous()
-        c = stage.center.detach().float().contiguous()
+        c = stage.closing_centers.detach().float().contiguous()
         R = R.contiguous()
         P = self.config.refine_samples
         if self.config.refine_crop_margin == 0:
@@ -217,12 +227,12 @@ class RegNet(nn.Module):
                sel: Tensor) -> tuple[Tensor, Tensor, Stage, tuple[Tensor, Tensor, Tensor, Tensor]]:
         """The RN on the proposals ``sel (B*K,)``: ``(y logits (k2, 2), residuals
         (k2, 8), refined Stage (k2,), the selected stage-2 (c, r, theta, s))``."""
-        B, K = stage2.center.shape[:2]
+        B, K = stage2.closing_centers.shape[:2]
         pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
         rl, rr = self.rn(pts.reshape(B * K, *pts.shape[2:])[sel], region[sel])
         rl, rr = rl.float(), rr.float()
         flat = lambda t: t.reshape(B * K, *t.shape[2:])[sel]  # noqa: E731
-        before = (flat(stage2.center), flat(stage2.r), flat(stage2.theta), flat(stage2.score))
+        before = (flat(stage2.closing_centers), flat(stage2.r), flat(stage2.theta), flat(stage2.score))
         c, r, t, s = coding.decode_refine(rr, *(x.detach() for x in before), self.config.center_scale)
         return rl, rr, Stage(c, r, t, s), before
 
@@ -306,7 +316,7 @@ class RegNet(nn.Module):
             l_cls = res.sum() * 0.0
             pred = res[v][:, 0]
             anchor_r = None
-        gt = coding.encode_grn(m.center[v], m.r[v], m.theta[v], m.score[v], p_a[v], anchor_r, cfg.center_scale)
+        gt = coding.encode_grn(m.closing_centers[v], m.r[v], m.theta[v], m.score[v], p_a[v], anchor_r, cfg.center_scale)
         sl1 = lambda a, b: F.smooth_l1_loss(a, b, reduction="none").sum()  # noqa: E731
         l_c, l_r = sl1(pred[:, 0:3], gt[:, 0:3]), sl1(pred[:, 3:6], gt[:, 3:6])
         l_t, l_s = sl1(pred[:, 6], gt[:, 6]), sl1(pred[:, 7], gt[:, 7])
@@ -322,11 +332,11 @@ class RegNet(nn.Module):
         thr = (cfg.refine_angle_threshold, cfg.refine_theta_threshold, cfg.refine_center_threshold)
         batch = torch.div(torch.nonzero(sel).squeeze(1), k, rounding_mode="floor")  # cloud of each proposal
         if cfg.target_assignment == "nearest":
-            gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.center, m.r, m.theta, m.score))
+            gc, gr, gt_, gs = (x.reshape(-1, *x.shape[2:])[sel] for x in (m.closing_centers, m.r, m.theta, m.score))
             y = refine_labels(c2, r2, t2, gc, gr, gt_, *thr)
         else:
             y, mr = match_refine(c2, r2, t2, batch, targets, *thr)
-            gc, gr, gt_, gs = mr.center, mr.r, mr.theta, mr.score
+            gc, gr, gt_, gs = mr.closing_centers, mr.r, mr.theta, mr.score
         near = y  # close to a ground-truth grasp: these get the residual targets
         if cfg.refine_scene_collision:
             # y also needs the proposal itself collision-free in the complete scene; a near but colliding
@@ -357,10 +367,15 @@ class RegNet(nn.Module):
         return out
 
     # ------------------------------------------------------------------ inference
-    @torch.no_grad()
     def detect(self, points, colors=None, num_centers: int | None = None, seed: int = 0,
                score_threshold: float | None = None) -> GraspSet:
-        """Grasps for one cloud (the paper's inference path).
+        """Grasps for one cloud: the grasps of :meth:`detect_with_stages` (same arguments)."""
+        return self.detect_with_stages(points, colors, num_centers, seed, score_threshold).grasps
+
+    @torch.no_grad()
+    def detect_with_stages(self, points, colors=None, num_centers: int | None = None, seed: int = 0,
+                           score_threshold: float | None = None) -> "Detection":
+        """Grasps for one cloud (the paper's inference path) and what each stage kept.
 
         Args:
             points: ``(N, 3)`` xyz in metres, in the gravity-aligned frame the
@@ -375,8 +390,10 @@ class RegNet(nn.Module):
                 ``config.refine_rank`` (default P(y=1)).
 
         Returns:
-            A :class:`GraspSet` sorted by that key (its ``scores``), with per-stage counts in
-            ``self.last_stages`` (input points, positives, proposals, refined, kept).
+            :class:`Detection` ``(grasps, stages)``: a :class:`GraspSet` sorted by
+            that key (its ``scores``), and the per-stage counts ``{"input_points",
+            "positives", "proposals", "refined", "kept"}`` (plus ``"reason"`` when
+            no grasp is left).
         """
         cfg = self.config
         xyz, rgb = prepare_cloud(points, colors, cfg.num_points, cfg.use_rgb, seed)
@@ -387,7 +404,7 @@ class RegNet(nn.Module):
         finally:
             self.train(was_training)
 
-    def _detect(self, xyz: Tensor, rgb: Tensor | None, num_centers, seed, thr) -> GraspSet:
+    def _detect(self, xyz: Tensor, rgb: Tensor | None, num_centers, seed, thr) -> "Detection":
         cfg = self.config
         gen = torch.Generator().manual_seed(seed)
         feats, logit = self.encode(xyz, rgb)
@@ -395,14 +412,13 @@ class RegNet(nn.Module):
         positive = conf > cfg.score_threshold
         n_pos = int(positive.sum())
         stages = {"input_points": int(xyz.shape[1]), "positives": n_pos, "proposals": 0, "refined": 0, "kept": 0}
-        self.last_stages = stages
         if n_pos == 0:
             stages["reason"] = "no point scored above c_th"
-            return GraspSet.empty(self.gripper)
+            return Detection(GraspSet.empty(self.gripper), stages)
         k = min(num_centers or cfg.num_centers_test, n_pos)  # never more centres than positives
         _, _, region, _, _, stage = self.propose(xyz, feats, positive, k, gen)
         stages["proposals"] = k
-        c, r, t, s = (x.reshape(k, *x.shape[2:]) for x in (stage.center, stage.r, stage.theta, stage.score))
+        c, r, t, s = (x.reshape(k, *x.shape[2:]) for x in (stage.closing_centers, stage.r, stage.theta, stage.score))
         keep = s > thr
         if self.rn is not None:
             local, idx, count, _ = self.crop(xyz, stage)
@@ -410,20 +426,20 @@ class RegNet(nn.Module):
             stages["refined"] = int(sel.sum())
             if not bool(sel.any()):
                 stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
-                return GraspSet.empty(self.gripper)
+                return Detection(GraspSet.empty(self.gripper), stages)
             rl, _, refined, _ = self.refine(feats, stage, region, local, idx, sel)
-            c, r, t = refined.center, refined.r, refined.theta
+            c, r, t = refined.closing_centers, refined.r, refined.theta
             s, keep = rank_refined(refined.score, rl, cfg.refine_rank, thr)
         stages["kept"] = int(keep.sum())
         if stages["kept"] == 0:
             stages["reason"] = f"no grasp scored above {thr}"
-            return GraspSet.empty(self.gripper)
-        return self.to_grasp_set(c[keep], r[keep], t[keep], s[keep])
+            return Detection(GraspSet.empty(self.gripper), stages)
+        return Detection(self.to_grasp_set(c[keep], r[keep], t[keep], s[keep]), stages)
 
     def to_grasp_set(self, c: Tensor, r: Tensor, t: Tensor, s: Tensor) -> GraspSet:
         """Grasps ``(c, r, theta, score)`` (closing-area centres) as a GraspSet (finger-base origins), best first."""
         R = coding.rotation_from_r_theta(r.double(), t.double())
-        origin = coding.origin_from_center(c.double(), R, self.gripper.depth)
+        origin = coding.origin_from_closing_center(c.double(), R, self.gripper)
         T = torch.eye(4, dtype=torch.float64).repeat(len(s), 1, 1)
         T[:, :3, :3], T[:, :3, 3] = R, origin
         gs = GraspSet.from_poses(T.numpy(), widths=self.gripper.width, scores=s.double().clamp(0, 1).numpy(),
@@ -440,9 +456,9 @@ class RegNet(nn.Module):
             owner = torch.nonzero(out.refine_mask.reshape(-1)).squeeze(1) // K
             sel = owner == batch
             st = out.refined
-            return self.to_grasp_set(st.center[sel], st.r[sel], st.theta[sel], st.score[sel])
+            return self.to_grasp_set(st.closing_centers[sel], st.r[sel], st.theta[sel], st.score[sel])
         st = out.stage2
-        return self.to_grasp_set(st.center[batch], st.r[batch], st.theta[batch], st.score[batch])
+        return self.to_grasp_set(st.closing_centers[batch], st.r[batch], st.theta[batch], st.score[batch])
 
 
 def rank_refined(score: Tensor, y_logits: Tensor, rule: str, threshold: float) -> tuple[Tensor, Tensor]:

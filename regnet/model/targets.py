@@ -13,6 +13,7 @@ orientation, approach angle and centre are within the thresholds of
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,9 +21,9 @@ import torch
 from torch import Tensor
 
 from .. import ops
-from ..geometry.frames import r_theta_from_rotation
+from ..geometry.frames import closing_center_from_origin, r_theta_from_rotation
 from ..geometry.gripper import GripperConfig
-from ..postprocess import COLLISION_BOXES, tips_above_table
+from ..geometry.rules import HAND_BOXES, tips_above_table
 from . import coding
 
 
@@ -32,7 +33,7 @@ class SceneTargets:
 
     confidence: Tensor
     """``(N,)`` c_p in [0, 1] for every input point."""
-    centers: Tensor
+    closing_centers: Tensor
     """``(G, 3)`` closing-area centres of the grasps in G, metres."""
     r: Tensor
     """``(G, 3)`` unit closing axes, canonical ``r_x >= 0``."""
@@ -44,18 +45,25 @@ class SceneTargets:
     """``(P, 3)`` the complete scene cloud (every object, metres, same frame), for
     the RN's collision label (:func:`scene_free`); None leaves that label out."""
 
+    @property
+    def centers(self) -> Tensor:
+        """Deprecated name of :attr:`closing_centers` (warns ``DeprecationWarning``)."""
+        warnings.warn("SceneTargets.centers is deprecated: use SceneTargets.closing_centers",
+                      DeprecationWarning, stacklevel=2)
+        return self.closing_centers
+
     @classmethod
     def from_poses(cls, confidence, poses, scores, gripper: GripperConfig, scene_points=None) -> "SceneTargets":
         """From ``T_world_grasp (G, 4, 4)`` (finger-base origins) and scores."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         if len(poses):
             r, theta = r_theta_from_rotation(poses[:, :3, :3])
-            centers = poses[:, :3, 3] + poses[:, :3, 0] * (gripper.depth / 2)
+            closing_centers = closing_center_from_origin(poses[:, :3, 3], poses[:, :3, :3], gripper)
         else:
-            r, theta, centers = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+            r, theta, closing_centers = np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
         return cls(
             torch.as_tensor(np.asarray(confidence), dtype=torch.float32),
-            torch.as_tensor(centers, dtype=torch.float32),
+            torch.as_tensor(closing_centers, dtype=torch.float32),
             torch.as_tensor(r, dtype=torch.float32),
             torch.as_tensor(theta, dtype=torch.float32),
             torch.as_tensor(np.asarray(scores), dtype=torch.float32),
@@ -68,14 +76,14 @@ class Matched:
     """Ground truth matched to every centre ``(B, K)``."""
 
     valid: Tensor  # (B, K) bool
-    center: Tensor  # (B, K, 3)
+    closing_centers: Tensor  # (B, K, 3)
     r: Tensor  # (B, K, 3)
     theta: Tensor  # (B, K)
     score: Tensor  # (B, K)
 
 
 def _unmatched(B: int, K: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """``(valid, center, r, theta, score)`` of ``(B, K)`` centres with no ground truth yet (r = +x)."""
+    """``(valid, closing_centers, r, theta, score)`` of ``(B, K)`` centres with no ground truth yet (r = +x)."""
     r = torch.zeros(B, K, 3)
     r[..., 0] = 1.0
     return torch.zeros(B, K, dtype=torch.bool), torch.zeros(B, K, 3), r, torch.zeros(B, K), torch.zeros(B, K)
@@ -86,12 +94,12 @@ def match_centers(p_a: Tensor, targets: list[SceneTargets], radius: float) -> Ma
     B, K = p_a.shape[:2]
     valid, center, r, theta, score = _unmatched(B, K)
     for b, t in enumerate(targets):
-        if t.centers.shape[0] == 0:
+        if t.closing_centers.shape[0] == 0:
             continue
-        d = torch.cdist(p_a[b].detach().float(), t.centers)
+        d = torch.cdist(p_a[b].detach().float(), t.closing_centers)
         dmin, j = d.min(dim=1)
         valid[b] = dmin <= radius
-        center[b], r[b], theta[b], score[b] = t.centers[j], t.r[j], t.theta[j], t.scores[j]
+        center[b], r[b], theta[b], score[b] = t.closing_centers[j], t.r[j], t.theta[j], t.scores[j]
     return Matched(valid, center, r, theta, score)
 
 
@@ -101,7 +109,7 @@ def refine_errors(c2: Tensor, r2: Tensor, theta2: Tensor, gt_center: Tensor, gt_
     proposals against ground truths (any broadcastable shapes), the ground truth
     taken in the sign of r closest to the proposal."""
     r_al, t_al = coding.align_sign(gt_r, gt_theta, r2)
-    return (c2 - gt_center).norm(dim=-1), coding.angle_between(r2, r_al), coding.wrap(t_al - theta2).abs()
+    return (c2 - gt_center).norm(dim=-1), coding.angle_between(r2, r_al), coding.wrap_angle(t_al - theta2).abs()
 
 
 def refine_labels(c2: Tensor, r2: Tensor, theta2: Tensor, gt_center: Tensor, gt_r: Tensor, gt_theta: Tensor,
@@ -131,11 +139,11 @@ def match_min_loss(p_a: Tensor, logits: Tensor | None, res: Tensor, targets: lis
     valid, center, r, theta, score = _unmatched(B, K)
     res = res.detach().float()
     for b, t in enumerate(targets):
-        G = t.centers.shape[0]
+        G = t.closing_centers.shape[0]
         if G == 0:
             continue
         pa = p_a[b].detach().float()
-        near = torch.cdist(pa, t.centers) <= radius  # (K, G)
+        near = torch.cdist(pa, t.closing_centers) <= radius  # (K, G)
         if anchor_dirs is not None:
             a = coding.assign_anchor(t.r, anchor_dirs)  # (G,)
             pred = res[b][:, a]  # (K, G, 8)
@@ -145,14 +153,14 @@ def match_min_loss(p_a: Tensor, logits: Tensor | None, res: Tensor, targets: lis
             pred = res[b][:, :1].expand(K, G, 8)
             r_tgt = t.r
             cost = torch.zeros(K, G)
-        c_tgt = (t.centers[None] - pa[:, None]) / scale
+        c_tgt = (t.closing_centers[None] - pa[:, None]) / scale
         cost = cost + l_c * _sl1(pred[..., 0:3], c_tgt).sum(-1)
         cost = cost + l_r * _sl1(pred[..., 3:6], r_tgt[None].expand(K, G, 3)).sum(-1)
         cost = cost + l_t * _sl1(pred[..., 6], t.theta[None].expand(K, G))
         cost = torch.where(near, cost, torch.full_like(cost, float("inf")))
         best, j = cost.min(dim=1)
         valid[b] = torch.isfinite(best)
-        center[b], r[b], theta[b], score[b] = t.centers[j], t.r[j], t.theta[j], t.scores[j]
+        center[b], r[b], theta[b], score[b] = t.closing_centers[j], t.r[j], t.theta[j], t.scores[j]
     return Matched(valid, center, r, theta, score)
 
 
@@ -171,35 +179,38 @@ def match_refine(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets:
     center, r, theta, score = c2.detach().float().clone(), r2.detach().float().clone(), theta2.detach().float().clone(), torch.zeros(n)
     for b, t in enumerate(targets):
         rows = torch.nonzero(batch == b).squeeze(1)
-        if rows.numel() == 0 or t.centers.shape[0] == 0:
+        if rows.numel() == 0 or t.closing_centers.shape[0] == 0:
             continue
         c, rr, th = c2[rows].detach().float(), r2[rows].detach().float(), theta2[rows].detach().float()
-        d, ang, dt = refine_errors(c[:, None], rr[:, None], th[:, None], t.centers[None], t.r[None], t.theta[None])
+        d, ang, dt = refine_errors(c[:, None], rr[:, None], th[:, None], t.closing_centers[None], t.r[None],
+                                   t.theta[None])
         ok = (d < center_thr) & (ang < angle_thr) & (dt < theta_thr)  # (n_b, G)
         cost = torch.where(ok, d / center_thr + ang / angle_thr + dt / theta_thr, torch.full_like(d, float("inf")))
         best, j = cost.min(dim=1)
         pos = torch.isfinite(best)
         y[rows] = pos
         rp, jp = rows[pos], j[pos]
-        center[rp], r[rp], theta[rp], score[rp] = t.centers[jp], t.r[jp], t.theta[jp], t.scores[jp]
+        center[rp], r[rp], theta[rp], score[rp] = t.closing_centers[jp], t.r[jp], t.theta[jp], t.scores[jp]
     return y, Matched(y, center, r, theta, score)
 
 
 def scene_free(c2: Tensor, r2: Tensor, theta2: Tensor, batch: Tensor, targets: list[SceneTargets],
                gripper: GripperConfig, table_z: float = 0.0) -> Tensor:
-    """``(k2,)`` bool: proposals whose palm and fingers hold no point of their
-    cloud's complete scene cloud and whose fingertips stay above the table
-    (the evaluation's scene check and tip rule). Clouds without
-    ``scene_points`` count as free."""
+    """``(k2,)`` bool: proposals (closing-area centres ``c2 (k2, 3)``, ``r2``,
+    ``theta2``) whose palm and fingers (:data:`~regnet.geometry.rules.HAND_BOXES`)
+    hold no point of their cloud's complete scene cloud and whose fingertips stay
+    above the table (:func:`~regnet.geometry.rules.tips_above_table`): the
+    evaluation's scene check and tip rule. Clouds without ``scene_points`` count
+    as free."""
     free = torch.ones(c2.shape[0], dtype=torch.bool)
     if c2.shape[0] == 0:
         return free
     R = coding.rotation_from_r_theta(r2.detach().float(), theta2.detach().float())
     a = R[..., :, 0]
-    origin = coding.origin_from_center(c2.detach().float(), R, gripper.depth)
-    tips = c2.detach().float() + a * (gripper.depth / 2)
+    origin = coding.origin_from_closing_center(c2.detach().float(), R, gripper)
+    tips = c2.detach().float() + a * (gripper.depth / 2)  # the fingertip line centres
     free &= tips_above_table(tips[:, 2], gripper, table_z)
-    boxes = torch.from_numpy(gripper.boxes_array(COLLISION_BOXES))
+    boxes = torch.from_numpy(gripper.boxes_array(HAND_BOXES))
     for b, t in enumerate(targets):
         rows = torch.nonzero(batch == b).squeeze(1)
         if rows.numel() == 0 or t.scene_points is None or t.scene_points.shape[0] == 0:
