@@ -61,30 +61,33 @@ def render_png(view: dict, gripper, max_grasps: int = 30, views: Sequence[str] =
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: draw one view file to a PNG."""
-    p = argparse.ArgumentParser(prog="python -m datagen.show", description="Draw a datagen view file (c_p colours, grasp outlines) to a PNG, headless.")
+    """CLI: draw one view file to a PNG; exit 2 with one line on stderr for bad input."""
+    from regnet import cli
+
+    return cli.guard("python -m datagen.show", _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    from regnet import cli
+    from regnet.cloud_io import InputError, load_arrays
+    from regnet.data import check_view_file, dataset_gripper
+    from regnet.geometry import GripperConfig
+
+    p = cli.ArgumentParser(prog="python -m datagen.show", description="Draw a datagen view file (c_p colours, grasp outlines) to a PNG, headless.")
     p.add_argument("file", help="a scene_XXXXX_view_K.npz file")
     p.add_argument("--png", required=True, help="output PNG path")
     p.add_argument("--grasps", type=int, default=30, help="number of grasps to outline (default 30)")
+    cli.add_verbose(p)
     args = p.parse_args(argv)
-    from regnet.geometry import GripperConfig
-
+    if args.grasps < 0:
+        p.error(f"--grasps {args.grasps}: must be >= 0")
     path = Path(args.file)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            view = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        p.error(f"{path}: cannot read view file ({e})")
-    missing = [k for k in ("points", "confidence", "camera_pose", "camera_intrinsics", "grasp_poses", "grasp_scores") if k not in view]
-    if missing:
-        p.error(f"{path}: not a datagen view file (missing {', '.join(missing)})")
-    gripper = GripperConfig()
-    man = path.parent / "manifest.json"
-    if man.exists():
-        try:
-            gripper = GripperConfig.from_dict(json.loads(man.read_text())["gripper"])
-        except (KeyError, ValueError, OSError):
-            pass
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    cli.check_writable(args.png, "--png")
+    check_view_file(path, camera=True)  # complete, with the arrays and shapes drawn below
+    view = load_arrays(path)
+    gripper = dataset_gripper(path.parent) or GripperConfig()
     img = render_png(view, gripper, args.grasps)
     try:
         write_png(args.png, img)

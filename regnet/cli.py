@@ -13,13 +13,18 @@ Bad input ends a command with exit status 2 and ONE line on stderr,
 
 where ``body`` returns the exit status and raises :class:`~regnet.cloud_io.InputError`
 (or :class:`~regnet.checkpoint.CheckpointError`, or calls ``p.error(msg)``) for bad input.
+A main that parses by itself keeps its shape: build the parser with :class:`ArgumentParser`,
+call :func:`add_verbose` on it, and wrap it, ``def main(argv=None): return guard(PROG, _main, argv)``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 import traceback
+from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
 from .cloud_io import InputError
@@ -31,6 +36,40 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         raise InputError(message)
+
+
+def check_writable(path: str | os.PathLike, flag: str) -> None:
+    """Refuses, before any work, an output ``path`` whose folder is missing or not writable, or that is a
+    folder: a temporary file is made and removed beside it. ``flag`` names the argument in the message."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{flag} {path}: is a folder, not a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise InputError(f"{flag} {path}: the folder {parent} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"{flag} {path}: cannot write in {parent} ({e.strerror or e})") from None
+
+
+def write_text_atomic(path: str | os.PathLike, text: str, flag: str) -> None:
+    """Writes ``text`` to a temporary file beside ``path`` and renames it over ``path``: an interrupted or
+    failed write leaves the old file (or none), never half of one. A failure raises :class:`InputError`."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise InputError(f"{flag} {path}: cannot write ({e.strerror or e})") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def add_verbose(p: argparse.ArgumentParser) -> None:
@@ -57,14 +96,18 @@ def run(p: argparse.ArgumentParser, argv: Sequence[str] | None, body: Callable[[
         errors: tuple[type[BaseException], ...] = ()) -> int:
     """Parses ``argv`` with ``p`` and returns ``body(args)``; bad input of the command line, an
     :class:`InputError`, a ``CheckpointError`` or one of ``errors`` becomes one stderr line and 2."""
+    add_verbose(p)
+    return guard(p.prog, lambda a: int(body(p.parse_args(a))), argv, errors)
+
+
+def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | None,
+          errors: tuple[type[BaseException], ...] = ()) -> int:
+    """``main(argv)`` (a command's whole main, which parses with an :class:`ArgumentParser`), with an
+    :class:`InputError`, a ``CheckpointError`` or one of ``errors`` turned into one stderr line and 2."""
     from .checkpoint import CheckpointError
 
-    add_verbose(p)
-    caught = (InputError, CheckpointError, *errors)
     argv = list(sys.argv[1:] if argv is None else argv)
-    verbose = "--verbose" in argv
     try:
-        args = p.parse_args(argv)
-        return int(body(args))
-    except caught as e:
-        return fail(p.prog, e, verbose)
+        return main(argv)
+    except (InputError, CheckpointError, *errors) as e:
+        return fail(prog, e, "--verbose" in argv)

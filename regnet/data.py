@@ -62,6 +62,8 @@ VIEW_ARRAYS = {"points": ("N", 3), "colors": ("N", 3), "object_id": ("N",), "con
 """The arrays a view file needs for training and evaluation: name -> shape (letters: sizes that must agree)."""
 SCENE_ARRAYS = {"scene_points": ("M", 3), "scene_normals": ("M", 3)}
 """The arrays of the scene file a view names in ``scene_file`` (the complete cloud and its normals)."""
+CAMERA_ARRAYS = {"camera_pose": (4, 4), "camera_intrinsics": (3, 3)}
+"""The view's camera (T_world_camera and the pinhole matrix), needed to draw it (``camera=True``)."""
 FINITE_ARRAYS = ("points", "confidence", "grasp_poses", "grasp_scores")
 """View arrays decoded by :func:`check_view_file` to check that they hold no NaN or inf."""
 
@@ -83,7 +85,7 @@ def _check_shapes(path: str, heads: dict, spec: dict[str, tuple]) -> dict[str, i
     return sizes
 
 
-def check_view_file(path: str | os.PathLike, need_scene: bool = False) -> None:
+def check_view_file(path: str | os.PathLike, need_scene: bool = False, camera: bool = False) -> None:
     """Checks one view file before training or evaluation reads it: a complete ``.npz`` (every array's
     header against its stored size), the arrays of :data:`VIEW_ARRAYS` with agreeing shapes and at
     least one point, no NaN or inf in :data:`FINITE_ARRAYS`, and the scene file it names (required when
@@ -91,7 +93,7 @@ def check_view_file(path: str | os.PathLike, need_scene: bool = False) -> None:
     :class:`~regnet.cloud_io.InputError` naming the file and what is wrong."""
     path = os.fspath(path)
     heads = array_headers(path)
-    if _check_shapes(path, heads, VIEW_ARRAYS)["N"] == 0:
+    if _check_shapes(path, heads, {**VIEW_ARRAYS, **(CAMERA_ARRAYS if camera else {})})["N"] == 0:
         raise InputError(f"{path}: the view holds no points")
     arrays = load_arrays(path, FINITE_ARRAYS + ("scene_file",))
     for name in FINITE_ARRAYS:

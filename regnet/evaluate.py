@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections import defaultdict
@@ -42,8 +43,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .baselines import antipodal_scores
-from .checkpoint import CheckpointError, load_checkpoint
-from .data import view_files
+from . import cli
+from .checkpoint import load_checkpoint
+from .cli import check_writable, write_text_atomic
+from .cloud_io import load_arrays
+from .data import check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .postprocess import COLLISION_BOXES, gripper_counts, postprocess, tips_above_table
@@ -176,12 +180,10 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
 
 
 def _load_view(path: str) -> tuple[dict, dict]:
-    with np.load(path, allow_pickle=False) as d:
-        view = {k: d[k] for k in d.files}
-    sf = os.path.join(os.path.dirname(path), str(view["scene_file"]))
-    with np.load(sf, allow_pickle=False) as d:
-        scene = {k: d[k] for k in d.files}
-    return view, scene
+    """``(view arrays, scene arrays)`` of a view file checked by :func:`check_view_file` (InputError if bad)."""
+    check_view_file(path, need_scene=True)
+    view = load_arrays(path)
+    return view, load_arrays(os.path.join(os.path.dirname(path), str(view["scene_file"])))
 
 
 def mesh_collider_factory(data_root: str, gripper: GripperConfig):
@@ -191,11 +193,9 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
         from datagen.objects import NAMED_SETS, make_object_set
     except ImportError:
         return None
-    man = os.path.join(data_root, "manifest.json")
-    if not os.path.exists(man):
+    m = read_manifest(data_root)
+    if not m:
         return None
-    with open(man) as f:
-        m = json.load(f)
     objs = m.get("objects", {})
     kind = objs.get("kind")
     if kind not in NAMED_SETS:
@@ -259,8 +259,17 @@ def markdown(results: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+PROG = "python -m regnet.evaluate"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m regnet.evaluate", description="REGNet metrics on generator views.")
+    """``python -m regnet.evaluate``: exit 0, or 2 with one line on stderr for bad input or files."""
+    return cli.guard(PROG, _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    p = cli.ArgumentParser(prog=PROG, description="REGNet metrics on generator views.")
+    cli.add_verbose(p)
     p.add_argument("--data", required=True, help="generator output folder (the test split)")
     p.add_argument("--weights", nargs="+", metavar="W",
                    help="checkpoints to evaluate on the same views, one row each; the first is the JSON's top level "
@@ -271,22 +280,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
+    if args.max_views < 0:
+        p.error(f"--max-views {args.max_views}: must be >= 0 (0 = every view)")
+    if not math.isfinite(args.score_threshold):
+        p.error(f"--score-threshold {args.score_threshold}: must be a finite number")
+    if not os.path.isdir(args.data):
+        p.error(f"--data {args.data} is not a folder")
+    if args.json:
+        check_writable(args.json, "--json")
     files = view_files(args.data)
     if not files:
         p.error(f"no generator view files (*_view_*.npz) under --data {args.data}")
     if args.max_views:
         files = files[: args.max_views]
+    read_manifest(args.data)
+    check_view_files(files, need_scene=True)
     if not args.weights:
         from .infer import DEFAULT_WEIGHTS
 
         args.weights = [str(DEFAULT_WEIGHTS)]  # the shipped weights
-    models = []
-    for w in args.weights:
-        try:
-            models.append((w, load_checkpoint(w)[0]))
-        except CheckpointError as e:
-            print(f"regnet.evaluate: {e}", file=sys.stderr)
-            return 2
+    models = [(w, load_checkpoint(w)[0]) for w in args.weights]  # a CheckpointError: one line, exit 2
     model = models[0][1]
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
     results = {}
@@ -302,9 +315,9 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown(results))
     if args.json:
         first = next(iter(results.values()))
-        with open(args.json, "w") as f:
-            json.dump({"collision_free_ratio": first["collision_free_ratio"], "antipodal_score": first["antipodal_score"],
-                       "methods": results}, f, indent=2)
+        write_text_atomic(args.json, json.dumps({"collision_free_ratio": first["collision_free_ratio"],
+                                                 "antipodal_score": first["antipodal_score"], "methods": results},
+                                                indent=2), "--json")
     return 0
 
 

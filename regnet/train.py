@@ -35,7 +35,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .checkpoint import CheckpointError, checkpoint_meta, read_checkpoint, save_checkpoint
-from .cli import ArgumentParser, run
+from .cli import ArgumentParser, run, write_text_atomic
 from .cloud_io import InputError
 from .data import ViewDataset, check_view_files, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
@@ -272,24 +272,15 @@ def prepare_out(out: Path, cfg: TrainConfig, model: RegNet) -> None:
     free = shutil.disk_usage(out).free
     if free < need:
         raise InputError(f"--out {out}: {free / 1e6:.0f} MB free, the run's checkpoints need about {need / 1e6:.0f} MB")
-    for stale in out.glob("*.pt.*.tmp"):
-        stale.unlink(missing_ok=True)
+    for pattern in ("*.pt.*.tmp", ".metrics.jsonl.*.tmp"):  # the temp names of save_checkpoint / write_text_atomic
+        for stale in out.glob(pattern):
+            stale.unlink(missing_ok=True)
 
 
 def _save(path: Path, model: RegNet, meta: dict, extra: dict | None = None) -> None:
     try:
         save_checkpoint(path, model, meta=meta, extra_state=extra)
     except OSError as e:  # a full disk or a folder removed under the run: the temp file is gone already
-        raise InputError(f"--out {path.parent}: cannot write {path.name} ({e.strerror or e})") from None
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise InputError(f"--out {path.parent}: cannot write {path.name} ({e.strerror or e})") from None
 
 
@@ -455,7 +446,7 @@ def train(cfg: TrainConfig) -> dict:
             extra = {"optimizer": opt.state_dict(), "rng": {"torch": torch.get_rng_state()}, "epoch": epoch}
             _save(out / f"epoch_{epoch:03d}.pt", model, meta)
             _save(out / "last.pt", model, meta, extra)
-            _write_atomic(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in history))
+            write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in history), "--out")
             write_curve_png(out / "loss.png", {k: [h.get(k, float("nan")) for h in history] for k in ("total", "score", "grn", "refine")})
             if not cfg.quiet:
                 print(json.dumps(rec), flush=True)

@@ -50,15 +50,15 @@ def test_resume_continues_a_killed_run_exactly(data, tmp_path, monkeypatch):
     assert train_main(["--data", str(data), "--out", str(full), *run]) == 0
     lrs = [r["lr"] for r in _history(full)]
     assert lrs[0] > lrs[1] > 0  # the per-step cosine schedule decays the rate
-    real = T._write_atomic
+    real = T.write_text_atomic
 
     def interrupt(*a):  # Ctrl-C right after epoch 0's checkpoints
         real(*a)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(T, "_write_atomic", interrupt)
+    monkeypatch.setattr(T, "write_text_atomic", interrupt)
     assert train_main(["--data", str(data), "--out", str(part), *run]) == 130
-    monkeypatch.setattr(T, "_write_atomic", real)
+    monkeypatch.setattr(T, "write_text_atomic", real)
     (part / "epoch_001.pt.x1y2.tmp").write_bytes(b"torn")  # what a SIGKILL during a save leaves
     assert train_main(["--data", str(data), "--out", str(part), "--resume", *run]) == 0
     assert not list(part.glob("*.tmp"))  # stale temp files are cleaned up
