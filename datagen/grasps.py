@@ -373,9 +373,15 @@ def generate_grasps(
     cc = cidx[idx]
     first = np.searchsorted(cc, cc, side="left")
     rank = np.arange(len(cc)) - first
+    # obstacle samples only within reach of a hand: origins lie within ``depth`` of an object's surface
+    reach = gripper.bounding_radius + gripper.depth
+    allv = np.concatenate(scene.vertices) if scene.vertices else np.zeros((0, 3))
     for v, f in scene.obstacle_vertices_faces:
         area = 0.5 * float(np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
-        surf.append(sample_surface(v, f, max(64, int(area / cfg.prefilter_spacing**2)), rng)[0])
+        p = sample_surface(v, f, max(64, int(area / cfg.prefilter_spacing**2)), rng)[0]
+        if len(allv):
+            p = p[np.all((p >= allv.min(0) - reach) & (p <= allv.max(0) + reach), axis=1)]
+        surf.append(p)
     surf_pts = np.concatenate(surf)
     collider = SceneCollider(assets, poses, table_half, table_thickness, gripper, scene.obstacles)
     taken = np.zeros(n_centers, np.int32)
