@@ -18,7 +18,7 @@ from .model import ModelConfig, RegNet, SceneTargets
 def __getattr__(name: str):
     # lazy, so that `python -m regnet.infer` does not import regnet.infer twice
     if name == "GraspDetector":
-        from .infer import GraspDetector
+        from .detector import GraspDetector
 
         return GraspDetector
     raise AttributeError(f"module 'regnet' has no attribute {name!r}")

@@ -1,210 +1,304 @@
-"""``python -m regnet.infer cloud.ply``: grasps for a user's own point cloud.
+"""``python -m regnet.infer cloud.ply``: grasps for a user's own capture.
 
-Reads the cloud (any format of :mod:`regnet.cloud_io`, or a depth image with
-intrinsics), brings it into the network's gravity-aligned frame (given
-extrinsics, or a RANSAC table plane), crops the workspace above the table,
-removes outliers, runs the detector, checks every grasp against the observed
-cloud, and returns the grasps **in the input's own frame**: a table on stdout,
-and optionally ``--output grasps.json|.npz|.npy`` (17-column GraspNet-API),
-``--render grasps.png`` (headless picture), ``--export scene.ply|.glb``.
+Reads a cloud (any format of :mod:`regnet.cloud_io`) or a depth image (uint16
+PNG or ``.npy``) with intrinsics and an optional rgb image, runs
+:class:`regnet.detector.GraspDetector` (voxel grid, support plane, objects,
+crops of the training extent, the network, the view rule, per-object NMS), and
+returns the grasps **in the input's own frame**, each with the object it holds:
+a table on stdout, and optionally ``--output grasps.json|.npz|.npy``
+(17-column GraspNet-API), ``--render grasps.png`` (headless picture),
+``--export scene.ply|.glb|.html``.
 
-Python API: ``GraspDetector.from_pretrained()(points, colors) -> GraspSet``.
+Every output path is checked before any work; every output is written to a
+temporary file and renamed, so an interruption leaves nothing half-written.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
+import signal
 import sys
-import time
-import traceback
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from .checkpoint import CheckpointError, load_checkpoint
-from .cloud_io import InputError, check_cloud, cloud_from_depth, read_cloud, read_extrinsics, table_frame
-from .geometry.frames import invert_pose
+from .cli import ArgumentParser, run
+from .cloud_io import InputError, depth_to_cloud, pixel_colors, read_cloud, read_depth, read_extrinsics, read_image
+from .detector import DEFAULT_WEIGHTS, Detections, GraspDetector  # noqa: F401  (re-exported)
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .model.network import RegNet
-from .postprocess import postprocess
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
-"""The shipped weights, loaded when no path is given."""
-
-
-class GraspDetector:
-    """Detector for raw clouds: frame handling, workspace crop, the network and post-processing."""
-
-    def __init__(self, model: RegNet, gripper: GripperConfig | None = None, workspace_height: float = 0.35,
-                 workspace_radius: float = 0.5, remove_outliers: bool = True):
-        self.model = model.eval()
-        self.gripper = gripper or model.gripper
-        self.workspace_height, self.workspace_radius = workspace_height, workspace_radius
-        self.remove_outliers = remove_outliers
-        self.last_stages: dict[str, object] = {}
-        self.last_T_world_input = np.eye(4)
-
-    @classmethod
-    def from_pretrained(cls, path: str | os.PathLike | None = None, **kw) -> "GraspDetector":
-        """Loads ``path`` (default: the shipped weights). Raises CheckpointError if missing or corrupted."""
-        p = Path(path) if path is not None else DEFAULT_WEIGHTS
-        if path is None and not p.exists():
-            raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
-                                  "`python -m regnet.train` and pass --weights RUN/last.pt")
-        model, _ = load_checkpoint(p)
-        return cls(model, **kw)
-
-    def __call__(self, points: np.ndarray, colors: np.ndarray | None = None, T_world_input: np.ndarray | None = None,
-                 score_threshold: float = 0.5, top_k: int = 1000, nms: bool = True, seed: int = 0,
-                 bf16: bool = False) -> GraspSet:
-        t0 = time.perf_counter()
-        pts = np.asarray(points, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise InputError(f"points must have shape (N, 3), got {pts.shape}")
-        finite = check_cloud(pts)
-        pts = pts[finite]
-        col = None if colors is None else np.asarray(colors, dtype=np.float64)[finite]
-        st: dict[str, object] = {"input_points": int(len(points)), "finite_points": int(len(pts))}
-        T = table_frame(pts, seed) if T_world_input is None else np.asarray(T_world_input, float)
-        st["frame"] = "given extrinsics" if T_world_input is not None else "RANSAC table plane"
-        pw = pts @ T[:3, :3].T + T[:3, 3]
-        keep = (pw[:, 2] > -0.01) & (pw[:, 2] < self.workspace_height)
-        if keep.any():  # and within the radius of the workspace's middle
-            keep &= np.linalg.norm(pw[:, :2] - np.median(pw[keep, :2], axis=0), axis=1) < self.workspace_radius
-        pw = pw[keep]
-        col = None if col is None else col[keep]
-        if self.remove_outliers and len(pw) > 100:
-            from ._open3d import import_open3d
-
-            o3d = import_open3d()
-            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pw))
-            _, ok = pc.remove_statistical_outlier(nb_neighbors=16, std_ratio=3.0)
-            pw = pw[ok]
-            col = None if col is None else col[ok]
-        st["points_after_crop"] = int(len(pw))
-        if len(pw) < 200:
-            raise InputError(f"only {len(pw)} points remain in the workspace above the table (need >= 200); "
-                             "check the frame (--extrinsics) or the --workspace size")
-        if self.model.config.use_rgb and col is None:
-            col = np.full_like(pw, 0.5)
-            st["colors"] = "none given: neutral grey used"
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else torch.autocast("cpu", enabled=False)
-        with ctx:
-            gs = self.model.detect(pw, col, seed=seed, score_threshold=score_threshold)
-        ms = dict(self.model.last_stages)
-        ms["network_points"] = ms.pop("input_points", None)
-        st.update(ms)
-        before = len(gs)
-        gs = postprocess(gs, pw, self.gripper, score_threshold=None, top_k=top_k, nms=nms)
-        st["after_view_check_and_nms"] = len(gs)
-        if before and not len(gs):
-            st["reason"] = "every grasp collided with the observed cloud or had too few points between the fingers"
-        st["seconds"] = round(time.perf_counter() - t0, 3)
-        self.last_stages = st
-        self.last_T_world_input = T
-        return gs.transform(invert_pose(T))
+_OUTPUT_EXTS = {"--output": (".json", ".npz", ".npy"), "--render": (".png",), "--export": (".ply", ".glb", ".html")}
 
 
 def grasp_table(gs: GraspSet, top: int) -> str:
-    lines = ["  #  score   position (m)               approach                  closing axis              width",
-             "---  -----  -------------------------  ------------------------  ------------------------  -----"]
+    """The best ``top`` grasps as a text table (origin = finger base, input frame)."""
+    lines = ["  #  object  score   origin (m)                 approach                  closing axis              width",
+             "---  ------  -----  -------------------------  ------------------------  ------------------------  -----"]
     for i in range(min(top, len(gs))):
-        p, a, y = gs.centers[i], gs.approach[i], gs.closing_axis[i]
-        lines.append(f"{i:3d}  {gs.scores[i]:.3f}  ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f})  "
+        p, a, y = gs.origins[i], gs.approach[i], gs.closing_axis[i]
+        lines.append(f"{i:3d}  {gs.object_ids[i]:6d}  {gs.scores[i]:.3f}  ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f})  "
                      f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})  ({y[0]:+.2f}, {y[1]:+.2f}, {y[2]:+.2f})  {gs.widths[i]:.3f}")
     return "\n".join(lines)
 
 
-def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict) -> None:
+def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict) -> dict:
+    """The JSON document of ``--output x.json``: grasps grouped by object, best first."""
+    objects: dict[str, list] = {}
+    for i in range(len(gs)):
+        objects.setdefault(str(int(gs.object_ids[i])), []).append(
+            {"pose": gs.poses[i].tolist(), "width": float(gs.widths[i]), "score": float(gs.scores[i])})
+    return {"frame": "input (T_input_grasp, origin at the finger base)", "objects": objects,
+            "num_grasps": len(gs), "gripper": gripper.to_dict(), "stages": stages}
+
+
+def check_output_path(flag: str, path: str) -> None:
+    """Refuses, before any work, an output path with a wrong extension, in a missing folder, or onto a folder."""
     ext = os.path.splitext(path)[1].lower()
-    tmp = f"{path}.tmp{ext}"
+    if ext not in _OUTPUT_EXTS[flag]:
+        raise InputError(f"{flag} {path}: must end in {', '.join(_OUTPUT_EXTS[flag])}")
+    if os.path.isdir(path):
+        raise InputError(f"{flag} {path}: is a directory")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise InputError(f"{flag} {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"{flag} {path}: the folder {parent} is not writable")
+
+
+def _atomic(path: str, write) -> None:
+    """``write(tmp)`` then rename onto ``path``; the temp file is removed on any error or interruption."""
+    ext = os.path.splitext(path)[1]
+    tmp = f"{path}.{os.getpid()}.tmp{ext}"
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict) -> None:
+    """``--output``: ``.json`` (grouped by object), ``.npz`` (GraspSet) or ``.npy`` (17-column GraspNet-API)."""
+    ext = os.path.splitext(path)[1].lower()
     if ext == ".json":
-        doc = {"grasps": [{"pose": gs.poses[i].tolist(), "width": float(gs.widths[i]), "score": float(gs.scores[i])}
-                          for i in range(len(gs))], "gripper": gripper.to_dict(), "stages": stages}
-        Path(tmp).write_text(json.dumps(doc, indent=1))
+        _atomic(path, lambda t: Path(t).write_text(json.dumps(grasps_json(gs, gripper, stages), indent=1)))
     elif ext == ".npz":
-        gs.save(tmp)
+        _atomic(path, gs.save)
     elif ext == ".npy":
-        np.save(tmp, gs.to_graspnet_array())
+        _atomic(path, lambda t: np.save(t, gs.to_graspnet_array()))
     else:
         raise InputError(f"--output must end in .json, .npz or .npy, got {path!r}")
-    os.replace(tmp, path)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m regnet.infer", description="6-DoF grasps for a point cloud (REGNet).")
+def _positive(name: str):
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise InputError(f"{name} must be a number, got {s!r}") from None
+        if not (np.isfinite(v) and v > 0):
+            raise InputError(f"{name} must be a positive finite number, got {s}")
+        return v
+    return parse
+
+
+def _unit_interval(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise InputError(f"--score-threshold must be a number, got {s!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise InputError(f"--score-threshold must be in [0, 1), got {s}")
+    return v
+
+
+def _seed(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise InputError(f"--seed must be an integer, got {s!r}") from None
+    if not 0 <= v < 2**63:
+        raise InputError(f"--seed must be in [0, 2**63), got {s}")
+    return v
+
+
+def _positive_int(name: str):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise InputError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise InputError(f"{name} must be >= 1, got {v}")
+        return v
+    return parse
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="python -m regnet.infer", description="6-DoF grasps for a point cloud or depth image (REGNet).")
     p.add_argument("cloud", nargs="?", help=".ply/.pcd/.xyz/.npy/.npz point cloud (metres, or see --scale)")
-    p.add_argument("--depth", help="depth image instead of a cloud (with --intrinsics)")
-    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"))
-    p.add_argument("--depth-scale", type=float, default=1000.0, help="depth units per metre (default 1000: mm)")
-    p.add_argument("--rgb", help="colour image matching --depth")
-    p.add_argument("--scale", type=float, default=1.0, help="factor to metres for the cloud (0.001 for mm)")
+    p.add_argument("--depth", help="depth image instead of a cloud: uint16 PNG or .npy (with --intrinsics)")
+    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"), help="pinhole, pixels")
+    p.add_argument("--depth-scale", type=_positive("--depth-scale"), default=1000.0,
+                   help="depth units per metre (default 1000: millimetres)")
+    p.add_argument("--rgb", help="colour image matching --depth (PNG/JPEG or .npy)")
+    p.add_argument("--segmentation", help="instance image matching --depth (PNG/.npy, 0 = background): objects "
+                                          "are these instances")
+    p.add_argument("--mask", help="image matching --depth: only pixels with a non-zero value are used")
+    p.add_argument("--object", type=int, nargs="+", metavar="ID", help="only grasps on these object ids")
+    p.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="only grasps on the object at this pixel")
+    p.add_argument("--box", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"),
+                   help="only grasps on the objects whose points lie mostly in this pixel box")
+    p.add_argument("--scale", type=_positive("--scale"), default=1.0, help="factor to metres for the cloud (0.001 for mm)")
     p.add_argument("--extrinsics", help="4x4 camera-to-world text file (world: z up, table at z = 0)")
-    p.add_argument("--workspace", nargs=2, type=float, metavar=("HEIGHT", "RADIUS"), default=(0.35, 0.5),
-                   help="crop above the table, metres (default 0.35 0.5)")
+    p.add_argument("--no-table", action="store_true",
+                   help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
+    p.add_argument("--workspace-height", type=_positive("--workspace-height"), default=0.35,
+                   help="keep points up to this height above the table, metres (default 0.35)")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--gripper", help="GripperConfig JSON; warns when it differs from the checkpoint's")
-    p.add_argument("--top-k", type=int, default=1000)
-    p.add_argument("--score-threshold", type=float, default=0.5)
-    p.add_argument("--nms", dest="nms", action="store_true", default=True, help="non-maximum suppression (default)")
+    p.add_argument("--device", default="cpu", help="torch device of the network (cpu, cuda)")
+    p.add_argument("--top-k", type=_positive_int("--top-k"), default=1000, help="grasps per crop before the view rule")
+    p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
+    p.add_argument("--views", type=_positive_int("--views"), default=3,
+                   help="network passes per crop, each with the crop turned about the table normal (default 3)")
+    p.add_argument("--score-threshold", type=_unit_interval, default=0.5)
+    p.add_argument("--nms", dest="nms", action="store_true", default=True, help="per-object NMS (default)")
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")
     p.add_argument("--render", help="write a PNG picture of the cloud and grippers")
-    p.add_argument("--export", help="write the cloud with gripper meshes (.ply or .glb)")
+    p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--show", type=int, default=10, help="grasps listed on stdout")
-    p.add_argument("--verbose", action="store_true", help="per-stage counts and timings; tracebacks on errors")
+    p.add_argument("--verbose", action="store_true", help="what each stage kept, timings; tracebacks on errors")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    args = p.parse_args(argv)
-    try:
-        if (args.cloud is None) == (args.depth is None):
-            raise InputError("give either a cloud file or --depth with --intrinsics")
-        if args.depth:
-            if not args.intrinsics:
-                raise InputError("--depth needs --intrinsics FX FY CX CY")
-            pts, cols = cloud_from_depth(args.depth, tuple(args.intrinsics), args.depth_scale, args.rgb)
-        else:
-            pts, cols = read_cloud(args.cloud, args.scale)
-        T = read_extrinsics(args.extrinsics) if args.extrinsics else None
-        det = GraspDetector.from_pretrained(args.weights, workspace_height=args.workspace[0],
-                                            workspace_radius=args.workspace[1])
-        if args.gripper:
-            try:
-                g = GripperConfig.from_dict(json.loads(Path(args.gripper).read_text()))
-            except (OSError, ValueError) as e:
-                raise InputError(f"--gripper {args.gripper}: {e}") from None
-            if g != det.model.gripper and not args.quiet:
-                print(f"warning: --gripper differs from the checkpoint's gripper {det.model.gripper.to_dict()}; "
-                      "collision checks use yours", file=sys.stderr)
-            det.gripper = g
-        gs = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
-                 seed=args.seed, bf16=args.bf16)
-        if args.output:
-            write_output(args.output, gs, det.gripper, det.last_stages)
-        if args.render or args.export:
-            from .render import export_scene, render_grasps, write_png
+    return p
 
-            up = det.last_T_world_input[2, :3]  # the table normal in the input frame
-            if args.render:
-                write_png(args.render, render_grasps(pts, cols, gs, det.gripper, up=up))
-            if args.export:
-                export_scene(args.export, pts, cols, gs, det.gripper)
-    except (InputError, CheckpointError, ValueError) as e:
-        if args.verbose:
-            traceback.print_exc()
-        print(f"regnet.infer: error: {e}", file=sys.stderr)
-        return 2
+
+def _image_for_depth(path: str, what: str, shape: tuple[int, int]) -> np.ndarray:
+    a = read_image(path, what)
+    if a.shape[:2] != tuple(shape):
+        raise InputError(f"{what} {path}: size {a.shape[1]} x {a.shape[0]} differs from the depth image's "
+                         f"{shape[1]} x {shape[0]}")
+    return a if a.ndim == 2 else a[:, :, 0]
+
+
+def load_input(args) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None, tuple | None]:
+    """``(points, colors, instance ids per point, flat pixel index per point, depth shape)`` of the CLI's input."""
+    if (args.cloud is None) == (args.depth is None):
+        raise InputError("give either a cloud file or --depth with --intrinsics")
+    if args.depth is None:
+        for flag in ("rgb", "segmentation", "mask", "pixel", "box"):
+            if getattr(args, flag) is not None:
+                raise InputError(f"--{flag} needs --depth (it refers to the depth image's pixels)")
+        pts, cols = read_cloud(args.cloud, args.scale)
+        return pts, cols, None, None, None
+    if not args.intrinsics:
+        raise InputError("--depth needs --intrinsics FX FY CX CY")
+    depth = read_depth(args.depth, args.depth_scale)
+    if args.mask:
+        depth = np.where(_image_for_depth(args.mask, "--mask", depth.shape) != 0, depth, 0.0)
+        if not (depth > 0).any():
+            raise InputError(f"--mask {args.mask}: no masked pixel has a depth reading")
+    pts, flat = depth_to_cloud(depth, tuple(args.intrinsics))
+    cols = pixel_colors(read_image(args.rgb, "--rgb"), depth.shape, args.rgb)[flat] if args.rgb else None
+    inst = None
+    if args.segmentation:
+        seg = _image_for_depth(args.segmentation, "--segmentation", depth.shape)
+        if seg.dtype.kind not in "ui":
+            raise InputError(f"--segmentation {args.segmentation}: instance ids must be integers, got {seg.dtype}")
+        inst = seg.reshape(-1)[flat].astype(np.int64)
+    return pts, cols, inst, flat, depth.shape
+
+
+def _selected_objects(args, det: Detections, flat: np.ndarray | None, shape) -> list[int] | None:
+    """The object ids chosen by ``--object``, ``--pixel`` or ``--box`` (None: all)."""
+    if args.object:
+        return list(args.object)
+    if args.pixel is None and args.box is None:
+        return None
+    H, W = shape
+    if args.pixel is not None:
+        u, v = args.pixel
+        if not (0 <= u < W and 0 <= v < H):
+            raise InputError(f"--pixel {u} {v}: outside the {W} x {H} image")
+        u0, v0, u1, v1 = u - 3, v - 3, u + 4, v + 4
+    else:
+        u0, v0, u1, v1 = args.box
+        if not (0 <= u0 < u1 <= W and 0 <= v0 < v1 <= H):
+            raise InputError(f"--box {u0} {v0} {u1} {v1}: not a box inside the {W} x {H} image (u0 < u1, v0 < v1)")
+    v, u = np.divmod(flat, W)
+    inside = (u >= u0) & (u < u1) & (v >= v0) & (v < v1)
+    labels = det.capture.point_labels[inside]
+    ids = [int(k) for k in np.unique(labels) if k > 0]
+    if not ids:
+        raise InputError("no object under --pixel/--box (only table, wall or background points there)")
+    if args.pixel is not None:  # the object most of the pixel's neighbourhood belongs to
+        vals, counts = np.unique(labels[labels > 0], return_counts=True)
+        ids = [int(vals[counts.argmax()])]
+    return ids
+
+
+def _body(args, p: ArgumentParser) -> int:
+    for flag in ("--output", "--render", "--export"):
+        path = getattr(args, flag[2:])
+        if path:
+            check_output_path(flag, path)
+    if args.per_object < 0:
+        raise InputError(f"--per-object must be >= 0, got {args.per_object}")
+    pts, cols, inst, flat, shape = load_input(args)
+    T = read_extrinsics(args.extrinsics) if args.extrinsics else None
+    det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
+                                        views=args.views)
+    det.capture = type(det.capture)(**{**det.capture.__dict__, "workspace_height": args.workspace_height})
+    if args.gripper:
+        try:
+            g = GripperConfig.from_dict(json.loads(Path(args.gripper).read_text()))
+        except (OSError, ValueError) as e:
+            raise InputError(f"--gripper {args.gripper}: {e}") from None
+        if g != det.model.gripper and not args.quiet:
+            print(f"warning: --gripper differs from the checkpoint's gripper {det.model.gripper.to_dict()}; "
+                  "collision checks use yours", file=sys.stderr)
+        det.gripper = g
+    res = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
+              seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst)
+    objects = _selected_objects(args, res, flat, shape)
+    if objects is not None:
+        unknown = sorted(set(objects) - set(range(1, res.capture.num_objects + 1)))
+        if unknown:
+            raise InputError(f"--object {unknown}: not found; this capture has objects 1..{res.capture.num_objects}")
+        res = res._replace(grasps=res.grasps[np.isin(res.grasps.object_ids, objects)])
+    gs, st = res.grasps, res.stages
+    if args.output:
+        write_output(args.output, gs, det.gripper, st)
+    if args.render or args.export:
+        from .render import export_scene, render_grasps, write_png
+
+        up = res.T_world_input[2, :3]  # the table normal in the input frame
+        if args.render:
+            write_png(args.render, render_grasps(pts, cols, gs, det.gripper, up=up))
+        if args.export:
+            export_scene(args.export, pts, cols, gs, det.gripper, up=up)
     if not args.quiet:
-        print(f"{len(gs)} grasps (input frame), best first")
+        n_obj = len(set(gs.object_ids.tolist()))
+        print(f"{len(gs)} grasps on {n_obj} of {res.capture.num_objects} objects (input frame), best first")
         print(grasp_table(gs, args.show))
-        if args.verbose or not len(gs):
-            print(json.dumps(det.last_stages))
+        if not len(gs) and "reason" in st:
+            print(f"no grasps: {st['reason']}", file=sys.stderr)
+        if args.verbose:
+            print(json.dumps(st))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    # SIGTERM like SIGINT: unwinds through the writers' clean-up (no temp file left behind)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    return run(p, argv, lambda args: _body(args, p))
 
 
 if __name__ == "__main__":

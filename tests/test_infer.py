@@ -1,17 +1,26 @@
-"""regnet.infer: frames, formats, pictures, and a clear error for every mistake."""
+"""regnet.infer / GraspDetector: frames, objects, formats, real captures, and a clear error for every mistake."""
 
 from __future__ import annotations
 
 import json
+import os
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
 from regnet._open3d import import_open3d
-from regnet.cloud_io import InputError, table_frame
-from regnet.infer import GraspDetector, main, write_output
+from regnet.capture import prepare_capture
+from regnet.cloud_io import InputError
+from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts, view_valid
+from regnet.infer import GraspDetector, grasps_json, main, write_output
 from regnet.testing import known_grasp_scene
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+BIN_INTRINSICS = ["927.17", "927.37", "651.32", "349.62"]
 
 
 def camera_pose() -> np.ndarray:
@@ -26,7 +35,7 @@ def camera_pose() -> np.ndarray:
     return T
 
 
-def camera_cloud(n: int = 6000, seed: int = 0):
+def camera_cloud(n: int = 20000, seed: int = 0):
     s = known_grasp_scene(n, seed)
     T_wc = camera_pose()
     T_cw = np.linalg.inv(T_wc)
@@ -37,53 +46,130 @@ def camera_cloud(n: int = 6000, seed: int = 0):
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    torch_seed = 0
-    import torch
-
-    torch.manual_seed(torch_seed)
+    torch.manual_seed(0)
     cfg = ModelConfig.preset("small", num_points=2048)
     return save_checkpoint(tmp_path_factory.mktemp("w") / "m.pt", RegNet(cfg).eval())
 
 
-def test_table_frame_from_a_camera_frame_cloud():
+def test_support_frame_from_a_camera_frame_cloud():
     pc, s, T_wc = camera_cloud()
-    T = table_frame(pc, seed=0)
+    cap = prepare_capture(pc, seed=0)
+    T = cap.T_world_input
     pw = pc @ T[:3, :3].T + T[:3, 3]
     table = s["points"][:, 2] < 0.002
     assert np.abs(pw[table, 2]).max() < 0.006  # the table is the plane z = 0
     assert np.median(pw[~table, 2]) > 0.02  # objects stand above it
-    # and the estimated world z axis is the scene's true up direction, in camera coordinates
+    # the estimated world z axis is the scene's true up direction, in camera coordinates
     np.testing.assert_allclose(T[2, :3], np.linalg.inv(T_wc)[:3, :3] @ np.array([0, 0, 1.0]), atol=0.02)
+    assert cap.num_objects == 3  # the three boxes
 
 
-def test_detector_returns_grasps_in_the_input_frame(weights):
+def test_a_cloud_far_from_its_camera_still_has_its_objects_above_the_table():
+    pc, _, _ = camera_cloud()
+    cap = prepare_capture(pc + [1000.0, 0.0, 0.0], seed=0)  # the camera is no longer near the origin
+    assert cap.num_objects == 3
+    assert np.median(cap.points[cap.labels > 0, 2]) > 0.02
+
+
+def test_detector_returns_object_grasps_in_the_input_frame(weights):
     pc, s, T_wc = camera_cloud()
-    det = GraspDetector.from_pretrained(weights)
-    gs = det(pc, s["colors"], T_world_input=T_wc, score_threshold=0.0)
-    st = det.last_stages
-    assert st["frame"] == "given extrinsics" and st["points_after_crop"] > 1000
-    # every returned grasp passed the view check in the world frame; mapped back to
-    # the camera frame, the same check on the camera-frame cloud still holds
-    from regnet.postprocess import view_valid
+    det = GraspDetector.from_pretrained(weights, views=1)
+    res = det(pc, s["colors"], T_world_input=T_wc, score_threshold=0.0)
+    st = res.stages
+    assert st["frame"] == "given extrinsics" and st["objects"] == 3 and st["kept"] == len(res.grasps)
+    gs = res.grasps
+    assert len(gs) > 0
+    assert set(gs.object_ids.tolist()) <= {1, 2, 3}
+    # every returned grasp passed the one view rule in the world frame, table rule included
+    gw = gs.transform(T_wc)
+    assert view_valid(res.capture.points, gw, det.gripper, table_z=0.0).all()
+    assert fingertips_above_table(gw, det.gripper).all()
+    # and closes on points of the object it names
+    for k in np.unique(gs.object_ids):
+        sel = gw[gw.object_ids == k]
+        inside = gripper_counts(res.capture.points[res.capture.labels == k], sel, det.gripper, ("closing",))
+        assert (inside["closing"] > 0).all()
+    # an object filter keeps only that object's grasps
+    one = det(pc, s["colors"], T_world_input=T_wc, score_threshold=0.0, objects=[int(gs.object_ids[0])])
+    assert set(one.grasps.object_ids.tolist()) == {int(gs.object_ids[0])}
+    with pytest.raises(InputError, match="not found"):
+        det(pc, s["colors"], T_world_input=T_wc, objects=[9])
 
-    assert view_valid(pc, gs, det.gripper).all()
+
+def test_a_grasp_through_the_table_is_rejected_by_the_view_rule():
+    g = GripperConfig()
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # approach (grasp x) straight down
+    T[:3, 3] = [0, 0, 0.03]  # finger base 3 cm above the table: the 6 cm fingers reach 3 cm below it
+    gs = GraspSet.from_poses(T[None], gripper=g)
+    obj = np.random.default_rng(0).uniform([-0.01, -0.02, 0.0], [0.01, 0.02, 0.025], (500, 3))
+    assert not view_valid(obj, gs, g, table_z=0.0)[0]
+    assert view_valid(obj, gs, g, table_z=None)[0]  # only the table rule rejects it
+
+
+def test_concurrent_calls_give_the_sequential_results(weights):
+    clouds = [camera_cloud(seed=k)[0] for k in range(3)]
+    det = GraspDetector.from_pretrained(weights, views=1)
+    seq = [det(c, score_threshold=0.0).grasps.array for c in clouds]
+    out: list = [None] * 3
+
+    def work(i):
+        out[i] = det(clouds[i], score_threshold=0.0).grasps.array
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(seq, out):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("bad, words", [
+    (dict(T_world_input=np.eye(3)), "4 x 4"),
+    (dict(T_world_input=np.ones((4, 4))), "not a rigid transform"),
+    (dict(seed=2**64), "seed"),
+    (dict(seed=-1), "seed"),
+    (dict(num_centers=-1), "num_centers"),
+    (dict(score_threshold=float("nan")), "score_threshold"),
+    (dict(colors=np.zeros((5, 3))), "colors has 5 rows"),
+])
+def test_api_refuses_bad_arguments(weights, bad, words):
+    pc, _, _ = camera_cloud(4000)
+    det = GraspDetector.from_pretrained(weights, views=1)
+    kw = dict(bad)
+    colors = kw.pop("colors", None)
+    with pytest.raises(InputError, match=words):
+        det(pc, colors, **kw)
+
+
+def test_api_takes_tensors_of_any_float_dtype(weights):
+    pc, _, T_wc = camera_cloud(8000)
+    det = GraspDetector.from_pretrained(weights, views=1)
+    ref = det(pc, T_world_input=T_wc, score_threshold=0.0).stages["objects"]
+    t = torch.tensor(pc, dtype=torch.float32, requires_grad=True)
+    assert det(t, T_world_input=T_wc, score_threshold=0.0).stages["objects"] == ref
+    assert det(t.to(torch.bfloat16), T_world_input=T_wc, score_threshold=0.0).stages["objects"] == ref
 
 
 def test_output_formats_round_trip(tmp_path):
     g = GripperConfig()
     T = np.tile(np.eye(4), (3, 1, 1))
     T[:, :3, 3] = [[0, 0, 0.1], [0.1, 0, 0.1], [0, 0.1, 0.2]]
-    gs = GraspSet.from_poses(T, scores=[0.9, 0.8, 0.7], gripper=g)
+    gs = GraspSet.from_poses(T, scores=[0.9, 0.8, 0.7], object_ids=[1, 2, 1], gripper=g)
     write_output(str(tmp_path / "g.json"), gs, g, {"kept": 3})
     doc = json.loads((tmp_path / "g.json").read_text())
-    assert len(doc["grasps"]) == 3 and doc["gripper"] == g.to_dict() and doc["stages"] == {"kept": 3}
-    np.testing.assert_allclose(np.array([d["pose"] for d in doc["grasps"]]), gs.poses)
+    assert doc["num_grasps"] == 3 and doc["gripper"] == g.to_dict() and doc["stages"] == {"kept": 3}
+    assert sorted(doc["objects"]) == ["1", "2"] and len(doc["objects"]["1"]) == 2  # grouped by object
+    np.testing.assert_allclose(np.array([d["pose"] for d in doc["objects"]["1"]]), gs.poses[[0, 2]])
+    assert doc == grasps_json(gs, g, {"kept": 3})
     write_output(str(tmp_path / "g.npz"), gs, g, {})
     np.testing.assert_allclose(GraspSet.load(tmp_path / "g.npz").array, gs.array)
     write_output(str(tmp_path / "g.npy"), gs, g, {})
     arr = np.load(tmp_path / "g.npy")
     assert arr.shape == (3, 17)
     np.testing.assert_allclose(GraspSet.from_graspnet_array(arr, g).poses, gs.poses, atol=1e-6)
+    assert sorted(os.listdir(tmp_path)) == ["g.json", "g.npy", "g.npz"]  # no temp file left
 
 
 def _run(capsys, argv):
@@ -97,28 +183,24 @@ def test_cli_end_to_end(weights, tmp_path, capsys):
     np.save(tmp_path / "c.npy", np.column_stack([pc, s["colors"]]))
     code, out, err = _run(capsys, [str(tmp_path / "c.npy"), "--weights", str(weights), "--score-threshold", "0",
                                    "--output", str(tmp_path / "g.json"), "--render", str(tmp_path / "g.png"),
-                                   "--verbose"])
+                                   "--verbose", "--views", "1"])
     assert code == 0, err
-    assert "grasps (input frame)" in out and "points_after_crop" in out
-    assert json.loads((tmp_path / "g.json").read_text())["stages"]["frame"] == "RANSAC table plane"
+    assert "grasps on" in out and "of 3 objects (input frame)" in out and "after_voxel_grid" in out
+    doc = json.loads((tmp_path / "g.json").read_text())
+    assert doc["stages"]["frame"] == "RANSAC support plane" and doc["stages"]["objects"] == 3
     assert (tmp_path / "g.png").stat().st_size > 1000
+    code, out, err = _run(capsys, [str(tmp_path / "c.npy"), "--weights", str(weights), "--score-threshold", "0",
+                                   "--object", "2", "--output", str(tmp_path / "g2.json"), "--views", "1"])
+    assert code == 0, err
+    assert set(json.loads((tmp_path / "g2.json").read_text())["objects"]) <= {"2"}
 
 
-@pytest.mark.parametrize("case, words", [
-    ("missing", "no such file"),
-    ("format", "unknown format"),
-    ("empty", "is empty"),
-    ("nan", "no finite points"),
-    ("few", "too few points"),
-    ("mm", "looks like millimetres"),
-    ("noplane", "no table plane found"),
-    ("badweights", "not a readable regnet checkpoint"),
-    ("noweights", "weights file not found"),
-])
-def test_cli_errors(case, words, tmp_path, capsys, weights):
+def _bad_input(case, tmp_path, weights):
+    """(argv, words) of one bad command line."""
     rng = np.random.default_rng(0)
     f = tmp_path / "c.npy"
     w = str(weights)
+    extra: list[str] = []
     if case == "missing":
         f = tmp_path / "nope.ply"
     elif case == "format":
@@ -131,21 +213,98 @@ def test_cli_errors(case, words, tmp_path, capsys, weights):
     elif case == "few":
         np.save(f, rng.normal(size=(20, 3)))
     elif case == "mm":
-        np.save(f, camera_cloud()[0] * 1000)
+        np.save(f, camera_cloud(4000)[0] * 1000)
     elif case == "noplane":
         np.save(f, rng.normal(0, 0.3, (3000, 3)))
-    elif case == "badweights":
-        np.save(f, camera_cloud()[0])
-        bad = tmp_path / "bad.pt"
-        bad.write_bytes(b"garbage")
-        w = str(bad)
-    elif case == "noweights":
-        np.save(f, camera_cloud()[0])
-        w = str(tmp_path / "none.pt")
-    code, out, err = _run(capsys, [str(f), "--weights", w])
+    else:
+        np.save(f, camera_cloud(4000)[0])
+        if case == "badweights":
+            bad = tmp_path / "bad.pt"
+            bad.write_bytes(b"garbage")
+            w = str(bad)
+        elif case == "noweights":
+            w = str(tmp_path / "none.pt")
+        elif case == "outdir":
+            extra = ["--output", str(tmp_path / "missing" / "g.json")]
+        elif case == "outisdir":
+            (tmp_path / "d.json").mkdir()
+            extra = ["--output", str(tmp_path / "d.json")]
+        elif case == "renderdir":
+            extra = ["--render", str(tmp_path / "missing" / "g.png")]
+        elif case == "exportext":
+            extra = ["--export", str(tmp_path / "g.obj")]
+        elif case == "seed":
+            extra = ["--seed", str(2**64)]
+        elif case == "threshold":
+            extra = ["--score-threshold", "nan"]
+        elif case == "scale0":
+            extra = ["--scale", "0"]
+        elif case == "scaleneg":
+            extra = ["--scale", "-1"]
+        elif case == "rgbcloud":
+            extra = ["--rgb", str(tmp_path / "c.png")]
+    return [str(f), "--weights", w, *extra]
+
+
+@pytest.mark.parametrize("case, words", [
+    ("missing", "no such file"),
+    ("format", "unknown format"),
+    ("empty", "is empty"),
+    ("nan", "no finite points"),
+    ("few", "too few"),
+    ("mm", "looks like millimetres"),
+    ("noplane", "no table plane found"),
+    ("badweights", "not a readable regnet checkpoint"),
+    ("noweights", "weights file not found"),
+    ("outdir", "does not exist"),
+    ("outisdir", "is a directory"),
+    ("renderdir", "--render"),
+    ("exportext", "--export"),
+    ("seed", "--seed"),
+    ("threshold", "--score-threshold"),
+    ("scale0", "--scale"),
+    ("scaleneg", "--scale"),
+    ("rgbcloud", "--rgb needs --depth"),
+])
+def test_cli_errors(case, words, tmp_path, capsys, weights):
+    code, out, err = _run(capsys, _bad_input(case, tmp_path, weights))
     assert code == 2
     assert words in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("**/*.tmp*"))  # nothing half-written
+
+
+def _write_png(path, arr):
+    o3d = import_open3d()
+    o3d.io.write_image(str(path), o3d.geometry.Image(np.ascontiguousarray(arr)))
+
+
+def test_depth_image_input_png_and_npy(tmp_path):
+    from regnet.cloud_io import cloud_from_depth
+
+    depth = np.zeros((40, 50), np.uint16)
+    depth[10:20, 5:15] = 800  # 0.8 m in millimetres
+    _write_png(tmp_path / "d.png", depth)
+    np.save(tmp_path / "d.npy", depth)
+    rgb = np.zeros((40, 50, 3), np.uint8)
+    rgb[..., 1] = 200
+    _write_png(tmp_path / "c.png", rgb)
+    for name in ("d.png", "d.npy"):
+        pts, cols = cloud_from_depth(str(tmp_path / name), (100.0, 100.0, 25.0, 20.0), 1000.0, str(tmp_path / "c.png"))
+        assert pts.shape == (100, 3) and np.allclose(pts[:, 2], 0.8)
+        # pixel (u=5, v=10) back-projects to ((5 - 25) * 0.8 / 100, (10 - 20) * 0.8 / 100, 0.8)
+        assert np.allclose(pts[0], [-0.16, -0.08, 0.8])
+        assert np.allclose(cols[:, 1], 200 / 255)
+    with pytest.raises(InputError, match="no such file"):
+        cloud_from_depth(str(tmp_path / "none.png"), (1, 1, 0, 0))
+    (tmp_path / "junk.png").write_bytes(os.urandom(300))
+    with pytest.raises(InputError, match="not a PNG"):
+        cloud_from_depth(str(tmp_path / "junk.png"), (1, 1, 0, 0))
+    with pytest.raises(InputError, match="depth-scale"):
+        cloud_from_depth(str(tmp_path / "d.npy"), (1, 1, 0, 0), 0.0)
+    _write_png(tmp_path / "small.png", rgb[:20])
+    with pytest.raises(InputError, match="differs from the depth image"):
+        cloud_from_depth(str(tmp_path / "d.npy"), (100.0, 100.0, 25.0, 20.0), 1000.0, str(tmp_path / "small.png"))
 
 
 def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path):
@@ -156,13 +315,13 @@ def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path
 
     out = tmp_path / "ycb"
     assert datagen_main(["--out", str(out), "--scenes", "3", "--objects", "ycb", "--seed", "2", "--no-progress"]) == 0
-    det = GraspDetector.from_pretrained()  # the shipped weights
+    det = GraspDetector.from_pretrained(views=1)  # the shipped weights
     found = 0
     for f in sorted(out.glob("*_view_*.npz")):
         d = np.load(f)
         T_cw = np.linalg.inv(d["camera_pose"].astype(np.float64))
         pc = d["points"] @ T_cw[:3, :3].T + T_cw[:3, 3]
-        gs = det(pc, d["colors"] / 255.0)
+        gs = det(pc, d["colors"] / 255.0).grasps
         if len(gs):
             obj = pc[d["object_id"] > 0]
             dist = np.linalg.norm(gs.closing_centers[:, None] - obj[None], axis=-1).min(axis=1)
@@ -171,6 +330,25 @@ def test_shipped_weights_find_grasps_on_objects_in_a_camera_frame_cloud(tmp_path
             assert (dist < 0.03).all(), dist
             found += 1
     assert found >= 9  # of the 12 views
+
+
+@pytest.mark.skipif(not (REAL / "bin_toys" / "depth_015.npy").exists(), reason="needs ../shared/data/real")
+def test_real_capture_every_toy_grasped_and_nothing_through_the_bin(tmp_path, capsys):
+    from benchmarks.real import main as real_main
+
+    out = tmp_path / "real.json"
+    code = real_main([str(REAL / "bin_toys" / "depth_015.npy"), "--intrinsics", *BIN_INTRINSICS, "--json", str(out)])
+    assert code == 0
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["objects"] == 3 and row["objects_grasped"] == 3  # carrot, ball, figure
+    assert row["on_objects"] >= 0.9 and row["tips_above_plane"] == 1.0
+    # a user's click selects one toy: the ball at pixel (480, 290)
+    code, stdout, err = _run(capsys, ["--depth", str(REAL / "bin_toys" / "depth_015.npy"), "--intrinsics",
+                                      *BIN_INTRINSICS, "--pixel", "480", "290", "--output", str(tmp_path / "b.json"),
+                                      "--views", "1"])
+    assert code == 0, err
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert len(doc["objects"]) == 1 and doc["num_grasps"] > 0
 
 
 def test_top_level_api():
@@ -182,21 +360,14 @@ def test_top_level_api():
     assert not det.model.config.use_rgb and det.model.config.refine_crop_margin == 0.01
 
 
-def test_depth_image_input(tmp_path):
-    o3d = import_open3d()
-
-    from regnet.cloud_io import cloud_from_depth
-
-    depth = np.zeros((40, 50), np.uint16)
-    depth[10:20, 5:15] = 800  # 0.8 m in millimetres
-    o3d.io.write_image(str(tmp_path / "d.png"), o3d.geometry.Image(depth))
-    rgb = np.zeros((40, 50, 3), np.uint8)
-    rgb[..., 1] = 200
-    o3d.io.write_image(str(tmp_path / "c.png"), o3d.geometry.Image(rgb))
-    pts, cols = cloud_from_depth(str(tmp_path / "d.png"), (100.0, 100.0, 25.0, 20.0), 1000.0, str(tmp_path / "c.png"))
-    assert pts.shape == (100, 3) and np.allclose(pts[:, 2], 0.8)
-    # pixel (u=5, v=10) back-projects to ((5 - 25) * 0.8 / 100, (10 - 20) * 0.8 / 100, 0.8)
-    assert np.allclose(pts[0], [-0.16, -0.08, 0.8])
-    assert np.allclose(cols[:, 1], 200 / 255)
-    with pytest.raises(InputError, match="no such file"):
-        cloud_from_depth(str(tmp_path / "none.png"), (1, 1, 0, 0))
+def test_segmented_object_with_no_table(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    h = rng.uniform(0, 0.1, 4000)
+    a = rng.uniform(0, 2 * np.pi, 4000)
+    can = np.column_stack([0.03 * np.cos(a), 0.03 * np.sin(a), h])  # a can standing along z, no table
+    np.save(tmp_path / "can.npy", can)
+    code, out, err = _run(capsys, [str(tmp_path / "can.npy"), "--no-table", "--views", "1"])
+    assert code == 0, err
+    assert "of 1 objects" in out
+    code, out, err = _run(capsys, [str(tmp_path / "can.npy"), "--views", "1"])
+    assert code == 2 and "--no-table" in err  # without the flag: a clear message, not a silent empty answer

@@ -1,0 +1,146 @@
+"""``python -m benchmarks.real DIR_OR_FILE ...``: inference on real captures, what a user would check.
+
+Inputs: folders of RGB-D frames (``depth_*.npy`` or ``depth_*.png`` with a
+matching ``color_*.png``; pinhole ``--intrinsics`` and ``--depth-scale`` shared
+by the folder), single ``depth_*`` frames, and cloud files (``.ply``, ``.pcd``, ``.xyz``, ``.npy``, ``.npz``;
+``--no-table`` for segmented objects). For each capture, with the default
+settings of ``python -m regnet.infer``:
+
+* ``grasps``: grasps returned;
+* ``on_objects``: share of grasps whose closing area holds mostly object
+  points (more object points than table / wall points; objects are the
+  clusters standing on the support plane, :mod:`regnet.capture`);
+* ``objects`` / ``objects_grasped``: clusters found, and how many have a grasp;
+* ``tips_above_plane``: share of grasps whose fingertips stay above the plane;
+* ``hand_collisions``: grasps whose palm or fingers hold a point of the
+  **full-resolution** capture (the detector checks the voxel grid: this is an
+  independent check, table, walls and robot included);
+* ``seconds``: the library call (after loading), and ``command_seconds``: the
+  whole ``python -m regnet.infer`` command in a fresh process (``--command``).
+
+Writes a markdown table, and ``--json PATH`` (e.g. ``benchmarks/results/real.json``).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from regnet.cli import ArgumentParser, run
+from regnet.cloud_io import InputError, cloud_from_depth, read_cloud
+from regnet.detector import GraspDetector
+from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
+
+CLOUD_EXTS = (".ply", ".pcd", ".xyz", ".npy", ".npz")
+
+
+def find_captures(paths: list[str]) -> list[dict]:
+    """One entry per capture: ``{"name", "depth", "rgb"}`` for frames, ``{"name", "cloud"}`` for clouds."""
+    out = []
+    for p in paths:
+        if os.path.isdir(p):
+            depths = sorted(glob.glob(os.path.join(p, "depth_*.npy")) + glob.glob(os.path.join(p, "depth_*.png")))
+            clouds = sorted(f for f in glob.glob(os.path.join(p, "*")) if f.lower().endswith(CLOUD_EXTS)
+                            and not os.path.basename(f).startswith("depth_"))
+            if not depths and not clouds:
+                raise InputError(f"{p}: no depth_*.npy / depth_*.png frames and no cloud files")
+            for d in depths:
+                stem = os.path.basename(d)[len("depth_"):].rsplit(".", 1)[0]
+                rgb = next(iter(glob.glob(os.path.join(p, f"color_{stem}.*"))), None)
+                out.append({"name": f"{os.path.basename(os.path.normpath(p))}/{stem}", "depth": d, "rgb": rgb})
+            out += [{"name": os.path.basename(c), "cloud": c} for c in clouds]
+        elif os.path.isfile(p) and os.path.basename(p).startswith("depth_"):
+            stem = os.path.basename(p)[len("depth_"):].rsplit(".", 1)[0]
+            rgb = next(iter(glob.glob(os.path.join(os.path.dirname(p), f"color_{stem}.*"))), None)
+            out.append({"name": f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}/{stem}", "depth": p,
+                        "rgb": rgb})
+        elif os.path.isfile(p) and p.lower().endswith(CLOUD_EXTS):
+            out.append({"name": os.path.basename(p), "cloud": p})
+        else:
+            raise InputError(f"{p}: not a folder of frames or a cloud file ({', '.join(CLOUD_EXTS)})")
+    return out
+
+
+def measure(det: GraspDetector, cap: dict, args) -> dict:
+    """Runs the detector on one capture and computes the figures of the module docstring."""
+    if "depth" in cap:
+        if args.intrinsics is None:
+            raise InputError(f"{cap['depth']}: depth frames need --intrinsics FX FY CX CY")
+        pts, cols = cloud_from_depth(cap["depth"], tuple(args.intrinsics), args.depth_scale, cap["rgb"])
+        no_table = False
+    else:
+        pts, cols = read_cloud(cap["cloud"])
+        no_table = args.no_table
+    t = time.perf_counter()
+    res = det(pts, cols, no_table=no_table)
+    seconds = time.perf_counter() - t
+    gs = res.grasps.transform(res.T_world_input)  # world frame
+    cp = res.capture
+    n = len(gs)
+    row = {"capture": cap["name"], "points": int(len(pts)), "grasps": n, "objects": cp.num_objects,
+           "objects_grasped": int(len(set(gs.object_ids.tolist()) - {0})), "seconds": round(seconds, 3)}
+    if n:
+        obj = gripper_counts(cp.points[cp.labels > 0], gs, det.gripper, ("closing",))["closing"]
+        other = gripper_counts(cp.points[cp.labels <= 0], gs, det.gripper, ("closing",))["closing"]
+        row["on_objects"] = round(float((obj > other).mean()), 4)
+        row["tips_above_plane"] = (round(float(fingertips_above_table(gs, det.gripper).mean()), 4)
+                                   if not no_table else None)
+        full = pts[np.isfinite(pts).all(axis=1)] @ res.T_world_input[:3, :3].T + res.T_world_input[:3, 3]
+        hand = gripper_counts(full, gs, det.gripper, HAND_BOXES)
+        row["hand_collisions"] = int((sum(hand.values()) > 0).sum())
+    if args.command:
+        cmd = [sys.executable, "-m", "regnet.infer", "--quiet"]
+        cmd += (["--depth", cap["depth"], "--intrinsics", *map(str, args.intrinsics), "--depth-scale",
+                 str(args.depth_scale)] + (["--rgb", cap["rgb"]] if cap["rgb"] else [])
+                if "depth" in cap else [cap["cloud"]] + (["--no-table"] if no_table else []))
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        row["command_seconds"] = round(time.perf_counter() - t, 3)
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    cols = ["capture", "points", "objects", "objects_grasped", "grasps", "on_objects", "tips_above_plane",
+            "hand_collisions", "seconds", "command_seconds"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join("-" if r.get(c) is None else str(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def _body(args) -> int:
+    caps = find_captures(args.inputs)
+    det = GraspDetector.from_pretrained(args.weights)
+    rows = []
+    for c in caps:
+        rows.append(measure(det, c, args))
+        print(f"{c['name']}: {rows[-1]['grasps']} grasps, {rows[-1]['seconds']} s", file=sys.stderr)
+    print(markdown(rows))
+    if args.json:
+        tmp = f"{args.json}.tmp"
+        with open(tmp, "w") as f:
+            json.dump({"rows": rows, "weights": args.weights or "shipped"}, f, indent=1)
+        os.replace(tmp, args.json)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = ArgumentParser(prog="python -m benchmarks.real", description="regnet.infer on real captures.")
+    p.add_argument("inputs", nargs="+", help="folders of depth_*/color_* frames, or cloud files")
+    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"))
+    p.add_argument("--depth-scale", type=float, default=1000.0)
+    p.add_argument("--no-table", action="store_true", help="cloud files are segmented objects without a table")
+    p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    p.add_argument("--command", action="store_true", help="also time the whole infer command per capture")
+    p.add_argument("--json", help="write the rows here")
+    return run(p, argv, _body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

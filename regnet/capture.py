@@ -1,0 +1,533 @@
+"""Putting a real capture into the training distribution: the stages before the network.
+
+A real RGB-D capture (1280 x 720, up to ~900k points, a bin or a table, walls, a
+robot, the floor) differs from a generator view (a 0.5 m square of table top
+with objects, ~50k points) in extent, density and content. :func:`prepare_capture`
+turns a capture into what the network was trained on, in small pure stages:
+
+1. :func:`voxel_downsample`: one point per ``voxel`` cube (mean position and
+   colour), so later stages cost the same for any sensor resolution;
+2. :func:`find_planes`: sequential RANSAC of the large planes (table or bin
+   floor, bin walls, room walls);
+3. :func:`choose_support`: the support plane is the plane that objects stand
+   on: the candidate whose compact clusters (:func:`label_objects`) touch it with
+   the most points; a bin wall, seen at 30 degrees from a tilted camera, can
+   hold more points than the bin floor, so plane size alone is not the rule;
+4. :func:`label_objects`: points above the support plane that belong to no
+   other large plane, grouped into connected components on a grid; a component
+   is an **object** when it stands on the plane (lowest point within
+   ``stand_tolerance``), fits in ``max_object_extent`` and has
+   ``min_object_points``; large or planar components are **structure** (walls,
+   bin rims: kept as obstacles, never grasped); components that float above the
+   plane (a robot arm) or lie below it (the floor beside a table) are
+   **removed**;
+5. :func:`plan_crops`: squares of the training crop's side (``crop_size``,
+   the generator's 0.5 m workspace) centred on groups of objects, as few as
+   cover every object with a margin; each crop is moved to the origin so the
+   network sees the same coordinates as in training.
+
+Everything is in the *world* frame of the support plane: z up along its normal
+(towards the sensor), the plane at z = 0. Point labels: :data:`TABLE` (0),
+:data:`STRUCTURE` (-1), :data:`REMOVED` (-2), objects ``1..K``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cloud_io import InputError
+
+__all__ = [
+    "CaptureConfig",
+    "Crop",
+    "Plane",
+    "PreparedCapture",
+    "REMOVED",
+    "STRUCTURE",
+    "TABLE",
+    "choose_support",
+    "find_planes",
+    "label_objects",
+    "plan_crops",
+    "plane_frame",
+    "prepare_capture",
+    "support_region",
+    "voxel_downsample",
+]
+
+TABLE = 0
+"""Label of the support plane's points."""
+STRUCTURE = -1
+"""Label of walls, rims and other large structures: obstacles, never grasped."""
+REMOVED = -2
+"""Label of points that are not part of the workspace (below the plane, floating, out of range)."""
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """Settings of the capture stages (metres). Defaults suit tabletop and bin captures at 0.3-1.5 m."""
+
+    voxel_size: float = 0.004
+    """Side of the voxel grid of the first stage, metres. 4 mm keeps ~16k points per 0.25 m^2 of table:
+    more than the 8,192 the network samples from a training crop, with the sampling density of training."""
+    plane_distance: float = 0.006
+    """RANSAC inlier distance, metres (sensor noise at 0.5-1 m plus the voxel size)."""
+    plane_iterations: int = 300
+    """RANSAC hypotheses per plane."""
+    max_sensor_distance: float = 5.0
+    """A plane's normal points to the sensor at the input origin when it is within this distance of the
+    plane's inliers, metres; otherwise to the side holding more of the other points."""
+    max_planes: int = 5
+    """Largest number of planes searched (support plane candidates and walls)."""
+    min_plane_fraction: float = 0.04
+    """A plane must hold this share of the downsampled points to count."""
+    object_min_height: float = 0.006
+    """Points lower than this above the support plane are table, metres."""
+    workspace_height: float = 0.35
+    """Points higher than this above the support plane are removed, metres."""
+    below_tolerance: float = 0.01
+    """Points more than this below the support plane are removed (floor beside a table), metres."""
+    cluster_cell: float = 0.01
+    """Grid cell of the connected-component labelling, metres (two points closer than a cell join)."""
+    min_object_points: int = 25
+    """Components with fewer downsampled points are noise (removed)."""
+    stand_tolerance: float = 0.06
+    """An object's lowest observed point lies within this of the plane, metres (else it floats: removed).
+    Seen from above, a ball shows only its upper half and the sensor loses the band where it meets the
+    table, so the lowest observed point of a 6 cm toy can be 4 cm up; a hovering arm is higher."""
+    max_object_extent: float = 0.3
+    """Components wider than this are structure, not objects, metres."""
+    min_support_width: float = 0.12
+    """A support plane's largest inlier patch is at least this wide in both directions, metres: a table
+    or bin floor, not a flat strip of a can's side."""
+    max_below_fraction: float = 0.1
+    """A support plane has at most this share of the points over its surface more than ``below_tolerance``
+    below it (the top of a box, a bin rim); the floor beside a table is not over the table's surface."""
+    wall_angle_deg: float = 20.0
+    """Planes tilted more than this from the support plane are walls (structure)."""
+    crop_size: float = 0.5
+    """Side of the square crops fed to the network, metres: the generator's training workspace."""
+    crop_margin: float = 0.06
+    """Every object lies at least this far inside the border of a crop (or is as centred as it can be)."""
+
+    def __post_init__(self) -> None:
+        for k in ("voxel_size", "plane_distance", "cluster_cell", "crop_size", "workspace_height"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"CaptureConfig.{k} must be a positive length in metres, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A plane ``n . p + d = 0`` with unit normal ``n`` towards the sensor; ``inliers`` index the fitted points."""
+
+    normal: np.ndarray
+    offset: float
+    inliers: np.ndarray
+
+    def heights(self, points: np.ndarray) -> np.ndarray:
+        """Signed distances of ``(N, 3)`` points above the plane (towards the sensor), metres."""
+        return points @ self.normal + self.offset
+
+
+@dataclass(frozen=True)
+class Crop:
+    """One network input: the points of one square of the world frame."""
+
+    center_xy: np.ndarray
+    """Centre of the square in the world frame, metres (the crop is moved to the origin for the network)."""
+    index: np.ndarray
+    """Indices into :attr:`PreparedCapture.points` of the crop's points."""
+    objects: tuple[int, ...]
+    """Object labels whose points lie in this crop."""
+
+
+@dataclass(frozen=True)
+class PreparedCapture:
+    """The capture in the support plane's world frame, labelled, with its crops."""
+
+    T_world_input: np.ndarray
+    """``(4, 4)`` input frame -> world frame (z up, support plane at z = 0)."""
+    points: np.ndarray
+    """``(M, 3)`` downsampled points in the world frame that are kept (labels >= STRUCTURE), metres."""
+    colors: np.ndarray | None
+    """``(M, 3)`` rgb in [0, 1] or None."""
+    labels: np.ndarray
+    """``(M,)`` int: TABLE, STRUCTURE or an object id 1..K."""
+    crops: list[Crop]
+    point_labels: np.ndarray
+    """``(N,)`` the label of every input point (its voxel's; REMOVED where the voxel was dropped)."""
+    stages: dict = field(default_factory=dict)
+    """What each stage kept (point counts, planes, objects, crops), for ``--verbose``."""
+
+    @property
+    def num_objects(self) -> int:
+        return int(self.labels.max(initial=0))
+
+
+# ---------------------------------------------------------------------------- stages
+def voxel_downsample(points: np.ndarray, voxel: float, *attrs: np.ndarray | None, return_inverse: bool = False):
+    """One point per occupied ``voxel`` cube: the mean of its points (and of each attribute array).
+
+    Args:
+        points: ``(N, 3)`` metres.
+        voxel: cube side, metres.
+        attrs: optional ``(N, ...)`` float arrays averaged the same way (None passes through), e.g. colours;
+            integer arrays take the value of the voxel's first point (e.g. instance labels).
+        return_inverse: also return ``(N,)`` the voxel of every input point.
+
+    Returns:
+        ``(points (M, 3), *attrs[, inverse])``, voxels in ascending key order (deterministic).
+    """
+    q = np.floor(points / voxel).astype(np.int64)
+    q -= q.min(axis=0)
+    dims = q.max(axis=0) + 1
+    key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    cnt = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a, np.float64)
+        return np.stack([np.bincount(inv, a[:, j], minlength=len(uniq)) for j in range(a.shape[1])], 1) / cnt[:, None]
+
+    out = [mean(points)]
+    for a in attrs:
+        if a is None:
+            out.append(None)
+        elif np.issubdtype(np.asarray(a).dtype, np.integer):
+            out.append(np.asarray(a)[first])
+        else:
+            out.append(mean(a))
+    if return_inverse:
+        out.append(inv.reshape(-1))
+    return tuple(out)
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    c = points.mean(axis=0)
+    n = np.linalg.svd(points - c, full_matrices=False)[2][-1]
+    return n, -float(n @ c)
+
+
+def find_planes(points: np.ndarray, rng: np.random.Generator, cfg: CaptureConfig,
+                sensor: np.ndarray | None = None) -> list[Plane]:
+    """Sequential RANSAC: up to ``cfg.max_planes`` planes, each with ``cfg.min_plane_fraction`` of the points.
+
+    Each plane is refitted by least squares to its inliers; the normal is oriented towards ``sensor``
+    (default: the input origin, where a camera-frame cloud has its camera) or, where no sensor is near
+    (``cfg.max_sensor_distance``) or it lies in the plane, towards the side that holds more points.
+    """
+    n_all = len(points)
+    left = np.arange(n_all)
+    planes: list[Plane] = []
+    sensor = np.zeros(3) if sensor is None else sensor
+    min_in = max(50, int(cfg.min_plane_fraction * n_all))
+    for _ in range(cfg.max_planes):
+        if len(left) < min_in:
+            break
+        P = points[left]
+        sub = P if len(P) <= 4000 else P[rng.choice(len(P), 4000, replace=False)]
+        tri = sub[rng.integers(0, len(sub), size=(cfg.plane_iterations, 3))]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1)
+        ok = norm > 1e-9
+        if not ok.any():
+            break
+        n, tri = n[ok] / norm[ok, None], tri[ok]
+        d = -np.einsum("ij,ij->i", n, tri[:, 0])
+        score = (np.abs(sub @ n.T + d) < cfg.plane_distance).sum(axis=0)
+        best = int(np.argmax(score))
+        inl = np.abs(P @ n[best] + d[best]) < cfg.plane_distance
+        for _ in range(2):  # least-squares refinement on the inliers
+            nn, dd = _fit_plane(P[inl])
+            inl = np.abs(P @ nn + dd) < cfg.plane_distance
+        if inl.sum() < min_in:
+            break
+        side = float(sensor @ nn + dd)
+        if np.linalg.norm(sensor - P[inl].mean(axis=0)) > cfg.max_sensor_distance or abs(side) < 1e-6:
+            # no sensor near the plane (a cloud moved far from its camera): the side holding more of the
+            # points off the plane is up (objects stand on tables; walls rise from floors)
+            h = P[~inl] @ nn + dd
+            side = float((h > cfg.plane_distance).sum() - (h < -cfg.plane_distance).sum())
+        if side < 0:
+            nn, dd = -nn, -dd
+        planes.append(Plane(nn, dd, left[inl]))
+        left = left[~inl]
+    return planes
+
+
+def _components(points: np.ndarray, cell: float) -> np.ndarray:
+    """Connected components (26-neighbourhood) of the occupied grid cells: ``(N,)`` int labels 0..C-1."""
+    from scipy import ndimage
+
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    dims = q.max(axis=0) + 1
+    if int(np.prod(dims)) > 60_000_000:  # a huge extent: coarsen rather than allocate gigabytes
+        f = (np.prod(dims) / 60_000_000) ** (1 / 3)
+        q = (q / f).astype(np.int64)
+        dims = q.max(axis=0) + 1
+    grid = np.zeros(tuple(dims), dtype=bool)
+    grid[q[:, 0], q[:, 1], q[:, 2]] = True
+    lab, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    return lab[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
+
+
+def plane_frame(normal: np.ndarray, offset: float, points: np.ndarray) -> np.ndarray:
+    """``T_world_input (4, 4)``: z along ``normal``, the plane at z = 0, origin under the centroid of ``points``."""
+    n = normal / np.linalg.norm(normal)
+    x = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0.0, 1.0, 0.0]) - n[1] * n
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(n, x), n])
+    c = points.mean(axis=0)
+    c = c - (c @ n + offset) * n  # onto the plane
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, -R @ c
+    return T
+
+
+def support_region(world_xy: np.ndarray, inlier_xy: np.ndarray, cell: float, min_width: float = 0.0) -> np.ndarray:
+    """``(N,)`` bool: points whose ``xy`` lies over the support surface: the convex hull of the largest
+    connected patch of the plane's inliers (a table top or bin floor is convex; objects standing on it
+    project inside, walls rising from its edge and things beside the table outside). All False when the
+    patch is narrower than ``min_width`` (a flat strip of a curved object is no table)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    comp = _components(np.column_stack([inlier_xy, np.zeros(len(inlier_xy))]), 2 * cell)
+    patch = inlier_xy[comp == np.bincount(comp).argmax()]
+    centred = patch - patch.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=False)[2] if len(patch) > 2 else np.eye(2)
+    if np.ptp(centred @ axes.T, axis=0).min() < min_width:
+        return np.zeros(len(world_xy), dtype=bool)
+    try:
+        hull = ConvexHull(patch)
+    except (QhullError, ValueError):
+        return np.ones(len(world_xy), dtype=bool)
+    eq = hull.equations  # (F, 3): a x + b y + c <= 0 inside
+    return (world_xy @ eq[:, :2].T + eq[:, 2] <= -cell).all(axis=1)
+
+
+def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,
+                  region: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Labels of points in a support plane's world frame (z = height above the plane).
+
+    Args:
+        world: ``(N, 3)`` points, metres.
+        structure: ``(N,)`` bool, points of other large planes (walls).
+        region: ``(N,)`` bool, points over the support surface (:func:`support_region`); points above the
+            plane outside it are structure (walls, things beside the table). None: everywhere.
+
+    Returns:
+        ``(labels (N,), stats)``: TABLE / STRUCTURE / REMOVED / objects 1..K (ordered by size, largest first).
+    """
+    z = world[:, 2]
+    lab = np.full(len(world), TABLE, dtype=np.int64)
+    lab[(z < -cfg.below_tolerance) | (z > cfg.workspace_height)] = REMOVED
+    lab[structure & (lab == TABLE)] = STRUCTURE
+    if region is not None:
+        lab[~region & (lab == TABLE) & (z > cfg.object_min_height)] = STRUCTURE
+    cand = np.flatnonzero((lab == TABLE) & (z > cfg.object_min_height))
+    stats = {"objects": 0, "structures": 0, "floating": 0, "noise": 0}
+    if len(cand) == 0:
+        return lab, stats
+    comp = _components(world[cand], cfg.cluster_cell)
+    order = np.argsort(comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    objects = []
+    for members in np.split(order, bounds):
+        idx = cand[members]
+        p = world[idx]
+        if len(idx) < cfg.min_object_points:
+            lab[idx] = REMOVED
+            stats["noise"] += 1
+        elif p[:, 2].min() > cfg.stand_tolerance:
+            lab[idx] = REMOVED  # floats above the plane: a robot arm, a hand
+            stats["floating"] += 1
+        elif np.ptp(p[:, :2], axis=0).max() > cfg.max_object_extent:
+            lab[idx] = STRUCTURE
+            stats["structures"] += 1
+        else:
+            objects.append(idx)
+    objects.sort(key=len, reverse=True)
+    for k, idx in enumerate(objects, start=1):
+        lab[idx] = k
+    stats["objects"] = len(objects)
+    return lab, stats
+
+
+def choose_support(points: np.ndarray, planes: list[Plane], cfg: CaptureConfig):
+    """The plane objects stand on: ``(index into planes, T_world_input, labels, stats)``.
+
+    Each candidate's score is the number of points in its object components; ties go to the larger plane.
+    A plane with more than ``max_below_fraction`` of the points over its surface below it is no support
+    (the top of a box, a bin rim).
+    """
+    best = None
+    for i, pl in enumerate(planes):
+        T = plane_frame(pl.normal, pl.offset, points[pl.inliers])
+        world = points @ T[:3, :3].T + T[:3, 3]
+        region = support_region(world[:, :2], world[pl.inliers, :2], cfg.cluster_cell, cfg.min_support_width)
+        below = float((world[region, 2] < -cfg.below_tolerance).mean()) if region.any() else 1.0
+        if below > cfg.max_below_fraction:
+            continue
+        walls = np.zeros(len(points), dtype=bool)
+        for j, other in enumerate(planes):
+            if j != i and np.degrees(np.arccos(min(1.0, abs(float(other.normal @ pl.normal))))) > cfg.wall_angle_deg:
+                walls[other.inliers] = True
+        lab, stats = label_objects(world, walls, cfg, region)
+        score = (int((lab > 0).sum()), len(pl.inliers))
+        if best is None or score > best[0]:
+            best = (score, i, T, lab, stats)
+    if best is None:
+        raise InputError("no table plane found (no plane is wide enough and below the rest of the cloud); for one "
+                         "segmented object pass --no-table, or give --extrinsics T.txt (camera to world, z up, "
+                         "table at z = 0)")
+    return best[1], best[2], best[3], best[4]
+
+
+def plan_crops(world: np.ndarray, labels: np.ndarray, cfg: CaptureConfig) -> list[Crop]:
+    """Square crops of side ``cfg.crop_size`` that together hold every object.
+
+    Greedy set cover: each object not yet placed seeds a group that takes the other unplaced objects,
+    nearest first, while the group's bounding box stays within ``crop_size - 2 * crop_margin``; the
+    group that leaves the fewest crops for a greedy cover of the rest becomes a crop centred on its box,
+    until every object is placed (plain greedy above 20 objects). An object wider than that gets a crop
+    of its own, centred on it. With no object, one crop at the plane's centre.
+    """
+    K = int(labels.max(initial=0))
+    half = cfg.crop_size / 2
+    keep = labels >= STRUCTURE
+    if K == 0:
+        centres = [np.zeros(2)]
+        groups: list[list[int]] = [[]]
+    else:
+        lo = np.stack([world[labels == k, :2].min(axis=0) for k in range(1, K + 1)])
+        hi = np.stack([world[labels == k, :2].max(axis=0) for k in range(1, K + 1)])
+        inner = cfg.crop_size - 2 * cfg.crop_margin
+        mid = 0.5 * (lo + hi)
+
+        def gather(seed: int, todo: list[int]) -> tuple[np.ndarray, np.ndarray, list[int]]:
+            g_lo, g_hi, group = lo[seed].copy(), hi[seed].copy(), [seed]
+            for k in sorted(todo, key=lambda k: float(np.linalg.norm(mid[k] - mid[seed]))):
+                n_lo, n_hi = np.minimum(g_lo, lo[k]), np.maximum(g_hi, hi[k])
+                if k != seed and (n_hi - n_lo).max() <= inner:
+                    g_lo, g_hi = n_lo, n_hi
+                    group.append(k)
+            return g_lo, g_hi, group
+
+        def greedy(todo: list[int]) -> list[tuple[np.ndarray, np.ndarray, list[int]]]:
+            out = []
+            while todo:  # the seed whose square gathers the most objects
+                best = max((gather(s, todo) for s in todo), key=lambda r: len(r[2]))
+                todo = [k for k in todo if k not in best[2]]
+                out.append(best)
+            return out
+
+        todo, plan = list(range(K)), []
+        while todo:  # greedy set cover with one step of look-ahead: the first square that leaves the fewest
+            options = [gather(s, todo) for s in todo]
+            if len(todo) > 20:  # the look-ahead costs O(K^4): plain greedy for crowded scenes
+                best = max(options, key=lambda r: len(r[2]))
+            else:
+                best = min(options, key=lambda r: (len(greedy([k for k in todo if k not in r[2]])), -len(r[2])))
+            plan.append(best)
+            todo = [k for k in todo if k not in best[2]]
+        centres = [0.5 * (g_lo + g_hi) for g_lo, g_hi, _ in plan]
+        groups = [[k + 1 for k in g] for _, _, g in plan]
+    crops = []
+    for c, g in zip(centres, groups):
+        inside = keep & (np.abs(world[:, 0] - c[0]) < half) & (np.abs(world[:, 1] - c[1]) < half)
+        idx = np.flatnonzero(inside)
+        objs = tuple(sorted(set(int(v) for v in np.unique(labels[idx]) if v > 0)))
+        crops.append(Crop(np.asarray(c, float), idx, objs))
+    return crops
+
+
+def prepare_capture(points: np.ndarray, colors: np.ndarray | None = None, cfg: CaptureConfig | None = None,
+                    T_world_input: np.ndarray | None = None, no_table: bool = False, seed: int = 0,
+                    instance: np.ndarray | None = None) -> PreparedCapture:
+    """Every stage before the network, on one capture.
+
+    Args:
+        points: ``(N, 3)`` finite points in the input frame, metres.
+        colors: ``(N, 3)`` rgb in [0, 1] or None.
+        cfg: the stages' settings.
+        T_world_input: a known input -> world transform (world: z up, support plane at z = 0); skips the
+            plane search; objects are still found on z = 0.
+        no_table: the cloud has no visible support plane (one segmented object, its frame z up): the world
+            frame is the input frame shifted so the lowest point is at z = 0; every point is one object.
+        seed: seed of the RANSAC hypotheses.
+        instance: ``(N,)`` int instance ids of a user's segmentation (0 = background): objects are the
+            instances instead of the clusters found here (background points stay table / structure).
+
+    Raises:
+        InputError: when no support plane or no point in the workspace is found (with what to do).
+    """
+    cfg = cfg or CaptureConfig()
+    st: dict = {"input_points": int(len(points))}
+    pts, col, inst, inv = voxel_downsample(points, cfg.voxel_size, colors, instance, return_inverse=True)
+    st["after_voxel_grid"] = int(len(pts))
+    if no_table:
+        T = np.eye(4) if T_world_input is None else np.asarray(T_world_input, float).copy()
+        w = pts @ T[:3, :3].T + T[:3, 3]
+        T[2, 3] -= w[:, 2].min()
+        world = pts @ T[:3, :3].T + T[:3, 3]
+        labels = np.ones(len(world), dtype=np.int64)
+        labels[world[:, 2] > cfg.workspace_height] = REMOVED
+        st.update(frame="no table: input frame, lowest point at z = 0", objects=1)
+    else:
+        if T_world_input is not None:
+            T = np.asarray(T_world_input, float)
+            world = pts @ T[:3, :3].T + T[:3, 3]
+            up = np.array([0.0, 0.0, 1.0])
+            planes = find_planes(world, np.random.default_rng(seed), cfg, sensor=T[:3, 3])
+            walls = np.zeros(len(world), dtype=bool)
+            for pl in planes:
+                if np.degrees(np.arccos(min(1.0, abs(float(pl.normal @ up))))) > cfg.wall_angle_deg:
+                    walls[pl.inliers] = True
+            labels, ostats = label_objects(world, walls, cfg)
+            st["frame"] = "given extrinsics"
+        else:
+            if len(pts) < 100:
+                raise InputError(f"only {len(pts)} points after the {1000 * cfg.voxel_size:.0f} mm voxel grid: "
+                                 "too few to find a table plane (is the cloud in metres? see --scale; "
+                                 "for one segmented object pass --no-table)")
+            planes = find_planes(pts, np.random.default_rng(seed), cfg)
+            if not planes:
+                raise InputError("no table plane found (no plane holds "
+                                 f"{100 * cfg.min_plane_fraction:.0f}% of the points); for one segmented object "
+                                 "pass --no-table, or give --extrinsics T.txt (camera to world, z up, table at z = 0)")
+            k, T, labels, ostats = choose_support(pts, planes, cfg)
+            world = pts @ T[:3, :3].T + T[:3, 3]
+            st["frame"] = "RANSAC support plane"
+            st["planes"] = [int(len(p.inliers)) for p in planes]
+            st["support_plane"] = k
+        st.update(ostats)
+        if inst is not None:  # the user's instances replace the clusters
+            objs = labels > 0
+            labels[objs] = TABLE
+            ids = np.unique(inst[(inst > 0) & (labels >= TABLE)])
+            for j, v in enumerate(ids, start=1):
+                labels[(inst == v) & (labels >= TABLE)] = j
+            st["objects"] = len(ids)
+            st["instance_ids"] = [int(v) for v in ids]
+    point_labels = labels[inv]
+    keep = labels >= STRUCTURE
+    world, labels = world[keep], labels[keep]
+    col = None if col is None else col[keep]
+    st["kept_points"] = int(len(world))
+    st["table_points"] = int((labels == TABLE).sum())
+    st["structure_points"] = int((labels == STRUCTURE).sum())
+    st["object_points"] = int((labels > 0).sum())
+    if len(world) < 200:
+        raise InputError(f"only {len(world)} points remain in the workspace above the table (need >= 200); "
+                         "check the frame (--extrinsics), --scale, or --no-table for a segmented object")
+    crops = plan_crops(world, labels, cfg)
+    st["crops"] = [{"center": [round(float(v), 3) for v in c.center_xy], "points": int(len(c.index)),
+                    "objects": list(c.objects)} for c in crops]
+    return PreparedCapture(T, world, col, labels, crops, point_labels, st)

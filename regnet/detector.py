@@ -1,0 +1,291 @@
+"""``GraspDetector``: grasps for a raw capture, the Python face of ``python -m regnet.infer``.
+
+The pipeline, in small steps (each stage's counts are in :attr:`Detections.stages`):
+
+1. :func:`regnet.capture.prepare_capture`: voxel grid, support plane (or the given
+   frame, or ``no_table``), objects / structure / removed points, crops of the
+   training extent;
+2. the network on every crop, moved to the origin like a training view
+   (:meth:`RegNet.detect`), grasps moved back to the world frame;
+3. the one view rule (:func:`regnet.geometry.rules.view_valid`: no observed point
+   in the hand, object points between the fingers, fingertips above the table)
+   against every kept point, walls included;
+4. each grasp's object: the object label with the most points in its closing
+   area; a grasp that closes on no object point (table, wall) is dropped;
+5. per-object non-maximum suppression, the best ``per_object`` grasps of each
+   object, then all objects merged best first; optionally only some objects.
+
+Grasps come back in the input's frame (``T_input_grasp``), with
+``GraspSet.object_ids``. A detector holds no per-call state: one instance may
+serve several threads (calls with the same arguments give the same result).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from .capture import CaptureConfig, PreparedCapture, prepare_capture
+from .checkpoint import CheckpointError, load_checkpoint
+from .cloud_io import InputError, check_cloud
+from .geometry.frames import invert_pose
+from .geometry.grasp_set import GraspSet
+from .geometry.gripper import GripperConfig
+from .geometry.rules import gripper_counts, view_valid
+from .model.network import RegNet
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
+"""The shipped weights, loaded when no path is given."""
+
+_MAX_SEED = 2**63 - 1
+
+
+class Detections(NamedTuple):
+    """What one call returns."""
+
+    grasps: GraspSet
+    """Grasps in the input frame, best first, each with its ``object_ids`` (1..K)."""
+    T_world_input: np.ndarray
+    """``(4, 4)`` input -> world (z up, support plane at z = 0)."""
+    capture: PreparedCapture
+    """The labelled, downsampled capture in the world frame (points, labels, crops)."""
+    stages: dict
+    """What each stage kept, and seconds."""
+
+
+def _as_array(a, name: str, cols: int = 3) -> np.ndarray:
+    """``(N, cols)`` float64 from a numpy array, a list or a torch tensor of any float dtype (bf16,
+    requires_grad and all); raises InputError naming ``name``."""
+    if isinstance(a, torch.Tensor):
+        a = a.detach().to("cpu", torch.float64).numpy()
+    try:
+        arr = np.asarray(a)
+    except Exception as e:  # noqa: BLE001
+        raise InputError(f"{name}: not an array ({e})") from None
+    if arr.dtype.kind not in "uif":
+        raise InputError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    if arr.ndim != 2 or arr.shape[1] != cols:
+        raise InputError(f"{name} must have shape (N, {cols}), got {arr.shape}")
+    return arr.astype(np.float64)
+
+
+def check_pose(T, name: str = "T_world_input") -> np.ndarray:
+    """A finite rigid ``(4, 4)`` transform (rotation within 1e-3, last row 0 0 0 1), else InputError."""
+    if isinstance(T, torch.Tensor):
+        T = T.detach().to("cpu", torch.float64).numpy()
+    T = np.asarray(T)
+    if T.shape != (4, 4) or T.dtype.kind not in "uif" or not np.isfinite(T).all():
+        raise InputError(f"{name} must be a finite 4 x 4 matrix, got shape {T.shape}")
+    T = T.astype(np.float64)
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise InputError(f"{name} is not a rigid transform (rotation and last row 0 0 0 1)")
+    return T.astype(np.float64)
+
+
+def assign_objects(world: np.ndarray, labels: np.ndarray, grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
+    """``(n,)`` int: for each grasp (world frame) the object label with the most points in its closing
+    area, 0 where it holds no object point."""
+    n = len(grasps)
+    K = int(labels.max(initial=0))
+    if n == 0 or K == 0:
+        return np.zeros(n, dtype=np.int64)
+    counts = np.stack([gripper_counts(world[labels == k], grasps, gripper, ("closing",))["closing"]
+                       for k in range(1, K + 1)], axis=1)
+    return np.where(counts.max(axis=1) > 0, counts.argmax(axis=1) + 1, 0)
+
+
+def per_object_nms(grasps: GraspSet, per_object: int, translation: float = 0.03,
+                   rotation_deg: float = 30.0) -> GraspSet:
+    """NMS within each object (grasps on different objects never suppress each other), then the best
+    ``per_object`` of each (0 = all), merged best first."""
+    kept = []
+    ids = grasps.object_ids
+    for k in np.unique(ids):
+        g = grasps[ids == k].nms(translation, float(np.deg2rad(rotation_deg)))
+        kept.append(g.top_k(per_object) if per_object > 0 else g)
+    return GraspSet.concatenate(kept).sort() if kept else grasps
+
+
+def _with_object_ids(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
+    data = np.array(grasps.array)
+    data[:, -1] = ids
+    return GraspSet(data, grasps.gripper)
+
+
+def _table_grid(xyz: np.ndarray, spacing: float, margin: float = 0.1) -> np.ndarray:
+    """Points of a square grid at z = 0 under ``xyz`` (its xy extent plus ``margin``), ``spacing`` apart."""
+    lo, hi = xyz[:, :2].min(axis=0) - margin, xyz[:, :2].max(axis=0) + margin
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], spacing), np.arange(lo[1], hi[1], spacing), indexing="ij")
+    return np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+
+
+class GraspDetector:
+    """Detector for raw captures: capture stages, the network per crop, the view rule, objects, NMS.
+
+    Args:
+        model: a trained :class:`RegNet` (its gripper is the default gripper).
+        gripper: the gripper of the collision checks and of the returned grasps (default: the model's).
+        capture: settings of the capture stages (:class:`~regnet.capture.CaptureConfig`).
+        per_object: grasps kept per object after NMS (0 = all).
+        nms_translation, nms_rotation_deg: the per-object NMS thresholds (graspnetAPI's 3 cm, 30 degrees).
+        views: network passes per crop, the crop turned by ``360 / views`` degrees about the table normal
+            between passes (the generator views scenes from every azimuth, so each turn is another training-
+            like view: about twice the distinct grasps after NMS for three passes, for three times the
+            network time).
+    """
+
+    def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
+                 per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
+                 views: int = 3):
+        self.model = model.eval()
+        self.gripper = gripper or model.gripper
+        self.capture = capture or CaptureConfig()
+        self.per_object = int(per_object)
+        self.nms_translation, self.nms_rotation_deg = float(nms_translation), float(nms_rotation_deg)
+        self.views = int(views)
+
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", **kw) -> "GraspDetector":
+        """Loads ``path`` (default: the shipped weights). Raises CheckpointError if missing or corrupted."""
+        p = Path(path) if path is not None else DEFAULT_WEIGHTS
+        if path is None and not p.exists():
+            raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
+                                  "`python -m regnet.train` and pass --weights RUN/last.pt")
+        model, _ = load_checkpoint(p)
+        if device != "cpu":
+            if device.startswith("cuda") and not torch.cuda.is_available():
+                raise InputError(f"--device {device}: no CUDA device is available on this machine")
+            model = model.to(device)
+        return cls(model, **kw)
+
+    # ------------------------------------------------------------------ one call
+    def __call__(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,
+                 nms: bool = True, seed: int = 0, bf16: bool = False, no_table: bool = False,
+                 instance: np.ndarray | None = None, objects: tuple[int, ...] | None = None,
+                 num_centers: int | None = None) -> Detections:
+        """Grasps for one capture.
+
+        Args:
+            points: ``(N, 3)`` metres in the input frame (a camera frame, or any frame with ``T_world_input``).
+            colors: ``(N, 3)`` rgb in [0, 1] (or 0-255) or None.
+            T_world_input: known input -> world transform (world z up, table at z = 0); None: found.
+            score_threshold: the network's score threshold, in [0, 1).
+            top_k: grasps per crop kept by score before the view rule.
+            nms: per-object non-maximum suppression.
+            seed: seed of RANSAC and the network's sampling, 0 <= seed < 2**63.
+            bf16: bf16 autocast of the network.
+            no_table: one segmented object, no visible table (input frame z up; see prepare_capture).
+            instance: ``(N,)`` user instance ids per point (0 = background): objects are these instances.
+            objects: only grasps on these object ids (of :attr:`PreparedCapture.labels`).
+            num_centers: grasp centres per crop (default: the model's k1).
+
+        Raises:
+            InputError: bad arguments or a capture without a usable table / workspace.
+        """
+        t0 = time.perf_counter()
+        pts = _as_array(points, "points")
+        col = None if colors is None else _as_array(colors, "colors")
+        if col is not None and len(col) != len(pts):
+            raise InputError(f"colors has {len(col)} rows but points has {len(pts)}")
+        if not (isinstance(score_threshold, (int, float)) and 0.0 <= float(score_threshold) < 1.0):
+            raise InputError(f"score_threshold must be a number in [0, 1), got {score_threshold!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) <= _MAX_SEED:
+            raise InputError(f"seed must be an integer in [0, 2**63), got {seed!r}")
+        if num_centers is not None and (not isinstance(num_centers, (int, np.integer)) or num_centers < 1):
+            raise InputError(f"num_centers must be a positive integer, got {num_centers!r}")
+        if not isinstance(top_k, (int, np.integer)) or top_k < 1:
+            raise InputError(f"top_k must be a positive integer, got {top_k!r}")
+        T_given = None if T_world_input is None else check_pose(T_world_input)
+        finite = check_cloud(pts)
+        pts = pts[finite]
+        if col is not None:
+            col = col[finite]
+            col = col / 255.0 if col.max(initial=0) > 1.0 else col
+            if not np.isfinite(col).all() or col.min(initial=0) < 0 or col.max(initial=0) > 1:
+                raise InputError("colors must be finite, in [0, 1] (or 0-255)")
+        inst = None
+        if instance is not None:
+            inst = np.asarray(instance).reshape(-1)
+            if len(inst) != len(finite) or inst.dtype.kind not in "ui":
+                raise InputError(f"instance must be ({len(finite)},) integer ids, got {inst.shape} {inst.dtype}")
+            inst = inst[finite].astype(np.int64)
+        cap = prepare_capture(pts, col, self.capture, T_given, no_table, int(seed), inst)
+        st = dict(cap.stages)
+        st["finite_points"] = int(len(pts))
+        st["seconds_capture"] = round(time.perf_counter() - t0, 3)
+
+        world_grasps = self._network(cap, float(score_threshold), int(top_k), int(seed), bf16, num_centers, st,
+                                     virtual_table=no_table)
+        table_z = None if no_table else 0.0
+        ok = view_valid(cap.points, world_grasps, self.gripper, table_z)
+        g = world_grasps[ok]
+        st["after_view_rule"] = len(g)
+        ids = assign_objects(cap.points, cap.labels, g, self.gripper)
+        g = _with_object_ids(g, ids)[ids > 0]
+        st["on_objects"] = len(g)
+        if objects is not None:
+            want = set(int(v) for v in objects)
+            unknown = sorted(want - set(range(1, cap.num_objects + 1)))
+            if unknown:
+                raise InputError(f"object id(s) {unknown} not found; this capture has objects 1..{cap.num_objects}")
+            g = g[np.isin(g.object_ids, sorted(want))]
+        if nms:
+            g = per_object_nms(g, self.per_object, self.nms_translation, self.nms_rotation_deg)
+        else:
+            g = g.sort()
+        st["kept"] = len(g)
+        st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
+        if cap.num_objects == 0:
+            st["reason"] = ("no object found standing on the support plane; for one segmented object without a "
+                            "table pass --no-table (its frame z up, or --extrinsics)")
+        elif len(world_grasps) and not len(g):
+            st["reason"] = ("every grasp collided with the observed cloud, had too few points between the fingers, "
+                            "or closed on no object")
+        st["seconds"] = round(time.perf_counter() - t0, 3)
+        return Detections(g.transform(invert_pose(cap.T_world_input)), cap.T_world_input, cap, st)
+
+    def _network(self, cap: PreparedCapture, thr: float, top_k: int, seed: int, bf16: bool,
+                 num_centers: int | None, st: dict, virtual_table: bool = False) -> GraspSet:
+        """The network on every crop (moved to the origin), grasps in the world frame, best ``top_k`` per crop.
+
+        ``virtual_table``: the network was trained on objects standing on a table; a segmented object
+        (``no_table``) gets a grid of table points at z = 0 around it, in the network's input only
+        (the view rule then skips the table rule: there is no observed table to collide with)."""
+        model = self.model
+        use_rgb = model.config.use_rgb
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else torch.autocast("cpu", enabled=False)
+        out, per_crop = [], []
+        t = time.perf_counter()
+        for i, crop in enumerate(cap.crops):
+            xyz = cap.points[crop.index].copy()
+            xyz[:, :2] -= crop.center_xy
+            rgb = None
+            if use_rgb:
+                rgb = cap.colors[crop.index] if cap.colors is not None else np.full_like(xyz, 0.5)
+            if virtual_table:
+                table = _table_grid(xyz, self.capture.voxel_size)
+                xyz = np.concatenate([xyz, table])
+                if rgb is not None:
+                    rgb = np.concatenate([rgb, np.full_like(table, 0.5)])
+            for j in range(self.views):
+                a = 2 * np.pi * j / self.views  # the crop turned about the table normal: another azimuth
+                R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+                with ctx:
+                    gs, stages = model.detect_with_stages(xyz @ R.T, rgb, num_centers=num_centers,
+                                                          seed=seed + i * self.views + j, score_threshold=thr)
+                T = np.eye(4)
+                T[:3, :3] = R.T
+                T[:2, 3] = crop.center_xy
+                out.append(gs.top_k(top_k).transform(T))
+                per_crop.append({k: v for k, v in stages.items() if k != "input_points"})
+        st["network"] = per_crop
+        st["seconds_network"] = round(time.perf_counter() - t, 3)
+        if use_rgb and cap.colors is None:
+            st["colors"] = "none given: neutral grey used"
+        return GraspSet.concatenate(out) if out else GraspSet.empty(self.gripper)

@@ -1,0 +1,162 @@
+"""The capture stages (regnet.capture) on synthetic captures with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from regnet.capture import (REMOVED, STRUCTURE, TABLE, CaptureConfig, find_planes, plan_crops, prepare_capture,
+                            voxel_downsample)
+from regnet.cloud_io import InputError
+
+
+def _grid(x0, x1, y0, y1, step):
+    gx, gy = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step), indexing="ij")
+    return gx.ravel(), gy.ravel()
+
+
+def box_surface(cx, cy, sx, sy, h, step=0.003):
+    """Top and four sides of an axis-aligned box standing on z = 0 (world frame)."""
+    x, y = _grid(cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2, step)
+    parts = [np.column_stack([x, y, np.full_like(x, h)])]
+    for z in np.arange(step, h, step):
+        for xs in (cx - sx / 2, cx + sx / 2):
+            yy = np.arange(cy - sy / 2, cy + sy / 2, step)
+            parts.append(np.column_stack([np.full_like(yy, xs), yy, np.full_like(yy, z)]))
+        for ys in (cy - sy / 2, cy + sy / 2):
+            xx = np.arange(cx - sx / 2, cx + sx / 2, step)
+            parts.append(np.column_stack([xx, np.full_like(xx, ys), np.full_like(xx, z)]))
+    return np.concatenate(parts)
+
+
+def synthetic_capture(rng, wall=True, robot=True, far_box=False):
+    """A 0.8 x 0.6 m table with three boxes, a 0.25 m wall along one edge, a floating "arm", the floor
+    0.7 m below beyond the table, seen by a camera 0.6 m above looking down at 30 degrees from vertical.
+    Returns (points in the camera frame, T_camera_world, {name: world points})."""
+    x, y = _grid(-0.4, 0.4, -0.3, 0.3, 0.003)
+    parts = {"table": np.column_stack([x, y, np.zeros_like(x)])}
+    boxes = [(-0.15, -0.05, 0.06, 0.05, 0.08), (0.05, 0.1, 0.05, 0.07, 0.05), (0.2, -0.12, 0.04, 0.04, 0.1)]
+    if far_box:
+        boxes.append((-0.33, 0.22, 0.05, 0.05, 0.06))
+    for i, b in enumerate(boxes):
+        parts[f"box{i}"] = box_surface(*b)
+    if wall:
+        yy, zz = _grid(-0.3, 0.3, 0.003, 0.25, 0.003)
+        parts["wall"] = np.column_stack([np.full_like(yy, 0.4), yy, zz])
+    if robot:  # a bar hovering 0.2 m above the table
+        xx, yy = _grid(-0.05, 0.05, -0.3, -0.15, 0.003)
+        parts["robot"] = np.column_stack([xx, yy, np.full_like(xx, 0.2)])
+    fx, fy = _grid(-1.0, 1.0, -0.8, 0.8, 0.01)
+    floor = np.column_stack([fx, fy, np.full_like(fx, -0.7)])
+    parts["floor"] = floor[(np.abs(fx) > 0.45) | (np.abs(fy) > 0.35)]
+    a = np.deg2rad(30)
+    R_wc = np.array([[1, 0, 0], [0, -np.cos(a), np.sin(a)], [0, -np.sin(a), -np.cos(a)]])  # camera axes in world
+    eye = np.array([0.0, -0.6 * np.sin(a), 0.6 * np.cos(a)])
+    T_cw = np.eye(4)
+    T_cw[:3, :3] = R_wc.T
+    T_cw[:3, 3] = -R_wc.T @ eye
+    world = np.concatenate(list(parts.values()))
+    cam = world @ T_cw[:3, :3].T + T_cw[:3, 3]
+    cam += rng.normal(0, 0.001, cam.shape)
+    return cam, T_cw, parts
+
+
+def test_voxel_downsample_means_and_first_labels():
+    pts = np.array([[0.001, 0.001, 0.001], [0.003, 0.003, 0.003], [0.011, 0.0, 0.0]])
+    lab = np.array([7, 8, 9])
+    out, col, lab2, inv = voxel_downsample(pts, 0.01, pts * 10, lab, return_inverse=True)
+    assert len(out) == 2
+    np.testing.assert_allclose(out[0], [0.002, 0.002, 0.002])
+    np.testing.assert_allclose(col[0], [0.02, 0.02, 0.02])
+    assert lab2.tolist() == [7, 9]
+    assert inv.tolist() == [0, 0, 1]
+
+
+def test_planes_are_found_and_oriented_towards_the_sensor():
+    rng = np.random.default_rng(0)
+    cam, T_cw, _ = synthetic_capture(rng)
+    pts, = voxel_downsample(cam, 0.004)
+    planes = find_planes(pts, np.random.default_rng(0), CaptureConfig())
+    n_world_up = T_cw[:3, 2]  # the world's z axis in camera coordinates
+    normals = np.array([p.normal for p in planes])
+    assert (normals @ n_world_up).max() > 0.999  # the table is one of them, its normal up (towards the camera)
+    for p in planes:  # every normal faces the camera at the origin
+        assert p.offset > 0
+
+
+def test_a_table_capture_keeps_every_box_and_rejects_wall_robot_and_floor():
+    rng = np.random.default_rng(1)
+    cam, T_cw, parts = synthetic_capture(rng)
+    cap = prepare_capture(cam, seed=0)
+    assert cap.num_objects == 3
+    # the frame found is the table's: z up, table at 0
+    np.testing.assert_allclose(cap.T_world_input[2, :3], T_cw[:3, 2] @ np.eye(3), atol=2e-3)
+    world = cap.points
+    labels_of = {}
+    n = 0
+    for name, p in parts.items():
+        labels_of[name] = cap.point_labels[n:n + len(p)]
+        n += len(p)
+    for name in ("box0", "box1", "box2"):
+        lab = labels_of[name]
+        top = lab[parts[name][:, 2] > 0.02]
+        k = np.bincount(top[top > 0]).argmax()
+        assert k > 0 and (top == k).mean() > 0.95, name
+    ids = {name: np.bincount(labels_of[name][labels_of[name] > 0]).argmax() for name in ("box0", "box1", "box2")}
+    assert len(set(ids.values())) == 3  # three different objects
+    wall = labels_of["wall"][parts["wall"][:, 2] > 0.02]
+    assert (wall == STRUCTURE).mean() > 0.95  # kept as an obstacle, never an object
+    assert not (labels_of["robot"] > 0).any()  # floats above the table: never an object
+    assert (labels_of["robot"] == REMOVED).mean() > 0.9  # removed (its edge beyond the table is structure)
+    assert (labels_of["floor"] == REMOVED).all()  # below the table
+    assert (labels_of["table"] == TABLE).mean() > 0.95
+    assert np.abs(world[cap.labels == TABLE, 2]).max() < 0.01
+
+
+def test_crops_have_the_training_extent_and_hold_every_object():
+    rng = np.random.default_rng(2)
+    cam, _, _ = synthetic_capture(rng, far_box=True)
+    cfg = CaptureConfig()
+    cap = prepare_capture(cam, cfg=cfg, seed=0)
+    assert cap.num_objects == 4
+    for c in cap.crops:
+        p = cap.points[c.index]
+        assert np.abs(p[:, :2] - c.center_xy).max() < cfg.crop_size / 2  # a square of the training side
+    for k in range(1, cap.num_objects + 1):  # every object lies well inside one crop
+        q = cap.points[cap.labels == k, :2]
+        assert any(np.abs(q - c.center_xy).max() < cfg.crop_size / 2 - cfg.crop_margin + 1e-9 for c in cap.crops), k
+    assert len(cap.crops) == 2  # the far box does not fit in one square with the others
+    # the density the network sees: voxel-grid spacing on the table
+    tab = cap.points[cap.labels == TABLE]
+    area = np.ptp(tab[:, 0]) * np.ptp(tab[:, 1])
+    assert 0.5 * area / cfg.voxel_size**2 < len(tab) < 1.2 * area / cfg.voxel_size**2
+
+
+def test_plan_crops_one_square_for_a_small_scene():
+    world = np.concatenate([box_surface(0.0, 0.0, 0.05, 0.05, 0.05), box_surface(0.1, 0.0, 0.05, 0.05, 0.05)])
+    labels = np.concatenate([np.full(len(world) // 2, 1), np.full(len(world) - len(world) // 2, 2)])
+    crops = plan_crops(world, labels, CaptureConfig())
+    assert len(crops) == 1 and crops[0].objects == (1, 2)
+    np.testing.assert_allclose(crops[0].center_xy, [0.05, 0.0], atol=0.01)
+
+
+def test_a_segmented_object_needs_no_table_and_a_bare_object_says_so():
+    rng = np.random.default_rng(3)
+    can = box_surface(0.0, 0.0, 0.06, 0.06, 0.11) + rng.normal(0, 0.0005, (1, 3))
+    cap = prepare_capture(can, no_table=True)
+    assert cap.num_objects == 1 and cap.points[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(InputError, match="--no-table"):
+        prepare_capture(np.random.default_rng(0).normal(0, 0.05, (50, 3)))
+
+
+def test_user_instances_replace_the_clusters():
+    rng = np.random.default_rng(4)
+    cam, _, parts = synthetic_capture(rng, wall=False, robot=False)
+    inst = np.zeros(len(cam), dtype=np.int64)
+    n = 0
+    for name, p in parts.items():
+        if name == "box1":
+            inst[n:n + len(p)] = 42
+        n += len(p)
+    cap = prepare_capture(cam, instance=inst, seed=0)
+    assert cap.num_objects == 1 and cap.stages["instance_ids"] == [42]
