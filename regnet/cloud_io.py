@@ -95,11 +95,13 @@ def array_headers(path: str | os.PathLike) -> dict[str, ArrayHeader]:
         raise InputError(f"{path}: unreadable ({_first_line(e)})") from None
 
 
-def load_arrays(path: str | os.PathLike, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+def load_arrays(path: str | os.PathLike, names: tuple[str, ...] | None = None,
+                heads: dict[str, ArrayHeader] | None = None) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` (``names``: only these, default all) or ``{"": array}`` of an ``.npy``,
-    after :func:`array_headers` checked the file; a damaged file raises :class:`InputError`."""
+    after :func:`array_headers` checked the file (``heads``: its result, when the caller has it already);
+    a damaged file raises :class:`InputError`."""
     path = os.fspath(path)
-    heads = array_headers(path)
+    heads = array_headers(path) if heads is None else heads
     try:
         data = np.load(path, allow_pickle=False)
         if not isinstance(data, np.lib.npyio.NpzFile):

@@ -89,13 +89,14 @@ def check_view_file(path: str | os.PathLike, need_scene: bool = False, camera: b
     """Checks one view file before training or evaluation reads it: a complete ``.npz`` (every array's
     header against its stored size), the arrays of :data:`VIEW_ARRAYS` with agreeing shapes and at
     least one point, no NaN or inf in :data:`FINITE_ARRAYS`, and the scene file it names (required when
-    ``need_scene``; training only drops the collision label without one). Raises
+    ``need_scene``; training only drops the collision label without one), and with ``camera`` the
+    arrays of :data:`CAMERA_ARRAYS` (to draw the view). About 4 ms per generator view. Raises
     :class:`~regnet.cloud_io.InputError` naming the file and what is wrong."""
     path = os.fspath(path)
     heads = array_headers(path)
     if _check_shapes(path, heads, {**VIEW_ARRAYS, **(CAMERA_ARRAYS if camera else {})})["N"] == 0:
         raise InputError(f"{path}: the view holds no points")
-    arrays = load_arrays(path, FINITE_ARRAYS + ("scene_file",))
+    arrays = load_arrays(path, FINITE_ARRAYS + ("scene_file",), heads)
     for name in FINITE_ARRAYS:
         if not np.isfinite(arrays[name]).all():
             raise InputError(f"{path}: '{name}' holds NaN or inf")

@@ -1,12 +1,19 @@
 """``python -m regnet.train``: train REGNet on generator data.
 
 All three stages jointly (L1 + L2 + L3), Adam at 1e-3 halved every 5 epochs
-(the paper), the authors' colour augmentation, tqdm progress, a metrics log
+(the paper; or ``--lr-schedule cosine``: per-step warm-up and cosine decay),
+the authors' colour augmentation, tqdm progress, a metrics log
 (``metrics.jsonl``), a loss-curve PNG, a checkpoint every epoch
 (``epoch_XXX.pt`` and ``last.pt``, written atomically) and ``--resume`` that
-continues a killed run exactly: model, optimiser, scheduler, data order and
-every random state are restored, so a resumed run gives the same result as an
-uninterrupted one.
+continues a killed run exactly: model, optimiser, data order and every random
+state are restored and the learning rate is a pure function of the step, so a
+resumed run gives the same result as an uninterrupted one.
+
+The command line is :class:`TrainConfig` (one flag per field), stored in every
+checkpoint (``meta["train_config"]``); ``--resume`` refuses a changed setting
+by name, except those of :data:`RESUMABLE`. Every setting, every view file and
+the output folder are checked before the first step: bad input ends with exit
+2 and one line on stderr (``--verbose``: and the traceback).
 
 Multi-process training uses torch's distributed engine:
 ``torchrun --nproc-per-node 2 -m regnet.train ...`` (DDP; gloo on CPU, nccl
