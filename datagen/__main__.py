@@ -42,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m datagen``."""
     from .config import CAMERA_MIXTURE, CAMERAS, PLACEMENTS, SCENE_TYPES
 
-    p = argparse.ArgumentParser(
+    from regnet.cli import ArgumentParser
+
+    p = ArgumentParser(
         prog="python -m datagen",
         description="Generate a synthetic REGNet grasp dataset (scenes, noisy views, grasps, c_p labels).",
     )
@@ -116,6 +118,30 @@ def _check_out_dir(out: Path) -> None:
         raise ValueError(f"output folder {str(out)!r} is not writable ({e.strerror or e})") from None
 
 
+def _run_scenes(job, todo: list[int], workers: int, bar) -> list[dict]:
+    """Generate the scenes ``todo`` of ``job`` in this process or in ``workers`` processes that die
+    with this one (:func:`datagen.runner.init_worker`); returns their results as they finish."""
+    from .runner import init_worker, run_one, set_job
+
+    results = []
+    if workers == 1 or len(todo) <= 1:
+        set_job(job)
+        for i in todo:
+            results.append(run_one(i))
+            bar.update(1)
+        return results
+    import multiprocessing as mp
+    import os
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    with ctx.Pool(min(workers, len(todo)), initializer=init_worker, initargs=(job, os.getpid())) as pool:
+        for r in pool.imap_unordered(run_one, todo, chunksize=1):
+            results.append(r)
+            bar.update(1)
+    return results
+
+
 def _manifest(cfg, gripper, objects, n_scenes: int) -> dict:
     from . import __version__
     from .format import FILE_FORMAT, FRAME_NOTE
@@ -144,10 +170,16 @@ def _manifest(cfg, gripper, objects, n_scenes: int) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the generator; returns 0, exits with status 2 on bad input."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run the generator; returns 0, or 2 with ONE line on stderr for bad input or an unwritable
+    output (``--verbose`` adds the traceback), 130 after Ctrl-C (nothing half written: run again to resume)."""
+    from regnet.cli import run
 
+    parser = build_parser()
+    return run(parser, argv, lambda args: _generate(args, parser))
+
+
+def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """The body of :func:`main` (``parser.error`` raises the one-line error)."""
     if args.scenes < 1:
         parser.error(f"--scenes must be at least 1, got {args.scenes}")
     if args.views < 1:
@@ -167,7 +199,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from .objects import ObjectError, make_object_set
     from .pipeline import Job
-    from .runner import init_worker, run_one, set_job
     from .writer import clean_temp_files, scene_done, write_json
 
     gripper = GripperConfig()
@@ -204,33 +235,33 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{mpath} was written with different settings ({', '.join(diff)}); use a new --out folder"
                 )
             manifest["scenes"] = max(int(old.get("scenes", 0)), args.scenes)
-    write_json(mpath, manifest)
+    from regnet.cloud_io import InputError
 
-    clean_temp_files(out)
-    indices = [i for i in range(shard_i, args.scenes, shard_n)]
-    todo = [i for i in indices if not scene_done(out, i, cfg.views)]
-    job = Job(cfg, gripper, objects, str(out))
+    from .writer import WriteError
 
-    from tqdm import tqdm
+    bar = None
+    try:
+        write_json(mpath, manifest)
+        clean_temp_files(out)
+        indices = [i for i in range(shard_i, args.scenes, shard_n)]
+        todo = [i for i in indices if not scene_done(out, i, cfg.views)]
+        job = Job(cfg, gripper, objects, str(out))
 
-    bar = tqdm(total=len(indices), initial=len(indices) - len(todo), unit="scene", disable=args.no_progress, file=sys.stderr)
-    t0 = time.perf_counter()
-    results = []
-    if args.workers == 1 or len(todo) <= 1:
-        set_job(job)
-        for i in todo:
-            results.append(run_one(i))
-            bar.update(1)
-    else:
-        import multiprocessing as mp
+        from tqdm import tqdm
 
-        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-        ctx = mp.get_context(method)
-        with ctx.Pool(min(args.workers, len(todo)), initializer=init_worker, initargs=(job,)) as pool:
-            for r in pool.imap_unordered(run_one, todo, chunksize=1):
-                results.append(r)
-                bar.update(1)
-    bar.close()
+        bar = tqdm(total=len(indices), initial=len(indices) - len(todo), unit="scene", disable=args.no_progress, file=sys.stderr)
+        t0 = time.perf_counter()
+        results = _run_scenes(job, todo, args.workers, bar)
+    except WriteError as e:
+        clean_temp_files(out)  # the workers are gone: none of their temp files is being written
+        raise InputError(f"--out {out}: {e}") from e
+    except KeyboardInterrupt:
+        clean_temp_files(out)
+        print(f"{parser.prog}: interrupted; finished scenes are kept, run the same command again to resume", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
     dt = time.perf_counter() - t0
     if results:
         print(

@@ -161,11 +161,17 @@ def _clean(vertices: np.ndarray, faces: np.ndarray, name: str) -> tuple[np.ndarr
     return v, np.asarray(mesh.faces, np.int32)
 
 
-def _hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Convex hull (qhull via trimesh) of a vertex set."""
+def _hull(vertices: np.ndarray, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Convex hull (qhull via trimesh) of a vertex set; raises :class:`ObjectError` for a flat or
+    degenerate one (a single triangle, a planar sheet, collinear points: nothing that can be dropped)."""
     import trimesh
 
-    h = trimesh.convex.convex_hull(vertices)
+    try:
+        h = trimesh.convex.convex_hull(vertices)
+    except Exception:  # scipy's QhullError and friends: fewer than 4 affinely independent points
+        h = None
+    if h is None or len(h.faces) < 4 or not h.volume > 0:
+        raise ObjectError(f"{name}: flat or degenerate mesh (its convex hull has no volume); objects must be solids")
     return np.asarray(h.vertices, np.float64), np.asarray(h.faces, np.int32)
 
 
@@ -210,7 +216,7 @@ def _asset_from_file(path: Path, scale: float, cache_dir: Path | None) -> Object
     v, f = _load_file(path, scale)
     _check_metric(v.max(0) - v.min(0), str(path), scale)
     v, f = _clean(v, f, str(path))
-    hv, hf = _hull(v)
+    hv, hf = _hull(v, str(path))
     if cache_file is not None:
         try:
             cache_dir.mkdir(parents=True, exist_ok=True)
@@ -315,7 +321,7 @@ def procedural_asset(name: str) -> ObjectAsset:
     else:
         v, f = superquadric_mesh(*p)
     v, f = _clean(v, f, name)
-    hv, hf = _hull(v)
+    hv, hf = _hull(v, name)
     return ObjectAsset(name, v, f, hv, hf, _name_color(name))
 
 

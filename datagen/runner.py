@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-__all__ = ["init_worker", "run_one", "set_job"]
+import os
+import signal
+import threading
+import time
+
+__all__ = ["die_with", "init_worker", "run_one", "set_job"]
 
 _JOB = None
 
@@ -13,9 +18,46 @@ def set_job(job) -> None:
     _JOB = job
 
 
-def init_worker(job) -> None:
-    """Pool initializer: store the job; one torch and one open3d thread per worker process."""
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def die_with(parent_pid: int, poll_s: float = 0.2) -> None:
+    """End this process as soon as ``parent_pid`` is gone, even after a SIGKILL of it.
+
+    Two mechanisms: Linux's ``PR_SET_PDEATHSIG`` (SIGKILL when the process that forked this one
+    exits; with the forkserver start method that is the fork server, which exits when its
+    parent does) and a daemon thread that polls ``parent_pid`` and the parent pid every
+    ``poll_s`` seconds. A killed worker may leave a temp file, which the next run removes.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the thread alone
+        pass
+    ppid = os.getppid()
+
+    def watch() -> None:
+        while _alive(parent_pid) and os.getppid() == ppid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="datagen-parent-watch", daemon=True).start()
+
+
+def init_worker(job, parent_pid: int | None = None) -> None:
+    """Pool initializer: store the job; one torch and one open3d thread per worker process;
+    exit with the main process ``parent_pid`` (:func:`die_with`)."""
     set_job(job)
+    if parent_pid is not None:
+        die_with(parent_pid)
     from .sensor import set_ray_threads
 
     set_ray_threads(1)

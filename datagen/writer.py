@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "TMP_PREFIX",
+    "WriteError",
     "atomic_write_bytes",
     "clean_temp_files",
     "npz_bytes",
@@ -66,13 +67,30 @@ def npz_bytes(arrays: Mapping[str, np.ndarray], compress: bool = False) -> bytes
     return buf.getvalue()
 
 
+class WriteError(OSError):
+    """A file could not be written (full disk, permissions, ...); the message names it."""
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temp file in the same folder."""
+    """Write ``data`` to ``path`` through a temp file in the same folder.
+
+    On any failure (an ``OSError`` such as a full disk, or an interrupt) the temp file is
+    removed and ``path`` is untouched; an ``OSError`` becomes a :class:`WriteError` naming ``path``.
+    """
     path = Path(path)
     tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException as e:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        if isinstance(e, OSError) and not isinstance(e, WriteError):
+            raise WriteError(f"cannot write {path}: {e.strerror or e}") from e
+        raise
 
 
 def write_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], compress: bool = False) -> None:

@@ -237,21 +237,20 @@ def test_manifest_mismatch_is_refused(dataset: Path, tmp_path: Path, capsys) -> 
     shutil.copytree(dataset, out)
     args = list(ARGS)
     args[args.index("--seed") + 1] = "9"
-    with pytest.raises(SystemExit) as e:
-        main(["--out", str(out)] + args)
-    assert e.value.code == 2 and "different settings" in capsys.readouterr().err
+    assert main(["--out", str(out)] + args) == 2
+    assert "different settings" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------- bad input
 def _fails(argv: list[str], capsys, *needles: str) -> str:
-    with pytest.raises(SystemExit) as e:
-        main(argv)
-    assert e.value.code == 2
+    """``main(argv)`` exits 2 with ONE line on stderr (no usage block) holding every needle."""
+    assert main(argv) == 2
     err = capsys.readouterr().err
-    last = err.strip().splitlines()[-1]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("python -m datagen: error: "), err
     for n in needles:
-        assert n in last, (n, last)
-    return last
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
 
 
 def test_bad_inputs_get_clear_errors(tmp_path: Path, capsys) -> None:
@@ -608,3 +607,108 @@ def test_real_preset_colours_and_exact_reproduction(real_dataset: Path, dataset:
     d = _load(dataset / scene_file_name(0))
     np.testing.assert_allclose(d["object_colors"][1:], [pa(str(n)).color for n in d["object_names"]], atol=1e-6)
     assert len(d["obstacle_id"]) == 0 and list(d["table_half"]) == [0.4, 0.4]
+
+
+# ------------------------------------------------------------- faults (issue 14)
+def test_more_bad_inputs_get_one_line_before_any_work(tmp_path: Path, capsys) -> None:
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0]], [[0, 1, 2]], process=False).export(flat / "tri.stl")
+    out = tmp_path / "o"
+    _fails(["--out", str(out), "--scenes", "1", "--objects", str(flat), "--cache", str(tmp_path / "c")], capsys, "tri.stl", "flat")
+    for seed in ("-1", str(2**64)):
+        _fails(["--out", str(out / seed), "--scenes", "1", "--objects", "procedural", "--seed", seed], capsys, "--seed")
+        assert not (out / seed).exists()  # refused before the folder is made
+    _fails(["--out", str(out), "--scenes", "x"], capsys, "--scenes", "invalid int")
+    _fails(["--out", str(out), "--scenes", "1", "--bins", "1.5"], capsys, "--bins")
+    _fails(["--out", str(out), "--scenes", "1", "--camera", "d999"], capsys, "--camera")
+
+
+def test_full_disk_leaves_one_line_no_temp_file_and_resumes(dataset: Path, tmp_path: Path, monkeypatch, capsys) -> None:
+    import errno
+
+    import datagen.writer as writer
+
+    writes = []
+    real_open = open
+
+    class FullDisk:
+        """A file that takes half of the data, then reports ENOSPC (from the 4th file on)."""
+
+        def __init__(self, path, mode):
+            self.fh = real_open(path, mode)
+
+        def write(self, data):
+            self.fh.write(data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+    def fake_open(path, mode="r", *a, **k):
+        writes.append(path)
+        return FullDisk(path, mode) if len(writes) >= 4 else real_open(path, mode, *a, **k)
+
+    out = tmp_path / "full"
+    monkeypatch.setattr(writer, "open", fake_open, raising=False)
+    line = _fails(["--out", str(out)] + ARGS, capsys, "--out", "No space left on device", "scene_00000")
+    assert "cannot write" in line
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".tmp-")]
+    assert {p.name for p in out.iterdir()} == {"manifest.json", view_file_name(0, 0), view_file_name(0, 1)}
+    _load(out / view_file_name(0, 1))  # the finished files are whole
+    monkeypatch.undo()
+    assert main(["--out", str(out)] + ARGS) == 0  # the disk has room again: resume gives the same files
+    for name in [scene_file_name(0), view_file_name(0, 0), view_file_name(1, 1)]:
+        assert (out / name).read_bytes() == (dataset / name).read_bytes(), name
+
+
+def _descendants(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids = [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+        for c in kids:
+            out += [c] + _descendants(c)
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_workers_do_not_outlive_a_killed_parent(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "k"
+    cmd = [sys.executable, "-m", "datagen", "--out", str(out), "--scenes", "60", "--views", "1", "--objects", "procedural",
+           "--scene-type", "simple", "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(out.glob("scene_?????.npz")):  # the workers are generating
+            assert proc.poll() is None and time.monotonic() < deadline, "datagen did not start"
+            time.sleep(0.2)
+        kids = _descendants(proc.pid)
+        assert len(kids) >= 2
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    deadline = time.monotonic() + 10
+    while any(_running(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _running(k)], "a worker outlived its killed parent"
+    done = len(list(out.glob("scene_?????.npz")))
+    time.sleep(1.0)
+    assert len(list(out.glob("scene_?????.npz"))) == done  # nobody writes scenes any more
