@@ -14,10 +14,16 @@ table at z = 0).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
 import os
+import re
+import sys
+import tempfile
 import warnings
 import zipfile
-from typing import IO, NamedTuple
+from typing import IO, Callable, Iterator, NamedTuple
 
 import numpy as np
 
@@ -110,6 +116,47 @@ def load_arrays(path: str | os.PathLike, names: tuple[str, ...] | None = None,
             return {k: data[k] for k in (names if names is not None else data.files) if k in heads}
     except (OSError, zipfile.BadZipFile, EOFError, ValueError, TypeError) as e:
         raise InputError(f"{path}: unreadable ({_first_line(e)})") from None
+
+
+@contextlib.contextmanager
+def captured_output() -> Iterator[Callable[[], list[str]]]:
+    """Captures what is written to stdout and stderr while the block runs: by C/C++ code to file
+    descriptors 1 and 2 (RPly's errors) and through Python's ``sys.stdout`` / ``sys.stderr`` (open3d's
+    log is printed with Python's print); yields a function returning the captured non-empty lines
+    (complete once the block has ended)."""
+    lines: list[str] = []
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    py_out, py_err = sys.stdout, sys.stderr
+    text = io.StringIO()
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+            sys.stdout = sys.stderr = text
+            yield lambda: lines
+        finally:
+            sys.stdout, sys.stderr = py_out, py_err
+            _libc_flush()  # C stdio buffers what it writes to a pipe or file: flush it into the capture
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            tmp.seek(0)
+            said = tmp.read().decode("utf-8", "replace") + "\n" + text.getvalue()
+            lines += [s.strip() for s in said.splitlines() if s.strip()]
+
+
+def _libc_flush() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # no C library to flush (not Linux / macOS)
+        pass
+
+
+def _strip_ansi(s: str) -> str:
+    return re.sub(r"\x1b\[[0-9;]*m", "", s)
 
 
 def _first_line(e: BaseException) -> str:
@@ -299,8 +346,11 @@ def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | 
     if ext in (".ply", ".pcd", ".pts"):
         declared = check_ply(path) if ext == ".ply" else check_pcd(path) if ext == ".pcd" else None
         o3d = _o3d()
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # its warnings go to stdout
+        with captured_output() as said:  # open3d reports a failed read only as a warning on stdout
             pc = o3d.io.read_point_cloud(path)
+        complaint = [s for s in said() if "warning" in s.lower() or "error" in s.lower()]
+        if complaint:  # e.g. "RPly: Error reading 'x' of 'vertex' number 4": the points it returns are not the file's
+            raise InputError(f"{path}: unreadable ({' / '.join(_strip_ansi(s) for s in complaint[:2])[:200]})")
         pts = np.asarray(pc.points, dtype=np.float64)
         if pc.has_colors():
             cols = np.asarray(pc.colors, dtype=np.float64)

@@ -64,6 +64,16 @@ def test_ply_header_promising_more_rows_than_the_file_has(tmp_path):
     _refused(f, "truncated", "declares 1300 vertices", "300 data rows")  # not 1,000 points at the origin
 
 
+def test_a_row_open3d_cannot_parse_is_refused_and_its_warning_kept_off_stdout(tmp_path, capfd):
+    f = _write_o3d(tmp_path / "a.ply", ascii=True)
+    lines = f.read_text().splitlines()
+    lines[lines.index("end_header") + 5] = "abc def ghi 1 2 3"  # open3d would return zeros for the rest
+    f.write_text("\n".join(lines) + "\n")
+    _refused(f, "Error reading 'x'")
+    out = capfd.readouterr()
+    assert "Open3D" not in out.out and "RPly" not in out.err
+
+
 def test_truncated_binary_ply(tmp_path):
     _refused(_truncate(_write_o3d(tmp_path / "b.ply")), "truncated", "300 vertices", "complete vertices")
 
