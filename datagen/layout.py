@@ -89,6 +89,18 @@ class Obstacles:
         top = self.pose[:, 2, 3] + 0.5 * self.size[:, 2]
         return self.pose[:, :2, 3].copy(), half_diag, top
 
+    def contains(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(N,) True where a point of (N, 3) lies in some obstacle grown by ``margin`` metres."""
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        out = np.zeros(len(points), bool)
+        for kind, size, T in zip(self.kind, self.size, self.pose):
+            local = (points - T[:3, 3]) @ T[:3, :3]
+            if kind == BOX:
+                out |= np.all(np.abs(local) <= 0.5 * size + margin, axis=1)
+            else:
+                out |= (np.hypot(local[:, 0], local[:, 1]) <= size[0] + margin) & (np.abs(local[:, 2]) <= 0.5 * size[2] + margin)
+        return out
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The scene-file arrays (``obstacle_*``)."""
         return {

@@ -106,7 +106,7 @@ def generate_scene(job: Job, index: int) -> dict:
     tm["grasps"] = t0 - t1
     sp, sn, sid = sample_scene_cloud(meshes, cfg.scene_points_per_m2, cfg.workspace, rngs["cloud"], cfg.scene_cloud_margin)
     models = view_cameras(cfg, rngs["camera_models"])
-    cams = sample_camera_poses(cfg.placement, models, rngs["cameras"])
+    cams = sample_camera_poses(cfg.placement, models, rngs["cameras"], layout.obstacles)
     cast = [m.decimated(cfg.max_ray_width) for m in models]
     views = [render_view(meshes, cams[k], cast[k], cfg.workspace, rngs[f"view{k}"], cfg.cull_rays) for k in range(cfg.views)]
     t1 = time.perf_counter()

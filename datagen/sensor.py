@@ -33,7 +33,7 @@ import numpy as np
 from regnet._open3d import import_open3d
 
 from .config import CameraConfig, PlacementConfig, WorkspaceConfig
-from .layout import TABLE_COLOR, TABLE_ID, Obstacles, obstacle_meshes
+from .layout import DISTRACTOR_ID, TABLE_COLOR, TABLE_ID, Obstacles, obstacle_meshes
 
 __all__ = [
     "MISS_ID",
@@ -187,13 +187,39 @@ def look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def sample_camera_poses(placement: PlacementConfig, cameras: list[CameraConfig], rng: np.random.Generator) -> np.ndarray:
+#: A camera is kept this far from every obstacle, metres.
+CAMERA_OBSTACLE_CLEARANCE = 0.05
+#: Draws of a view's pose before one that is inside an obstacle or sees a distractor first is accepted.
+MAX_POSE_DRAWS = 100
+
+
+def _view_blocked(eye: np.ndarray, target: np.ndarray, obstacles: Obstacles) -> bool:
+    """True if ``eye`` is in (or within :data:`CAMERA_OBSTACLE_CLEARANCE` of) an obstacle, or the line of
+    sight to ``target`` passes through a distractor (a bin wall may hide part of the bin: real views do)."""
+    if len(obstacles) == 0:
+        return False
+    if obstacles.contains(eye[None], CAMERA_OBSTACLE_CLEARANCE)[0]:
+        return True
+    d = obstacles.part_id == DISTRACTOR_ID
+    if not d.any():
+        return False
+    seg = eye + np.linspace(0.0, 1.0, 48)[:, None] * (target - eye)
+    sub = Obstacles(obstacles.kind[d], obstacles.size[d], obstacles.pose[d], obstacles.part_id[d], obstacles.colors[d])
+    return bool(sub.contains(seg).any())
+
+
+def sample_camera_poses(placement: PlacementConfig, cameras: list[CameraConfig], rng: np.random.Generator,
+                        obstacles: Obstacles | None = None) -> np.ndarray:
     """One pose per view, spread in azimuth around the table (distribution: :class:`~datagen.config.PlacementConfig`).
+
+    A view whose camera would sit in an obstacle or look at the table centre through a distractor is
+    drawn again (up to :data:`MAX_POSE_DRAWS` times); without obstacles every view is one draw.
 
     Args:
         placement: the view placement.
         cameras: the camera model of each view (its ``noise.min_range`` bounds the distance).
         rng: the scene's camera generator.
+        obstacles: the scene's bin walls and distractors.
 
     Returns:
         (V, 4, 4) ``T_world_camera``, OpenCV axes.
@@ -201,13 +227,17 @@ def sample_camera_poses(placement: PlacementConfig, cameras: list[CameraConfig],
     pl, n = placement, len(cameras)
     phi0 = rng.uniform(0.0, 2 * np.pi)
     out = np.empty((n, 4, 4))
+    obstacles = obstacles if obstacles is not None else Obstacles.empty()
     for k, cam in enumerate(cameras):
-        phi = phi0 + 2 * np.pi * k / n + np.deg2rad(rng.uniform(-pl.azimuth_jitter_deg, pl.azimuth_jitter_deg))
-        el = np.deg2rad(rng.uniform(*pl.elevation_range_deg))
-        lo, hi = pl.distance_range
-        d = rng.uniform(min(max(lo, cam.noise.min_range + pl.min_clearance), hi), hi)
-        target = np.array([rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), 0.0])
-        eye = target + d * np.array([np.cos(el) * np.cos(phi), np.cos(el) * np.sin(phi), np.sin(el)])
+        for _ in range(MAX_POSE_DRAWS):
+            phi = phi0 + 2 * np.pi * k / n + np.deg2rad(rng.uniform(-pl.azimuth_jitter_deg, pl.azimuth_jitter_deg))
+            el = np.deg2rad(rng.uniform(*pl.elevation_range_deg))
+            lo, hi = pl.distance_range
+            d = rng.uniform(min(max(lo, cam.noise.min_range + pl.min_clearance), hi), hi)
+            target = np.array([rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), rng.uniform(-pl.look_at_jitter, pl.look_at_jitter), 0.0])
+            eye = target + d * np.array([np.cos(el) * np.cos(phi), np.cos(el) * np.sin(phi), np.sin(el)])
+            if not _view_blocked(eye, target, obstacles):
+                break
         out[k] = look_at_pose(eye, target)
     return out
 

@@ -712,3 +712,28 @@ def test_workers_do_not_outlive_a_killed_parent(tmp_path: Path) -> None:
     done = len(list(out.glob("scene_?????.npz")))
     time.sleep(1.0)
     assert len(list(out.glob("scene_?????.npz"))) == done  # nobody writes scenes any more
+
+
+def test_cameras_are_not_placed_in_or_behind_a_distractor() -> None:
+    from datagen.config import PLACEMENTS
+    from datagen.layout import CYLINDER, DISTRACTOR_ID, Obstacles
+    from datagen.sensor import _view_blocked, sample_camera_poses
+
+    T = np.eye(4)
+    T[:3, 3] = [0.3, 0.0, 0.05]  # a 0.9 m tall robot-like cylinder beside the objects, from the floor up
+    post = Obstacles(np.array([CYLINDER], np.int8), np.array([[0.1, 0.1, 0.9]]), T[None], np.array([DISTRACTOR_ID], np.int16),
+                     np.full((1, 3), 0.3))
+
+    def blocked(poses: np.ndarray) -> int:
+        n = 0
+        for P in poses:
+            eye, fwd = P[:3, 3], P[:3, 2]
+            n += _view_blocked(eye, eye + fwd * (-eye[2] / fwd[2]), post)
+        return n
+
+    cams = [CAMERAS["d435"]] * 4
+    free = np.concatenate([sample_camera_poses(PLACEMENTS["wide"], cams, np.random.default_rng(i)) for i in range(60)])
+    kept = np.concatenate([sample_camera_poses(PLACEMENTS["wide"], cams, np.random.default_rng(i), post) for i in range(60)])
+    assert blocked(free) > 10  # without the check, many views would sit in or look through the post
+    assert blocked(kept) == 0
+    assert not post.contains(kept[:, :3, 3], 0.05).any()
