@@ -228,6 +228,16 @@ def test_evaluate_refuses_bad_files_and_arguments_before_evaluating(views, tmp_p
     _one_line_exit_2(evaluate_main, argv, capsys, *words)
 
 
+def test_verbose_adds_the_traceback_before_the_one_line(views, capsys):
+    from regnet.evaluate import main as evaluate_main
+
+    assert evaluate_main(["--data", str(views), "--max-views", "-1", "--verbose"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("Traceback") and err[-1] == "python -m regnet.evaluate: error: --max-views -1: must be >= 0 (0 = every view)"
+    assert evaluate_main(["--data", str(views), "--max-views", "-1"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1  # no usage block either
+
+
 def test_show_refuses_a_truncated_view_and_negative_grasps(views, tmp_path, capsys):
     from datagen.show import main as show_main
 
