@@ -737,3 +737,22 @@ def test_cameras_are_not_placed_in_or_behind_a_distractor() -> None:
     assert blocked(free) > 10  # without the check, many views would sit in or look through the post
     assert blocked(kept) == 0
     assert not post.contains(kept[:, :3, 3], 0.05).any()
+
+
+def test_collider_from_a_scene_file_has_its_table_and_obstacles(real_dataset: Path) -> None:
+    scene = _load(real_dataset / scene_file_name(0))
+    assets = [procedural_asset(str(n)) for n in scene["object_names"]]
+    col = SceneCollider.from_scene(scene, assets, GRIPPER)
+    bare = SceneCollider(assets, scene["object_poses"].astype(np.float64), 0.4, 0.05, GRIPPER)
+    wall = scene["obstacle_pose"][scene["obstacle_id"] == -1][0].astype(np.float64)
+    size = scene["obstacle_size"][scene["obstacle_id"] == -1][0].astype(np.float64)
+    a, y = np.array([0.0, 0.0, -1.0]), wall[:3, 0] if size[0] > size[1] else wall[:3, 1]  # close along the wall
+    R = np.stack([a, y, np.cross(a, y)], axis=1)
+    origin = wall[:3, 3] + [0.0, 0.0, 0.5 * size[2] + 0.03]  # both fingertips 3 cm into the wall's rim
+    assert col.collides(origin, R) and not bare.collides(origin, R)
+    # the stored table size: fingertips 1 cm below the top collide 3 cm inside its edge, not 3 cm beyond it
+    table_only = SceneCollider.from_scene({k: v for k, v in scene.items() if not k.startswith("obstacle_")}, assets, GRIPPER)
+    hx = float(scene["table_half"][0])
+    Ry = np.stack([a, [0.0, 1.0, 0.0], np.cross(a, [0.0, 1.0, 0.0])], axis=1)
+    assert table_only.collides(np.array([hx - 0.03, 0.0, 0.05]), Ry)
+    assert not table_only.collides(np.array([hx + 0.03, 0.0, 0.05]), Ry)
