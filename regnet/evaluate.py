@@ -33,6 +33,7 @@ of the evaluated model at the top level.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -50,7 +51,9 @@ from .cloud_io import load_arrays
 from .data import check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .postprocess import COLLISION_BOXES, gripper_counts, postprocess, tips_above_table
+from .model.config import REFINE_RANKS
+from .geometry.rules import fingertips_above_table, hand_free, view_valid
+from .postprocess import postprocess
 
 
 SUCCESS_ANTIPODAL = 0.5
@@ -123,19 +126,14 @@ def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.
     t = Tally(predicted=len(grasps))
     if len(grasps) == 0:
         return t
-    counts = gripper_counts(view_points, grasps, gripper)
-    tips = grasps.centers + grasps.approach * gripper.depth  # fingertip line centre
-    above = tips_above_table(tips[:, 2], gripper, table_z)
-    ok = (counts[:, :3].sum(1) == 0) & (counts[:, 3] >= min_closing_points) & above
-    vv = grasps[ok]
+    vv = grasps[view_valid(view_points, grasps, gripper, table_z, min_closing_points)]
     t.view_valid = len(vv)
     if len(vv) == 0:
         return t
     if collider is not None:  # the stricter metric: palm and fingers against the object meshes and table (fcl)
         t.mesh_checked = len(vv)
-        t.mesh_valid = int(sum(not collider.collides(vv.centers[i], vv.rotations[i]) for i in range(len(vv))))
-    sc = gripper_counts(scene_points, vv, gripper)
-    free = sc[:, :3].sum(1) == 0
+        t.mesh_valid = int(sum(not collider.collides(vv.origins[i], vv.rotations[i]) for i in range(len(vv))))
+    free = hand_free(scene_points, vv, gripper)
     t.scene_valid = int(free.sum())
     if free.any():
         t.antipodal = float(antipodal_scores(scene_points, scene_normals, vv[free], gripper).sum())
@@ -164,9 +162,7 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
     top = ranked[:k]
     if len(top) == 0:
         return t
-    counts = gripper_counts(scene_points, top, gripper, COLLISION_BOXES)
-    tips = top.poses[:, :3, 3] + top.approach * gripper.depth
-    free = (counts.sum(1) == 0) & tips_above_table(tips[:, 2], gripper, table_z)
+    free = hand_free(scene_points, top, gripper) & fingertips_above_table(top, gripper, table_z)
     anti = antipodal_scores(scene_points, scene_normals, top, gripper)
     mesh = mesh_free(collider, top) if collider is not None else None
     success = (mesh if mesh is not None else free) & (anti >= SUCCESS_ANTIPODAL)
@@ -278,6 +274,8 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
     p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
+    p.add_argument("--rank", choices=REFINE_RANKS,
+                   help="order of the refined grasps (ModelConfig.refine_rank; default: each checkpoint's own)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
     if args.max_views < 0:
@@ -304,6 +302,8 @@ def _main(argv: list[str]) -> int:
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
     results = {}
     for w, m in models:
+        if args.rank:
+            m.config = dataclasses.replace(m.config, refine_rank=args.rank)
         name = f"REGNet ({m.config.variant})" + (f" {w}" if len(models) > 1 else "")
         results[name] = run(files, lambda pts, col, m=m: m.detect(pts, col, score_threshold=args.score_threshold),
                             m.gripper, coll)

@@ -121,8 +121,13 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     out_md = capsys.readouterr().out
     assert out_md.count("| sample-and-evaluate |") == 2  # the paper's table and the top-ranked table
     assert evaluate_main(["--data", str(data), "--weights", str(tmp_path / "missing.pt")]) == 2
-    assert evaluate_main(["--data", str(data), "--no-mesh-check"]) == 0  # the shipped weights by default
+    assert evaluate_main(["--data", str(data), "--no-mesh-check", "--json", str(out)]) == 0  # the shipped weights
     assert "REGNet (xyz_only)" in capsys.readouterr().out  # the shipped variant (model card)
+    by_p1 = json.loads(out.read_text())["methods"]["REGNet (xyz_only)"]
+    assert evaluate_main(["--data", str(data), "--no-mesh-check", "--rank", "score", "--json", str(out)]) == 0
+    by_score = json.loads(out.read_text())["methods"]["REGNet (xyz_only)"]
+    # the paper's order keeps fewer grasps (s > 0.5 and the y-class) than the default P(y=1) > 0.5
+    assert 0 < by_score["predicted"] < by_p1["predicted"]
     # several checkpoints: one row each on the same views, the first at the JSON's top level
     ck2 = save_checkpoint(tmp_path / "m2.pt", RegNet(ModelConfig.preset("small", "direct_single", num_points=2048)).eval())
     assert evaluate_main(["--data", str(data), "--weights", str(ck), str(ck2), "--no-mesh-check", "--json", str(out)]) == 0
