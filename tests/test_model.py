@@ -624,8 +624,33 @@ def test_fused_training_max_is_the_same_function_with_the_same_gradients(monkeyp
         runs.append((out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()},
                      {k: b.clone() for k, b in net.named_buffers()}))
     (o0, g0, b0), (o1, g1, b1) = runs
-    torch.testing.assert_close(o1, o0, rtol=1e-4, atol=1e-5)
-    for k in g0:
-        torch.testing.assert_close(g1[k], g0[k], rtol=1e-3, atol=1e-5, msg=k)
+    torch.testing.assert_close(o1, o0, rtol=1e-3, atol=1e-4)  # float32: BN statistics summed in another order
+    for k in g0:  # float32 rounding through five BN layers: within 0.2% of each gradient's largest entry
+        assert float((g1[k] - g0[k]).abs().max()) <= 2e-3 * float(g0[k].abs().max()) + 1e-6, k
     for k in b0:
         torch.testing.assert_close(b1[k], b0[k], rtol=1e-5, atol=1e-6, msg=k)
+
+
+@pytest.mark.parametrize("momentum", [0.1, None])
+def test_train_max_equals_bn_relu_max_in_float64(momentum):
+    from regnet.model.backbone import Dense
+
+    g = torch.Generator().manual_seed(0)
+    layer = Dense(5, 6).double().train()
+    layer.bn.momentum = momentum
+    with torch.no_grad():
+        # both signs (a zero scale would tie every slot: amax then splits its gradient among the ties)
+        layer.bn.weight.copy_(torch.tensor([1.0, -0.5, 2.0, -1.5, 0.3, 0.7]))
+        layer.bn.bias.copy_(torch.linspace(-0.5, 0.5, 6))
+    x = torch.randn(2, 7, 9, 5, generator=g, dtype=torch.float64)
+    ref, fused = copy.deepcopy(layer), copy.deepcopy(layer)
+    want = ref(x).amax(dim=2)
+    got = fused.train_max(torch.nn.functional.linear(x, fused.weight), 2)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    w = torch.randn(want.shape, generator=g, dtype=torch.float64)
+    (want * w).sum().backward()
+    (got * w).sum().backward()
+    for (k, a), b in zip(ref.named_parameters(), fused.parameters()):
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-10, atol=1e-12, msg=k)
+    for (k, a), b in zip(ref.bn.named_buffers(), fused.bn.buffers()):
+        torch.testing.assert_close(b, a, rtol=1e-12, atol=1e-12, msg=k)

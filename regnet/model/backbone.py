@@ -75,11 +75,16 @@ class Dense(nn.Module):
         return F.linear(x, W, b)  # eval: BN folded, bias fused into the matmul
 
     def forward_max(self, x: Tensor, dim: int) -> Tensor:
-        """``forward(x).amax(dim)``; in eval the max is taken before bias and
-        ReLU (both monotonic per channel; a negative BN scale turns the max
-        of the pre-activation into its min), on ``1/K`` of the elements."""
+        """``forward(x).amax(dim)``; the max is taken before BN's affine map
+        and ReLU (both monotonic per channel; a negative BN scale turns the max
+        of the pre-activation into its min), so they run on ``1/K`` of the
+        elements: in eval with the folded bias, in training (with
+        :data:`FUSED_TRAINING_MAX`) after the batch statistics of the whole
+        pre-activation, which BN needs (:meth:`train_max`)."""
         W, b = self.affine()
         if b is None:
+            if FUSED_TRAINING_MAX and self.bn.training:
+                return self.train_max(F.linear(x, W), dim)
             return self.forward(x).amax(dim=dim)
         y = F.linear(x, W)
         scale = self.bn.weight / torch.sqrt(self.bn.running_var + self.bn.eps)
@@ -88,6 +93,35 @@ class Dense(nn.Module):
             hi = torch.where(scale < 0, y.amin(dim=dim), hi)
         out = hi + b.to(hi.dtype)
         return F.relu(out, inplace=True) if self.relu else out
+
+    def train_max(self, y: Tensor, dim: int) -> Tensor:
+        """Training-mode ``relu(bn(y)).amax(dim)`` for the pre-BN ``y (..., C)``
+        without normalising every element: the batch mean and (biased) variance
+        of all of ``y`` per channel (and BN's running-statistics update, as
+        ``nn.BatchNorm1d`` does it), then the affine map on the max over ``dim``
+        (the min where ``weight / std`` is negative). The same function, so
+        the same gradients; the ``(..., C)`` normalised and ReLU tensors and
+        their backward are never built."""
+        bn = self.bn
+        C = y.shape[-1]
+        flat = y.reshape(-1, C)
+        low = flat.dtype in (torch.bfloat16, torch.float16)  # statistics in float32 under autocast
+        var, mean = torch.var_mean(flat.float() if low else flat, dim=0, unbiased=False)
+        if bn.track_running_stats:
+            with torch.no_grad():
+                bn.num_batches_tracked.add_(1)
+                m = bn.momentum if bn.momentum is not None else 1.0 / float(bn.num_batches_tracked)
+                n = flat.shape[0]
+                bn.running_mean.mul_(1 - m).add_(mean, alpha=m)
+                bn.running_var.mul_(1 - m).add_(var * (n / max(1, n - 1)), alpha=m)
+        scale = bn.weight * torch.rsqrt(var + bn.eps)
+        ext = y.amax(dim=dim)
+        neg = scale < 0
+        if bool(neg.any()):
+            ext = torch.where(neg, y.amin(dim=dim), ext)
+        out = (ext.to(mean.dtype) - mean) * scale + bn.bias
+        out = F.relu(out) if self.relu else out
+        return out.to(y.dtype)
 
 
 class MLP(nn.Sequential):
@@ -119,6 +153,10 @@ _FUSED = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
 USE_FUSED = True
 """Use the fused oneDNN linear + ReLU at inference (set False to count FLOPs:
 torch's FLOP counter does not see inside the fused op)."""
+FUSED_TRAINING_MAX = True
+"""In training, take the neighbour max of the last shared-MLP layer before
+BN's affine map and ReLU (:meth:`Dense.train_max`; False: normalise every
+neighbour slot, then max, as written in the paper). Same results."""
 
 
 def linear_relu(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
