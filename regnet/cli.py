@@ -55,14 +55,17 @@ def check_writable(path: str | os.PathLike, flag: str) -> None:
         raise InputError(f"{flag} {path}: cannot write in {parent} ({e.strerror or e})") from None
 
 
-def write_text_atomic(path: str | os.PathLike, text: str, flag: str) -> None:
-    """Writes ``text`` to a temporary file beside ``path`` and renames it over ``path``: an interrupted or
-    failed write leaves the old file (or none), never half of one. A failure raises :class:`InputError`."""
+def write_atomic(path: str | os.PathLike, write: Callable[[str], None], flag: str, suffix: str | None = None) -> None:
+    """Calls ``write(tmp)`` for a temporary file beside ``path``, then renames it over ``path``: an
+    interrupted or failed write (SIGINT included) leaves the old file (or none), never half of one. The
+    temporary name ends in ``suffix`` (default ``.tmp`` plus ``path``'s extension, so writers that append
+    an extension, like ``np.save``, keep the name). A failure raises :class:`InputError`."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix if suffix is not None else f".tmp{path.suffix}",
+                               dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        write(tmp)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except OSError as e:
@@ -70,6 +73,11 @@ def write_text_atomic(path: str | os.PathLike, text: str, flag: str) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str, flag: str) -> None:
+    """:func:`write_atomic` of a text (temporary name ``.NAME.XXXX.tmp``)."""
+    write_atomic(path, lambda tmp: Path(tmp).write_text(text), flag, suffix=".tmp")
 
 
 def add_verbose(p: argparse.ArgumentParser) -> None:

@@ -493,15 +493,22 @@ def read_extrinsics(path: str) -> np.ndarray:
             T = np.loadtxt(path, dtype=np.float64, delimiter=delim, encoding="latin-1", max_rows=5)
     except (OSError, ValueError) as e:
         raise InputError(f"--extrinsics {path}: unreadable ({_first_line(e)})") from None
-    if T.shape != (4, 4):
-        raise InputError(f"--extrinsics {path}: expected a 4 x 4 matrix, got shape {T.shape}")
+    return check_rigid(T, f"--extrinsics {path}")
+
+
+def check_rigid(T: np.ndarray, name: str) -> np.ndarray:
+    """``T`` as a float64 rigid ``(4, 4)`` transform: finite, a rotation (orthonormal, det +1, to 1e-3)
+    and the last row 0 0 0 1; else :class:`InputError` naming ``name``."""
+    T = np.asarray(T)
+    if T.shape != (4, 4) or T.dtype.kind not in "uif":
+        raise InputError(f"{name}: expected a 4 x 4 matrix, got shape {T.shape}")
+    T = T.astype(np.float64)
     if not np.isfinite(T).all():
-        raise InputError(f"--extrinsics {path}: holds NaN or inf")
+        raise InputError(f"{name}: holds NaN or inf")
     if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
-        raise InputError(f"--extrinsics {path}: not a rigid transform: the last row is "
+        raise InputError(f"{name}: not a rigid transform: the last row is "
                          f"{' '.join(f'{v:g}' for v in T[3])}, it must be 0 0 0 1")
     R = T[:3, :3]
     if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0:
-        raise InputError(f"--extrinsics {path}: the upper-left 3 x 3 block is not a rotation "
-                         "(orthonormal with determinant +1)")
+        raise InputError(f"{name}: the upper-left 3 x 3 block is not a rotation (orthonormal with determinant +1)")
     return T

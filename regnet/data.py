@@ -161,7 +161,7 @@ class ViewDataset(torch.utils.data.Dataset):
         if col.dtype == np.uint8:
             rgb /= 255.0
         if self.augment:
-            table = obj[sel] == 0
+            table = obj[sel] <= 0  # the table, and the walls (-1) and distractors (-2) of datagen --preset real
             rgb[table] *= rng.uniform(0, 1, 3).astype(np.float32)
             rgb[~table] *= (1 - rng.uniform(0, 1, 3) / 5).astype(np.float32)
         t = SceneTargets.from_poses(conf[sel].astype(np.float32), poses, scores, self.gripper, scene_points)

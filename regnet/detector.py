@@ -32,7 +32,7 @@ import torch
 
 from .capture import CaptureConfig, PreparedCapture, prepare_capture
 from .checkpoint import CheckpointError, load_checkpoint
-from .cloud_io import InputError, check_cloud
+from .cloud_io import InputError, check_cloud, check_colors, check_rigid
 from .geometry.frames import invert_pose
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
@@ -58,8 +58,8 @@ class Detections(NamedTuple):
     """What each stage kept, and seconds."""
 
 
-def _as_array(a, name: str, cols: int = 3) -> np.ndarray:
-    """``(N, cols)`` float64 from a numpy array, a list or a torch tensor of any float dtype (bf16,
+def _as_array(a, name: str) -> np.ndarray:
+    """``(N, 3)`` float64 from a numpy array, a list or a torch tensor of any float dtype (bf16,
     requires_grad and all); raises InputError naming ``name``."""
     if isinstance(a, torch.Tensor):
         a = a.detach().to("cpu", torch.float64).numpy()
@@ -69,23 +69,16 @@ def _as_array(a, name: str, cols: int = 3) -> np.ndarray:
         raise InputError(f"{name}: not an array ({e})") from None
     if arr.dtype.kind not in "uif":
         raise InputError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
-    if arr.ndim != 2 or arr.shape[1] != cols:
-        raise InputError(f"{name} must have shape (N, {cols}), got {arr.shape}")
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"{name} must have shape (N, 3), got {arr.shape}")
     return arr.astype(np.float64)
 
 
 def check_pose(T, name: str = "T_world_input") -> np.ndarray:
-    """A finite rigid ``(4, 4)`` transform (rotation within 1e-3, last row 0 0 0 1), else InputError."""
+    """A rigid ``(4, 4)`` transform from a numpy array, a list or a tensor (:func:`~regnet.cloud_io.check_rigid`)."""
     if isinstance(T, torch.Tensor):
         T = T.detach().to("cpu", torch.float64).numpy()
-    T = np.asarray(T)
-    if T.shape != (4, 4) or T.dtype.kind not in "uif" or not np.isfinite(T).all():
-        raise InputError(f"{name} must be a finite 4 x 4 matrix, got shape {T.shape}")
-    T = T.astype(np.float64)
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
-        raise InputError(f"{name} is not a rigid transform (rotation and last row 0 0 0 1)")
-    return T.astype(np.float64)
+    return check_rigid(T, name)
 
 
 def assign_objects(world: np.ndarray, labels: np.ndarray, grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
@@ -190,9 +183,7 @@ class GraspDetector:
         """
         t0 = time.perf_counter()
         pts = _as_array(points, "points")
-        col = None if colors is None else _as_array(colors, "colors")
-        if col is not None and len(col) != len(pts):
-            raise InputError(f"colors has {len(col)} rows but points has {len(pts)}")
+        col = None if colors is None else check_colors(_as_array(colors, "colors"), len(pts))
         if not (isinstance(score_threshold, (int, float)) and 0.0 <= float(score_threshold) < 1.0):
             raise InputError(f"score_threshold must be a number in [0, 1), got {score_threshold!r}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) <= _MAX_SEED:
@@ -206,9 +197,6 @@ class GraspDetector:
         pts = pts[finite]
         if col is not None:
             col = col[finite]
-            col = col / 255.0 if col.max(initial=0) > 1.0 else col
-            if not np.isfinite(col).all() or col.min(initial=0) < 0 or col.max(initial=0) > 1:
-                raise InputError("colors must be finite, in [0, 1] (or 0-255)")
         inst = None
         if instance is not None:
             inst = np.asarray(instance).reshape(-1)

@@ -10,7 +10,8 @@ a table on stdout, and optionally ``--output grasps.json|.npz|.npy``
 ``--export scene.ply|.glb|.html``.
 
 Every output path is checked before any work; every output is written to a
-temporary file and renamed, so an interruption leaves nothing half-written.
+temporary file and renamed, so an interruption leaves nothing half-written
+(SIGTERM is handled like SIGINT, so both unwind through the clean-up).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import ArgumentParser, run
+from .cli import ArgumentParser, check_writable, run, write_atomic, write_text_atomic
 from .cloud_io import InputError, depth_to_cloud, pixel_colors, read_cloud, read_depth, read_extrinsics, read_image
 from .detector import DEFAULT_WEIGHTS, Detections, GraspDetector  # noqa: F401  (re-exported)
 from .geometry.grasp_set import GraspSet
@@ -54,41 +55,24 @@ def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict) -> dict:
 
 
 def check_output_path(flag: str, path: str) -> None:
-    """Refuses, before any work, an output path with a wrong extension, in a missing folder, or onto a folder."""
+    """Refuses, before any work, an output path with a wrong extension, in a missing or read-only folder,
+    or onto a folder."""
     ext = os.path.splitext(path)[1].lower()
     if ext not in _OUTPUT_EXTS[flag]:
         raise InputError(f"{flag} {path}: must end in {', '.join(_OUTPUT_EXTS[flag])}")
-    if os.path.isdir(path):
-        raise InputError(f"{flag} {path}: is a directory")
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(parent):
-        raise InputError(f"{flag} {path}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise InputError(f"{flag} {path}: the folder {parent} is not writable")
-
-
-def _atomic(path: str, write) -> None:
-    """``write(tmp)`` then rename onto ``path``; the temp file is removed on any error or interruption."""
-    ext = os.path.splitext(path)[1]
-    tmp = f"{path}.{os.getpid()}.tmp{ext}"
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    check_writable(path, flag)
 
 
 def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict) -> None:
-    """``--output``: ``.json`` (grouped by object), ``.npz`` (GraspSet) or ``.npy`` (17-column GraspNet-API)."""
+    """``--output``: ``.json`` (grouped by object), ``.npz`` (GraspSet) or ``.npy`` (17-column GraspNet-API),
+    written to a temporary file and renamed."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".json":
-        _atomic(path, lambda t: Path(t).write_text(json.dumps(grasps_json(gs, gripper, stages), indent=1)))
+        write_text_atomic(path, json.dumps(grasps_json(gs, gripper, stages), indent=1), "--output")
     elif ext == ".npz":
-        _atomic(path, gs.save)
+        write_atomic(path, gs.save, "--output")
     elif ext == ".npy":
-        _atomic(path, lambda t: np.save(t, gs.to_graspnet_array()))
+        write_atomic(path, lambda t: np.save(t, gs.to_graspnet_array()), "--output")
     else:
         raise InputError(f"--output must end in .json, .npz or .npy, got {path!r}")
 

@@ -128,11 +128,12 @@ def test_concurrent_calls_give_the_sequential_results(weights):
 @pytest.mark.parametrize("bad, words", [
     (dict(T_world_input=np.eye(3)), "4 x 4"),
     (dict(T_world_input=np.ones((4, 4))), "not a rigid transform"),
+    (dict(T_world_input=np.diag([1.0, 1.0, -1.0, 1.0])), "not a rotation"),
     (dict(seed=2**64), "seed"),
     (dict(seed=-1), "seed"),
     (dict(num_centers=-1), "num_centers"),
     (dict(score_threshold=float("nan")), "score_threshold"),
-    (dict(colors=np.zeros((5, 3))), "colors has 5 rows"),
+    (dict(colors=np.zeros((5, 3))), "colors has shape"),
 ])
 def test_api_refuses_bad_arguments(weights, bad, words):
     pc, _, _ = camera_cloud(4000)
@@ -257,7 +258,7 @@ def _bad_input(case, tmp_path, weights):
     ("badweights", "not a readable regnet checkpoint"),
     ("noweights", "weights file not found"),
     ("outdir", "does not exist"),
-    ("outisdir", "is a directory"),
+    ("outisdir", "is a folder"),
     ("renderdir", "--render"),
     ("exportext", "--export"),
     ("seed", "--seed"),
