@@ -198,7 +198,11 @@ class ModelConfig:
     ``"scene_quality"`` (departure): every refined proposal regresses its own
     scene-checked quality: the matched grasp's antipodal score when y = 1 (near
     and, with ``refine_scene_collision``, collision-free in the scene), else 0;
-    rank with ``refine_rank="score_x_y_probability"``."""
+    rank with ``refine_rank="score_x_y_probability"``. Not yet shown to help:
+    in an A/B of 30-step fine-tunes of the shipped weights (120 views of 30 new
+    YCB scenes, lr 3e-4) the score's correlation with the scene-checked quality
+    went 0.05 -> 0.09 against the paper's target, and every top-1 figure on the
+    novel split stayed within the +-4% noise of 160 views."""
     train_centers_from_labels: bool = True
     """Training picks the k1 centres among ground-truth positives (c_p > c_th)
     instead of predicted ones. The paper uses predicted positives; labels make
