@@ -18,7 +18,7 @@ VIEW_KEYS: dict[str, tuple[str, str, str]] = {
     "object_id": ("int16", "(N,)", "0 = table, k = k-th object of the scene file (object_names[k-1]), -1 = bin wall, -2 = distractor"),
     "confidence": ("float16", "(N,)", "point grasp confidence c_p = tanh(sum_g max(0, 1 - |p - c_g| / 0.02)), in [0, 1)"),
     "grasp_poses": ("float32", "(G, 4, 4)", "T_world_grasp of the collision-free grasp set G (scene-wide, same in every view)"),
-    "grasp_centers": ("float32", "(G, 3)", "closing-area centres c_g = origin + approach * depth / 2, metres (c_p is measured from these)"),
+    "grasp_closing_centers": ("float32", "(G, 3)", "closing-area centres c_g = origin + approach * depth / 2, metres (c_p is measured from these; files of generator version 1.1.0 and older call it grasp_centers)"),
     "grasp_scores": ("float32", "(G,)", "antipodal score s = cos(a_i) cos(a_j), in [0, 1]"),
     "grasp_object_id": ("int16", "(G,)", "object id (>= 1) of the gripped object"),
     "camera_pose": ("float32", "(4, 4)", "T_world_camera, OpenCV axes"),

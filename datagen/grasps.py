@@ -67,7 +67,7 @@ class GraspResult:
 
     poses: np.ndarray
     """(G, 4, 4) float64 ``T_world_grasp`` (columns approach, closing, minor; origin at the finger base)."""
-    centers: np.ndarray
+    closing_centers: np.ndarray
     """(G, 3) float64 closing-area centres ``origin + approach * depth/2``, metres."""
     scores: np.ndarray
     """(G,) float64 antipodal scores in [0, 1]."""
@@ -418,5 +418,5 @@ def generate_grasps(
     T = np.tile(np.eye(4), (len(gi), 1, 1))
     T[:, :3, :3] = R[gi]
     T[:, :3, 3] = origins[gi]
-    centers = origins[gi] + R[gi][:, :, 0] * gripper.closing_center_offset
-    return GraspResult(T, centers, s[sel], oid[sel], stats)
+    closing_centers = origins[gi] + R[gi][:, :, 0] * gripper.closing_center_offset
+    return GraspResult(T, closing_centers, s[sel], oid[sel], stats)

@@ -19,10 +19,7 @@ from .sensor import SceneMeshes, render_view, sample_camera_poses, sample_scene_
 from .scene import drop_objects
 from .writer import scene_file_name, view_file_name, write_npz
 
-__all__ = ["GENERATOR_VERSION", "Job", "generate_scene", "scene_rngs"]
-
-#: Version of the data format / generator, stored in the manifest.
-GENERATOR_VERSION = "1.1.0"
+__all__ = ["Job", "generate_scene", "scene_rngs"]
 
 
 @dataclass(frozen=True)
@@ -111,13 +108,13 @@ def generate_scene(job: Job, index: int) -> dict:
     views = [render_view(meshes, cams[k], cast[k], cfg.workspace, rngs[f"view{k}"], cfg.cull_rays) for k in range(cfg.views)]
     t1 = time.perf_counter()
     tm["render"] = t1 - t0
-    confs = [point_confidence(v.points, G.centers, cfg.grasp.d_th) for v in views]
+    confs = [point_confidence(v.points, G.closing_centers, cfg.grasp.d_th) for v in views]
     t0 = time.perf_counter()
     tm["labels"] = t0 - t1
     scene_name = scene_file_name(index)
     grasp_arrays = {
         "grasp_poses": G.poses.astype(np.float32),
-        "grasp_centers": G.centers.astype(np.float32),
+        "grasp_closing_centers": G.closing_centers.astype(np.float32),
         "grasp_scores": G.scores.astype(np.float32),
         "grasp_object_id": G.object_id.astype(np.int16),
     }

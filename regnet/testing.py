@@ -208,7 +208,7 @@ def known_grasp_scene(n: int = 4096, seed: int = 0, n_boxes: int = 3):
     Returns:
         dict with ``points (n, 3)``, ``colors (n, 3)`` in [0, 1],
         ``confidence (n,)``, ``grasp_poses (G, 4, 4)`` (finger-base origins,
-        GripperConfig() depth), ``grasp_centers (G, 3)`` and ``grasp_scores (G,)``,
+        GripperConfig() depth), ``grasp_closing_centers (G, 3)`` and ``grasp_scores (G,)``,
         all numpy float32 (poses float64).
     """
     from .geometry.gripper import GripperConfig
@@ -258,6 +258,6 @@ def known_grasp_scene(n: int = 4096, seed: int = 0, n_boxes: int = 3):
         "colors": colors[perm].astype(np.float32),
         "confidence": conf[perm].astype(np.float32),
         "grasp_poses": np.array(poses),
-        "grasp_centers": centers_a.astype(np.float32),
+        "grasp_closing_centers": centers_a.astype(np.float32),
         "grasp_scores": np.full(len(poses), 0.9, np.float32),
     }

@@ -80,7 +80,7 @@ def test_files_have_documented_keys_dtypes_shapes(dataset: Path) -> None:
             assert N > 1000 and G > 10
             assert view["points"].shape == (N, 3) and view["colors"].shape == (N, 3)
             assert view["object_id"].shape == (N,) and view["confidence"].shape == (N,)
-            assert view["grasp_poses"].shape == (G, 4, 4) and view["grasp_centers"].shape == (G, 3)
+            assert view["grasp_poses"].shape == (G, 4, 4) and view["grasp_closing_centers"].shape == (G, 3)
             assert view["grasp_object_id"].shape == (G,)
             assert view["camera_pose"].shape == (4, 4) and view["camera_intrinsics"].shape == (3, 3)
             assert str(view["scene_file"]) == scene_file_name(i)
@@ -96,13 +96,13 @@ def test_files_have_documented_keys_dtypes_shapes(dataset: Path) -> None:
 
 def test_confidence_matches_recomputation_from_stored_centres(dataset: Path) -> None:
     view = _load(dataset / view_file_name(0, 1))
-    ref = point_confidence_bruteforce(view["points"], view["grasp_centers"], 0.02)
+    ref = point_confidence_bruteforce(view["points"], view["grasp_closing_centers"], 0.02)
     np.testing.assert_allclose(view["confidence"].astype(np.float64), ref, atol=2e-3)
     assert (ref > 0.05).mean() > 0.01  # labels are not trivially zero
     # the centres are the closing-area centres of the stored poses
     T = view["grasp_poses"].astype(np.float64)
     c = closing_center_from_origin(T[:, :3, 3], T[:, :3, :3], GRIPPER)
-    np.testing.assert_allclose(view["grasp_centers"], c, atol=1e-5)
+    np.testing.assert_allclose(view["grasp_closing_centers"], c, atol=1e-5)
     # the rotations follow regnet's convention (proper, z = x cross y)
     R = T[:, :3, :3]
     np.testing.assert_allclose(np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2], atol=1e-5)

@@ -247,7 +247,7 @@ def test_small_model_overfits_a_known_scene_and_detects_its_grasps():
     gs, stages = model.detect_with_stages(s["points"], s["colors"], num_centers=64)
     assert len(gs) >= 16, stages
     assert stages["kept"] == len(gs) and stages["input_points"] == 2048 and not hasattr(model, "last_stages")
-    d = np.linalg.norm(gs.closing_centers[:, None] - s["grasp_centers"][None], axis=-1)
+    d = np.linalg.norm(gs.closing_centers[:, None] - s["grasp_closing_centers"][None], axis=-1)
     R_gt = s["grasp_poses"][:, :3, :3]
     ang = np.stack([rotation_distance(np.broadcast_to(R, R_gt.shape), R_gt) for R in gs.rotations])
     close = ((d < 0.01) & (ang < np.deg2rad(20))).any(axis=1)
