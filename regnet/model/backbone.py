@@ -153,10 +153,14 @@ _FUSED = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
 USE_FUSED = True
 """Use the fused oneDNN linear + ReLU at inference (set False to count FLOPs:
 torch's FLOP counter does not see inside the fused op)."""
-FUSED_TRAINING_MAX = True
+FUSED_TRAINING_MAX = False
 """In training, take the neighbour max of the last shared-MLP layer before
 BN's affine map and ReLU (:meth:`Dense.train_max`; False: normalise every
-neighbour slot, then max, as written in the paper). Same results."""
+neighbour slot, then max, as written in the paper). Same results, but off:
+measured slower on this CPU (``python -m benchmarks.train_step --threads 1``,
+small preset, 4 views: 4.79 vs 4.17 s per fp32 step, 3.81 vs 2.67 s bf16; its
+per-channel ``var_mean`` and max/min passes over the (points x neighbours x
+channels) tensor cost more in the forward pass than BN's own kernel)."""
 
 
 def linear_relu(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
