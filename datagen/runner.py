@@ -7,6 +7,8 @@ import signal
 import threading
 import time
 
+from .writer import pid_alive
+
 __all__ = ["die_with", "init_worker", "run_one", "set_job"]
 
 _JOB = None
@@ -16,16 +18,6 @@ def set_job(job) -> None:
     """Make ``job`` the current job of this process."""
     global _JOB
     _JOB = job
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def die_with(parent_pid: int, poll_s: float = 0.2) -> None:
@@ -45,7 +37,7 @@ def die_with(parent_pid: int, poll_s: float = 0.2) -> None:
     ppid = os.getppid()
 
     def watch() -> None:
-        while _alive(parent_pid) and os.getppid() == ppid:
+        while pid_alive(parent_pid) and os.getppid() == ppid:
             time.sleep(poll_s)
         os._exit(1)
 

@@ -111,7 +111,8 @@ def scene_done(out: str | os.PathLike, index: int, views: int) -> bool:
     return all((out / view_file_name(index, k)).is_file() for k in range(views))
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid exists (signal 0; a process of another user counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -127,7 +128,7 @@ def clean_temp_files(out: str | os.PathLike) -> int:
     for p in Path(out).iterdir():
         if _TMP_RE.match(p.name) and p.is_file():
             pid = p.name[:-4].rsplit(".", 1)[-1]
-            if pid.isdigit() and int(pid) != os.getpid() and _pid_alive(int(pid)):
+            if pid.isdigit() and int(pid) != os.getpid() and pid_alive(int(pid)):
                 continue  # another shard is writing it right now
             try:
                 p.unlink()

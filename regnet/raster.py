@@ -23,12 +23,15 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from .cli import write_atomic
+
 __all__ = ["Fragments", "convex_fragments", "curve_image", "draw_line", "draw_text", "text_width",
            "write_curve_png", "write_png"]
 
 
-def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Writes an ``(H, W, 3)`` uint8 image as PNG (temp file, then rename: never half-written)."""
+def write_png(path: str | os.PathLike, img: np.ndarray, flag: str = "--render") -> None:
+    """Writes an ``(H, W, 3)`` uint8 image as PNG (temp file, then rename: never half-written); a failed
+    write raises InputError naming ``flag``, the argument that gave the path."""
     img = np.ascontiguousarray(img, np.uint8)
     H, W, _ = img.shape
     raw = np.concatenate([np.zeros((H, 1), np.uint8), img.reshape(H, 3 * W)], axis=1).tobytes()
@@ -38,13 +41,7 @@ def write_png(path: str | os.PathLike, img: np.ndarray) -> None:
 
     png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
     png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    tmp = f"{os.fspath(path)}.tmp"
-    try:
-        Path(tmp).write_bytes(png)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    write_atomic(path, lambda tmp: Path(tmp).write_bytes(png), flag)
 
 
 _GLYPH_ROWS = {  # 3 x 5 glyphs, '#' = ink; lower case is drawn as upper case
@@ -221,5 +218,5 @@ def curve_image(series: dict[str, list[float]], width: int = 640, height: int = 
 
 
 def write_curve_png(path: str | os.PathLike, series: dict[str, list[float]], width: int = 640, height: int = 360) -> None:
-    """:func:`curve_image` written as PNG."""
-    write_png(path, curve_image(series, width, height))
+    """:func:`curve_image` written as PNG (a run folder's loss plot: errors name ``--out``)."""
+    write_png(path, curve_image(series, width, height), "--out")

@@ -22,6 +22,7 @@ import numpy as np
 
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
+from .cli import write_atomic
 from .raster import convex_fragments, draw_text, text_width, write_png
 
 __all__ = ["Camera", "SCORE_STOPS", "VIEWS", "export_scene", "gripper_corners", "gripper_quads", "render_grasps",
@@ -437,10 +438,4 @@ def export_scene(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray
         data = header + v.tobytes() + f.tobytes()
     else:
         raise ValueError(f"--export must end in .ply, .glb or .html, got {path!r}")
-    tmp = f"{path}.tmp"
-    try:
-        Path(tmp).write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    write_atomic(path, lambda tmp: Path(tmp).write_bytes(data), "--export")
