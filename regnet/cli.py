@@ -80,6 +80,18 @@ def write_text_atomic(path: str | os.PathLike, text: str, flag: str) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text), flag, suffix=".tmp")
 
 
+def torch_device(name: str, flag: str = "--device"):
+    """``torch.device(name)`` for ``cpu`` or ``cuda[:N]``; InputError where it does not exist here. On CUDA
+    the kernels run as their pure-torch implementations (:mod:`regnet.ops_torch`): no CUDA code ships."""
+    import torch
+
+    if not (name == "cpu" or name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit())):
+        raise InputError(f"{flag} {name}: must be cpu, cuda or cuda:N")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"{flag} {name}: no CUDA device is available to torch here (use --device cpu)")
+    return torch.device(name)
+
+
 def add_verbose(p: argparse.ArgumentParser) -> None:
     """Adds ``--verbose`` (a traceback after the one-line error), unless the parser has it."""
     if "--verbose" not in p._option_string_actions:  # noqa: SLF001 - argparse has no public lookup

@@ -32,6 +32,7 @@ import torch
 
 from .capture import CaptureConfig, PreparedCapture, prepare_capture
 from .checkpoint import CheckpointError, load_checkpoint
+from .cli import torch_device
 from .cloud_io import InputError, check_cloud, check_colors, check_rigid
 from .geometry.frames import invert_pose
 from .geometry.grasp_set import GraspSet
@@ -150,12 +151,9 @@ class GraspDetector:
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
                                   "`python -m regnet.train` and pass --weights RUN/last.pt")
+        dev = torch_device(device)  # before the load: a bad device fails fast
         model, _ = load_checkpoint(p)
-        if device != "cpu":
-            if device.startswith("cuda") and not torch.cuda.is_available():
-                raise InputError(f"--device {device}: no CUDA device is available on this machine")
-            model = model.to(device)
-        return cls(model, **kw)
+        return cls(model.to(dev), **kw)
 
     # ------------------------------------------------------------------ one call
     def __call__(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,

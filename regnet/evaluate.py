@@ -46,7 +46,7 @@ import numpy as np
 from .baselines import antipodal_scores
 from . import cli
 from .checkpoint import load_checkpoint
-from .cli import check_writable, write_text_atomic
+from .cli import check_writable, torch_device, write_text_atomic
 from .cloud_io import load_arrays
 from .data import check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
@@ -276,6 +276,7 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
     p.add_argument("--rank", choices=REFINE_RANKS,
                    help="order of the refined grasps (ModelConfig.refine_rank; default: each checkpoint's own)")
+    p.add_argument("--device", default="cpu", help="torch device of the networks: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
     if args.max_views < 0:
@@ -297,7 +298,8 @@ def _main(argv: list[str]) -> int:
         from .infer import DEFAULT_WEIGHTS
 
         args.weights = [str(DEFAULT_WEIGHTS)]  # the shipped weights
-    models = [(w, load_checkpoint(w)[0]) for w in args.weights]  # a CheckpointError: one line, exit 2
+    device = torch_device(args.device)
+    models = [(w, load_checkpoint(w)[0].to(device)) for w in args.weights]  # a CheckpointError: one line, exit 2
     model = models[0][1]
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
     results = {}

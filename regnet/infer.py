@@ -17,6 +17,7 @@ temporary file and renamed, so an interruption leaves nothing half-written
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -77,48 +78,29 @@ def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict) 
         raise InputError(f"--output must end in .json, .npz or .npy, got {path!r}")
 
 
-def _positive(name: str):
-    def parse(s: str) -> float:
+def _number(name: str, cast, ok, what: str):
+    """An argparse type: ``cast(text)`` that must satisfy ``ok``, else InputError naming ``name`` (and ``what``)."""
+    def parse(text: str):
         try:
-            v = float(s)
+            v = cast(text)
         except ValueError:
-            raise InputError(f"{name} must be a number, got {s!r}") from None
-        if not (np.isfinite(v) and v > 0):
-            raise InputError(f"{name} must be a positive finite number, got {s}")
+            raise InputError(f"{name} must be {'an integer' if cast is int else 'a number'}, got {text!r}") from None
+        if not ok(v):
+            raise InputError(f"{name} must be {what}, got {text}")
         return v
     return parse
 
 
-def _unit_interval(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise InputError(f"--score-threshold must be a number, got {s!r}") from None
-    if not 0.0 <= v < 1.0:
-        raise InputError(f"--score-threshold must be in [0, 1), got {s}")
-    return v
-
-
-def _seed(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise InputError(f"--seed must be an integer, got {s!r}") from None
-    if not 0 <= v < 2**63:
-        raise InputError(f"--seed must be in [0, 2**63), got {s}")
-    return v
+def _positive(name: str):
+    return _number(name, float, lambda v: math.isfinite(v) and v > 0, "a positive finite number")
 
 
 def _positive_int(name: str):
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise InputError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise InputError(f"{name} must be >= 1, got {v}")
-        return v
-    return parse
+    return _number(name, int, lambda v: v >= 1, ">= 1")
+
+
+_unit_interval = _number("--score-threshold", float, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
+_seed = _number("--seed", int, lambda v: 0 <= v < 2**63, "in [0, 2**63)")
 
 
 def build_parser() -> ArgumentParser:
@@ -144,7 +126,7 @@ def build_parser() -> ArgumentParser:
                    help="keep points up to this height above the table, metres (default 0.35)")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--gripper", help="GripperConfig JSON; warns when it differs from the checkpoint's")
-    p.add_argument("--device", default="cpu", help="torch device of the network (cpu, cuda)")
+    p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--top-k", type=_positive_int("--top-k"), default=1000, help="grasps per crop before the view rule")
     p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
     p.add_argument("--views", type=_positive_int("--views"), default=3,

@@ -42,7 +42,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .checkpoint import CheckpointError, checkpoint_meta, read_checkpoint, save_checkpoint
-from .cli import ArgumentParser, run, write_text_atomic
+from .cli import ArgumentParser, run, torch_device, write_text_atomic
 from .cloud_io import InputError
 from .data import ViewDataset, check_view_files, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
@@ -375,19 +375,13 @@ def _targets_to(targets: list[SceneTargets], device: torch.device) -> list[Scene
                                       if isinstance(getattr(t, f.name), torch.Tensor)}) for t in targets]
 
 
-def _device(name: str) -> torch.device:
-    if name == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device cuda: no CUDA device is available to torch here (use --device cpu)")
-    return torch.device(name)
-
-
 def train(cfg: TrainConfig) -> dict:
     """Runs (or, with ``resume``, continues) the run ``cfg``; returns ``{"history": [one record per epoch]}``.
 
     Every setting, data file and the output folder are checked before the first step; problems raise
     :class:`InputError` or :class:`CheckpointError` with one line saying what is wrong."""
     rank, world = _ddp()
-    device = _device(cfg.device)
+    device = torch_device(cfg.device)
     out = Path(cfg.out)
     files, gripper = data_files(cfg, progress=rank == 0 and not cfg.quiet)
     train_files, val_files = split_files(files, cfg.val_fraction, cfg.seed)

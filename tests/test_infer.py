@@ -244,6 +244,8 @@ def _bad_input(case, tmp_path, weights):
             extra = ["--scale", "-1"]
         elif case == "rgbcloud":
             extra = ["--rgb", str(tmp_path / "c.png")]
+        elif case == "device":
+            extra = ["--device", "cuda:0" if not torch.cuda.is_available() else "tpu"]
     return [str(f), "--weights", w, *extra]
 
 
@@ -266,6 +268,7 @@ def _bad_input(case, tmp_path, weights):
     ("scale0", "--scale"),
     ("scaleneg", "--scale"),
     ("rgbcloud", "--rgb needs --depth"),
+    ("device", "--device"),
 ])
 def test_cli_errors(case, words, tmp_path, capsys, weights):
     code, out, err = _run(capsys, _bad_input(case, tmp_path, weights))

@@ -160,7 +160,7 @@ class RegNet(nn.Module):
                 out[b] = torch.cat([pos, extra])
             else:
                 out[b] = torch.randperm(N, generator=generator)[:k] if N >= k else torch.randint(N, (k,), generator=generator)
-        return out
+        return out.to(xyz.device)  # drawn on the CPU generator: the same centres on every device
 
     def region_features(self, xyz: Tensor, feats: Tensor, p_a: Tensor, idx: Tensor) -> Tensor:
         """Grasp-region features ``(B, K, D)``: max-pool over the N_g ball-query
@@ -397,6 +397,8 @@ class RegNet(nn.Module):
         """
         cfg = self.config
         xyz, rgb = prepare_cloud(points, colors, cfg.num_points, cfg.use_rgb, seed)
+        device = next(self.parameters()).device  # sampled on the CPU, computed where the model lives
+        xyz, rgb = xyz.to(device), (rgb.to(device) if rgb is not None else None)
         was_training = self.training
         self.eval()
         try:
@@ -438,6 +440,7 @@ class RegNet(nn.Module):
 
     def to_grasp_set(self, c: Tensor, r: Tensor, t: Tensor, s: Tensor) -> GraspSet:
         """Grasps ``(c, r, theta, score)`` (closing-area centres) as a GraspSet (finger-base origins), best first."""
+        c, r, t, s = (x.detach().cpu() for x in (c, r, t, s))
         R = coding.rotation_from_r_theta(r.double(), t.double())
         origin = coding.origin_from_closing_center(c.double(), R, self.gripper)
         T = torch.eye(4, dtype=torch.float64).repeat(len(s), 1, 1)
