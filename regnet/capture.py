@@ -259,21 +259,56 @@ def find_planes(points: np.ndarray, rng: np.random.Generator, cfg: CaptureConfig
 
 
 def _components(points: np.ndarray, cell: float) -> np.ndarray:
-    """Connected components (26-neighbourhood) of the occupied grid cells: ``(N,)`` int labels 0..C-1."""
-    from scipy import ndimage
+    """Connected components (26-neighbourhood) of the occupied grid cells: ``(N,)`` int labels 0..C-1.
 
+    Pure numpy (scipy's labelling costs a 0.2 s import on every command): the occupied cells are sorted
+    keys, their 13 forward neighbours are found by binary search, and labels shrink to the smallest label
+    of their component by min-propagation along the edges with pointer jumping.
+    """
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
-    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    dims = q.max(axis=0) + 1
-    if int(np.prod(dims)) > 60_000_000:  # a huge extent: coarsen rather than allocate gigabytes
-        f = (np.prod(dims) / 60_000_000) ** (1 / 3)
-        q = (q / f).astype(np.int64)
-        dims = q.max(axis=0) + 1
-    grid = np.zeros(tuple(dims), dtype=bool)
-    grid[q[:, 0], q[:, 1], q[:, 2]] = True
-    lab, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
-    return lab[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
+    q = np.floor((points - points.min(axis=0)) / cell).astype(np.int64) + 1
+    dims = q.max(axis=0) + 2
+    keys, inv = np.unique((q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2], return_inverse=True)
+    n = len(keys)
+    src, dst = [], []
+    for dx, dy, dz in ((a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) > (0, 0, 0)):
+        want = keys + (dx * dims[1] + dy) * dims[2] + dz
+        j = np.minimum(np.searchsorted(keys, want), n - 1)
+        hit = keys[j] == want
+        src.append(np.flatnonzero(hit))
+        dst.append(j[hit])
+    a, b = np.concatenate(src), np.concatenate(dst)
+    lab = np.arange(n)
+    while True:
+        low = np.minimum(lab[a], lab[b])
+        new = lab.copy()
+        np.minimum.at(new, a, low)
+        np.minimum.at(new, b, low)
+        new = new[new]  # pointer jumping: a label points at a label of its component
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    return np.unique(lab, return_inverse=True)[1].reshape(-1)[inv.reshape(-1)]
+
+
+def _convex_hull(xy: np.ndarray) -> np.ndarray:
+    """``(H, 2)`` counter-clockwise hull vertices of 2-D points (Andrew's monotone chain)."""
+    pts = np.unique(xy, axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def chain(seq: np.ndarray) -> list:
+        out: list = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = chain(pts), chain(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
 
 
 def plane_frame(normal: np.ndarray, offset: float, points: np.ndarray) -> np.ndarray:
@@ -296,20 +331,19 @@ def support_region(world_xy: np.ndarray, inlier_xy: np.ndarray, cell: float, min
     connected patch of the plane's inliers (a table top or bin floor is convex; objects standing on it
     project inside, walls rising from its edge and things beside the table outside). All False when the
     patch is narrower than ``min_width`` (a flat strip of a curved object is no table)."""
-    from scipy.spatial import ConvexHull, QhullError
-
     comp = _components(np.column_stack([inlier_xy, np.zeros(len(inlier_xy))]), 2 * cell)
     patch = inlier_xy[comp == np.bincount(comp).argmax()]
     centred = patch - patch.mean(axis=0)
     axes = np.linalg.svd(centred, full_matrices=False)[2] if len(patch) > 2 else np.eye(2)
     if np.ptp(centred @ axes.T, axis=0).min() < min_width:
         return np.zeros(len(world_xy), dtype=bool)
-    try:
-        hull = ConvexHull(patch)
-    except (QhullError, ValueError):
+    hull = _convex_hull(np.round(patch / (cell / 4)) * (cell / 4))  # on a quarter-cell grid: fewer vertices
+    if len(hull) < 3:
         return np.ones(len(world_xy), dtype=bool)
-    eq = hull.equations  # (F, 3): a x + b y + c <= 0 inside
-    return (world_xy @ eq[:, :2].T + eq[:, 2] <= -cell).all(axis=1)
+    edge = np.roll(hull, -1, axis=0) - hull  # counter-clockwise: inside is left of every edge
+    normal = np.column_stack([edge[:, 1], -edge[:, 0]]) / np.linalg.norm(edge, axis=1, keepdims=True)
+    outward = np.einsum("nfk,fk->nf", world_xy[:, None, :] - hull[None], normal)  # signed distance outside
+    return (outward <= -cell).all(axis=1)
 
 
 def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,

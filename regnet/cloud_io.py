@@ -412,6 +412,22 @@ def read_image(path: str, what: str) -> np.ndarray:
     return a
 
 
+def image_size(path: str, what: str) -> tuple[int, int] | None:
+    """``(height, width)`` of a PNG (its IHDR chunk) or ``.npy`` (its header) without decoding the pixels;
+    None for other formats. Raises InputError for a missing file or a damaged header."""
+    if not os.path.exists(path):
+        raise InputError(f"{what} {path}: no such file")
+    if path.lower().endswith(".npy"):
+        with open(path, "rb") as f:
+            shape = npy_header(f, os.path.getsize(path), f"{what} {path}").shape
+        return (int(shape[0]), int(shape[1])) if len(shape) >= 2 else None
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
+        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+    return None
+
+
 def read_depth(path: str, depth_scale: float = 1000.0) -> np.ndarray:
     """``(H, W)`` float64 depth in metres (0 = no reading) from a uint16 PNG or a ``.npy`` array
     (values / ``depth_scale`` = metres; float ``.npy`` in metres take ``depth_scale`` 1)."""

@@ -45,6 +45,10 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt
 
 _MAX_SEED = 2**63 - 1
 
+DEFAULT_VIEWS = 4
+"""Network passes per crop (turned about the table normal between passes): with the shipped weights
+about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
+
 
 class Detections(NamedTuple):
     """What one call returns."""
@@ -136,7 +140,7 @@ class GraspDetector:
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
                  per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
-                 views: int = 3):
+                 views: int = DEFAULT_VIEWS):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .cli import ArgumentParser, check_writable, run, write_atomic, write_text_atomic
-from .cloud_io import InputError, depth_to_cloud, pixel_colors, read_cloud, read_depth, read_extrinsics, read_image
-from .detector import DEFAULT_WEIGHTS, Detections, GraspDetector  # noqa: F401  (re-exported)
+from .cloud_io import (InputError, depth_to_cloud, image_size, pixel_colors, read_cloud, read_depth, read_extrinsics,
+                       read_image)
+from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector  # noqa: F401  (re-exported)
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 
@@ -129,8 +130,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--top-k", type=_positive_int("--top-k"), default=1000, help="grasps per crop before the view rule")
     p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
-    p.add_argument("--views", type=_positive_int("--views"), default=3,
-                   help="network passes per crop, each with the crop turned about the table normal (default 3)")
+    p.add_argument("--views", type=_positive_int("--views"), default=DEFAULT_VIEWS,
+                   help="network passes per crop, each with the crop turned about the table normal "
+                        f"(default {DEFAULT_VIEWS}; more: more distinct grasps, slower)")
     p.add_argument("--score-threshold", type=_unit_interval, default=0.5)
     p.add_argument("--nms", dest="nms", action="store_true", default=True, help="per-object NMS (default)")
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
@@ -153,8 +155,11 @@ def _image_for_depth(path: str, what: str, shape: tuple[int, int]) -> np.ndarray
     return a if a.ndim == 2 else a[:, :, 0]
 
 
-def load_input(args) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None, tuple | None]:
-    """``(points, colors, instance ids per point, flat pixel index per point, depth shape)`` of the CLI's input."""
+def load_input(args, need_colors: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None,
+                                                         np.ndarray | None, tuple | None]:
+    """``(points, colors, instance ids per point, flat pixel index per point, depth shape)`` of the CLI's input.
+    ``need_colors=False`` (a geometry-only model and no picture to draw) checks ``--rgb``'s size and skips
+    decoding it."""
     if (args.cloud is None) == (args.depth is None):
         raise InputError("give either a cloud file or --depth with --intrinsics")
     if args.depth is None:
@@ -171,7 +176,14 @@ def load_input(args) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, 
         if not (depth > 0).any():
             raise InputError(f"--mask {args.mask}: no masked pixel has a depth reading")
     pts, flat = depth_to_cloud(depth, tuple(args.intrinsics))
-    cols = pixel_colors(read_image(args.rgb, "--rgb"), depth.shape, args.rgb)[flat] if args.rgb else None
+    cols = None
+    if args.rgb:
+        size = image_size(args.rgb, "--rgb")
+        if size is not None and size != depth.shape:
+            raise InputError(f"--rgb {args.rgb}: size {size[1]} x {size[0]} differs from the depth image's "
+                             f"{depth.shape[1]} x {depth.shape[0]}")
+        if need_colors or size is None:  # decoding a 1280 x 720 PNG (open3d's import) costs ~0.5 s
+            cols = pixel_colors(read_image(args.rgb, "--rgb"), depth.shape, args.rgb)[flat]
     inst = None
     if args.segmentation:
         seg = _image_for_depth(args.segmentation, "--segmentation", depth.shape)
@@ -216,10 +228,11 @@ def _body(args, p: ArgumentParser) -> int:
             check_output_path(flag, path)
     if args.per_object < 0:
         raise InputError(f"--per-object must be >= 0, got {args.per_object}")
-    pts, cols, inst, flat, shape = load_input(args)
     T = read_extrinsics(args.extrinsics) if args.extrinsics else None
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views)
+    need_colors = det.model.config.use_rgb or bool(args.render or args.export)
+    pts, cols, inst, flat, shape = load_input(args, need_colors)
     det.capture = type(det.capture)(**{**det.capture.__dict__, "workspace_height": args.workspace_height})
     if args.gripper:
         try:

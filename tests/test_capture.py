@@ -160,3 +160,53 @@ def test_user_instances_replace_the_clusters():
         n += len(p)
     cap = prepare_capture(cam, instance=inst, seed=0)
     assert cap.num_objects == 1 and cap.stages["instance_ids"] == [42]
+
+
+def _components_bruteforce(points, cell):
+    """Breadth-first search over occupied cells (26-neighbourhood): a partition to compare with."""
+    q = np.floor((points - points.min(axis=0)) / cell).astype(int)
+    cells = {tuple(c) for c in q}
+    lab, k = {}, 0
+    for c in sorted(cells):
+        if c in lab:
+            continue
+        lab[c], todo = k, [c]
+        while todo:
+            x = todo.pop()
+            for d in np.ndindex(3, 3, 3):
+                y = (x[0] + d[0] - 1, x[1] + d[1] - 1, x[2] + d[2] - 1)
+                if y in cells and y not in lab:
+                    lab[y] = k
+                    todo.append(y)
+        k += 1
+    return np.array([lab[tuple(c)] for c in q])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_components_match_a_breadth_first_search(seed):
+    from regnet.capture import _components
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 0.1, (rng.integers(1, 400), 3)) * rng.uniform(0.2, 1.0, 3)
+    got, ref = _components(pts, 0.01), _components_bruteforce(pts, 0.01)
+    # the same partition: labels map one to one
+    pairs = set(zip(got.tolist(), ref.tolist()))
+    assert len(pairs) == len(set(got.tolist())) == len(set(ref.tolist()))
+    assert set(got.tolist()) == set(range(len(set(got.tolist()))))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_convex_hull_holds_every_point_on_or_inside(seed):
+    from regnet.capture import _convex_hull
+
+    rng = np.random.default_rng(seed)
+    xy = rng.normal(0, 1, (rng.integers(3, 300), 2))
+    h = _convex_hull(xy)
+    edge = np.roll(h, -1, axis=0) - h
+    cross = edge[:, 0] * (xy[:, None, 1] - h[None, :, 1]) - edge[:, 1] * (xy[:, None, 0] - h[None, :, 0])
+    assert (cross >= -1e-9).all()  # counter-clockwise, every point left of (or on) every edge
+    assert all(any(np.allclose(v, p) for p in xy) for v in h)  # vertices are input points
+    # and no vertex is inside the hull of the others (each is extreme in some direction)
+    for i in range(len(h)):
+        d = np.array([edge[i - 1][1] + edge[i][1], -(edge[i - 1][0] + edge[i][0])])  # outward at vertex i
+        assert (xy @ d).max() <= h[i] @ d + 1e-9
