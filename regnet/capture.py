@@ -16,9 +16,10 @@ turns a capture into what the network was trained on, in small pure stages:
 4. :func:`label_objects`: points above the support plane that belong to no
    other large plane, grouped into connected components on a grid; a component
    is an **object** when it stands on the plane (lowest point within
-   ``stand_tolerance``), fits in ``max_object_extent`` and has
-   ``min_object_points``; large or planar components are **structure** (walls,
-   bin rims: kept as obstacles, never grasped); components that float above the
+   ``stand_tolerance``) and has ``min_object_points`` (touching objects form
+   one object); wide flat components and points beyond the support surface are
+   **structure** (walls, bin rims, boards: kept as obstacles, never grasped);
+   components that float above the
    plane (a robot arm) or lie below it (the floor beside a table) are
    **removed**;
 5. :func:`plan_crops`: squares of the training crop's side (``crop_size``,
@@ -55,6 +56,7 @@ __all__ = [
     "prepare_capture",
     "support_region",
     "voxel_downsample",
+    "wall_points",
 ]
 
 TABLE = 0
@@ -98,7 +100,10 @@ class CaptureConfig:
     Seen from above, a ball shows only its upper half and the sensor loses the band where it meets the
     table, so the lowest observed point of a 6 cm toy can be 4 cm up; a hovering arm is higher."""
     max_object_extent: float = 0.3
-    """Components wider than this are structure, not objects, metres."""
+    """Components wider than this and thinner than ``structure_thickness`` are structure, metres; wider
+    ones that are not flat are objects (touching objects in clutter form one component)."""
+    structure_thickness: float = 0.01
+    """RMS distance of a component's points from its best-fit plane below which a wide component is flat."""
     min_support_width: float = 0.12
     """A support plane's largest inlier patch is at least this wide in both directions, metres: a table
     or bin floor, not a flat strip of a can's side."""
@@ -292,6 +297,12 @@ def _components(points: np.ndarray, cell: float) -> np.ndarray:
     return np.unique(lab, return_inverse=True)[1].reshape(-1)[inv.reshape(-1)]
 
 
+def _thickness(points: np.ndarray) -> float:
+    """RMS distance of ``(N, 3)`` points from their least-squares plane, metres."""
+    c = points - points.mean(axis=0)
+    return float(np.linalg.svd(c, full_matrices=False, compute_uv=False)[-1] / np.sqrt(len(points)))
+
+
 def _convex_hull(xy: np.ndarray) -> np.ndarray:
     """``(H, 2)`` counter-clockwise hull vertices of 2-D points (Andrew's monotone chain)."""
     pts = np.unique(xy, axis=0)
@@ -382,8 +393,8 @@ def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,
         elif p[:, 2].min() > cfg.stand_tolerance:
             lab[idx] = REMOVED  # floats above the plane: a robot arm, a hand
             stats["floating"] += 1
-        elif np.ptp(p[:, :2], axis=0).max() > cfg.max_object_extent:
-            lab[idx] = STRUCTURE
+        elif np.ptp(p[:, :2], axis=0).max() > cfg.max_object_extent and _thickness(p) < cfg.structure_thickness:
+            lab[idx] = STRUCTURE  # wide and flat: a board, a wall the plane search missed
             stats["structures"] += 1
         else:
             objects.append(idx)
@@ -392,6 +403,18 @@ def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,
         lab[idx] = k
     stats["objects"] = len(objects)
     return lab, stats
+
+
+def wall_points(planes: list[Plane], up: np.ndarray, region: np.ndarray, cfg: CaptureConfig) -> np.ndarray:
+    """``(N,)`` bool: the inliers of the walls among ``planes``: tilted more than ``cfg.wall_angle_deg`` from
+    the support normal ``up`` and mostly beyond the support surface ``region`` (a bin wall rising from the
+    floor's edge; the side of a box standing on the table is part of the box)."""
+    walls = np.zeros(len(region), dtype=bool)
+    for pl in planes:
+        tilted = np.degrees(np.arccos(min(1.0, abs(float(pl.normal @ up))))) > cfg.wall_angle_deg
+        if tilted and (~region[pl.inliers]).mean() > 0.5:
+            walls[pl.inliers] = True
+    return walls
 
 
 def choose_support(points: np.ndarray, planes: list[Plane], cfg: CaptureConfig):
@@ -409,10 +432,7 @@ def choose_support(points: np.ndarray, planes: list[Plane], cfg: CaptureConfig):
         below = float((world[region, 2] < -cfg.below_tolerance).mean()) if region.any() else 1.0
         if below > cfg.max_below_fraction:
             continue
-        walls = np.zeros(len(points), dtype=bool)
-        for j, other in enumerate(planes):
-            if j != i and np.degrees(np.arccos(min(1.0, abs(float(other.normal @ pl.normal))))) > cfg.wall_angle_deg:
-                walls[other.inliers] = True
+        walls = wall_points(planes[:i] + planes[i + 1:], pl.normal, region, cfg)
         lab, stats = label_objects(world, walls, cfg, region)
         score = (int((lab > 0).sum()), len(pl.inliers))
         if best is None or score > best[0]:
@@ -430,8 +450,9 @@ def plan_crops(world: np.ndarray, labels: np.ndarray, cfg: CaptureConfig) -> lis
     Greedy set cover: each object not yet placed seeds a group that takes the other unplaced objects,
     nearest first, while the group's bounding box stays within ``crop_size - 2 * crop_margin``; the
     group that leaves the fewest crops for a greedy cover of the rest becomes a crop centred on its box,
-    until every object is placed (plain greedy above 20 objects). An object wider than that gets a crop
-    of its own, centred on it. With no object, one crop at the plane's centre.
+    until every object is placed (plain greedy above 20 objects). An object wider than that (a clump of
+    touching objects) gets its own crops, tiles ``crop_size - 2 * crop_margin`` apart over its box. With no
+    object, one crop at the plane's centre.
     """
     K = int(labels.max(initial=0))
     half = cfg.crop_size / 2
@@ -462,7 +483,14 @@ def plan_crops(world: np.ndarray, labels: np.ndarray, cfg: CaptureConfig) -> lis
                 out.append(best)
             return out
 
-        todo, plan = list(range(K)), []
+        todo, plan = [k for k in range(K) if (hi[k] - lo[k]).max() <= inner], []
+        for k in range(K):  # an object (or a clump of touching ones) wider than a crop: tiles over its box
+            if (hi[k] - lo[k]).max() > inner:
+                nx, ny = np.ceil((hi[k] - lo[k]) / inner).astype(int)
+                for cx in np.linspace(lo[k][0] + inner / 2, hi[k][0] - inner / 2, nx) if nx > 1 else [mid[k][0]]:
+                    for cy in np.linspace(lo[k][1] + inner / 2, hi[k][1] - inner / 2, ny) if ny > 1 else [mid[k][1]]:
+                        c = np.array([cx, cy])
+                        plan.append((c - inner / 2, c + inner / 2, [k]))
         while todo:  # greedy set cover with one step of look-ahead: the first square that leaves the fewest
             options = [gather(s, todo) for s in todo]
             if len(todo) > 20:  # the look-ahead costs O(K^4): plain greedy for crowded scenes
@@ -520,11 +548,10 @@ def prepare_capture(points: np.ndarray, colors: np.ndarray | None = None, cfg: C
             world = pts @ T[:3, :3].T + T[:3, 3]
             up = np.array([0.0, 0.0, 1.0])
             planes = find_planes(world, np.random.default_rng(seed), cfg, sensor=T[:3, 3])
-            walls = np.zeros(len(world), dtype=bool)
-            for pl in planes:
-                if np.degrees(np.arccos(min(1.0, abs(float(pl.normal @ up))))) > cfg.wall_angle_deg:
-                    walls[pl.inliers] = True
-            labels, ostats = label_objects(world, walls, cfg)
+            table = np.abs(world[:, 2]) < cfg.plane_distance
+            region = (support_region(world[:, :2], world[table, :2], cfg.cluster_cell) if table.sum() > 2
+                      else np.ones(len(world), dtype=bool))
+            labels, ostats = label_objects(world, wall_points(planes, up, region, cfg), cfg, region)
             st["frame"] = "given extrinsics"
         else:
             if len(pts) < 100:

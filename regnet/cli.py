@@ -131,3 +131,6 @@ def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | Non
         return main(argv)
     except (InputError, CheckpointError, *errors) as e:
         return fail(prog, e, "--verbose" in argv)
+    except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, as a Unix tool killed by SIGPIPE
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141

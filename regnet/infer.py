@@ -138,6 +138,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")
     p.add_argument("--render", help="write a PNG picture of the cloud and grippers")
+    p.add_argument("--render-views", nargs="+", choices=("oblique", "top", "side"), default=["oblique"],
+                   help="the --render picture's views, tiled left to right (default oblique)")
     p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
     p.add_argument("--seed", type=_seed, default=0)
@@ -259,7 +261,7 @@ def _body(args, p: ArgumentParser) -> int:
 
         up = res.T_world_input[2, :3]  # the table normal in the input frame
         if args.render:
-            write_png(args.render, render_grasps(pts, cols, gs, det.gripper, up=up))
+            write_png(args.render, render_grasps(pts, cols, gs, det.gripper, up=up, views=tuple(args.render_views)))
         if args.export:
             export_scene(args.export, pts, cols, gs, det.gripper, up=up)
     if not args.quiet:

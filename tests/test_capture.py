@@ -210,3 +210,29 @@ def test_convex_hull_holds_every_point_on_or_inside(seed):
     for i in range(len(h)):
         d = np.array([edge[i - 1][1] + edge[i][1], -(edge[i - 1][0] + edge[i][0])])  # outward at vertex i
         assert (xy @ d).max() <= h[i] @ d + 1e-9
+
+
+def test_a_clump_wider_than_a_crop_is_an_object_with_tiled_crops():
+    rng = np.random.default_rng(5)
+    x, y = _grid(-0.5, 0.5, -0.3, 0.3, 0.004)
+    table = np.column_stack([x, y, np.zeros_like(x)])
+    clump = np.concatenate([box_surface(cx, 0.0, 0.061, 0.05, 0.06, 0.004) for cx in np.arange(-0.3, 0.31, 0.06)])
+    bx, by = _grid(-0.45, 0.45, 0.2, 0.28, 0.004)
+    board = np.column_stack([bx, by, np.full_like(bx, 0.03)])  # a flat board lying on a spacer: wide and flat
+    spacer = box_surface(-0.4, 0.24, 0.02, 0.02, 0.029, 0.004)
+    world = np.concatenate([table, clump, board, spacer]) + rng.normal(0, 0.0005, (1, 3))
+    cam = world.copy()
+    cam[:, 2] = 0.8 - cam[:, 2]  # a camera 0.8 m above, looking down
+    cfg = CaptureConfig()
+    cap = prepare_capture(cam, cfg=cfg)
+    n0, n1 = len(table), len(table) + len(clump)
+    lab_clump = cap.point_labels[n0:n1][clump[:, 2] > 0.01]
+    k = np.bincount(lab_clump[lab_clump > 0]).argmax()
+    assert k > 0 and (lab_clump == k).mean() > 0.95  # the 0.64 m row of touching boxes (and their sides): one object
+    lab_board = cap.point_labels[n1:n1 + len(board)]
+    assert (lab_board == STRUCTURE).mean() > 0.9  # the wide flat board is structure, never grasped
+    clump_pts = cap.points[cap.labels == k, :2]
+    covered = np.zeros(len(clump_pts), dtype=bool)
+    for c in cap.crops:
+        covered |= (np.abs(clump_pts - c.center_xy) < cfg.crop_size / 2).all(axis=1)
+    assert covered.all() and len([c for c in cap.crops if k in c.objects]) >= 2
