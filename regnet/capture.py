@@ -377,7 +377,7 @@ def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,
     if region is not None:
         lab[~region & (lab == TABLE) & (z > cfg.object_min_height)] = STRUCTURE
     cand = np.flatnonzero((lab == TABLE) & (z > cfg.object_min_height))
-    stats = {"objects": 0, "structures": 0, "floating": 0, "noise": 0}
+    stats = {"objects": 0, "structures": 0, "floating": 0, "specks": 0}
     if len(cand) == 0:
         return lab, stats
     comp = _components(world[cand], cfg.cluster_cell)
@@ -388,8 +388,8 @@ def label_objects(world: np.ndarray, structure: np.ndarray, cfg: CaptureConfig,
         idx = cand[members]
         p = world[idx]
         if len(idx) < cfg.min_object_points:
-            lab[idx] = REMOVED
-            stats["noise"] += 1
+            lab[idx] = REMOVED  # a speck: mostly fragments of an object's rim (as obstacles they cost a toy's grasps)
+            stats["specks"] += 1
         elif p[:, 2].min() > cfg.stand_tolerance:
             lab[idx] = REMOVED  # floats above the plane: a robot arm, a hand
             stats["floating"] += 1

@@ -13,7 +13,10 @@ The pipeline, in small steps (each stage's counts are in :attr:`Detections.stage
 4. each grasp's object: the object label with the most points in its closing
    area; a grasp that closes on no object point (table, wall) is dropped;
 5. per-object non-maximum suppression, the best ``per_object`` grasps of each
-   object, then all objects merged best first; optionally only some objects.
+   object, then all objects merged best first; optionally only some objects;
+   the survivors' hands checked once more against the kept points at full
+   resolution (the voxel grid's means can hide a thin gap), NMS again without
+   those that fail.
 
 Grasps come back in the input's frame (``T_input_grasp``), with
 ``GraspSet.object_ids``. A detector holds no per-call state: one instance may
@@ -30,14 +33,14 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .capture import CaptureConfig, PreparedCapture, prepare_capture
+from .capture import STRUCTURE, CaptureConfig, PreparedCapture, prepare_capture
 from .checkpoint import CheckpointError, load_checkpoint
 from .cli import torch_device
 from .cloud_io import InputError, check_cloud, check_colors, check_rigid
 from .geometry.frames import invert_pose
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .geometry.rules import gripper_counts, view_valid
+from .geometry.rules import gripper_counts, hand_free, view_valid
 from .model.network import RegNet
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
@@ -225,10 +228,9 @@ class GraspDetector:
             if unknown:
                 raise InputError(f"object id(s) {unknown} not found; this capture has objects 1..{cap.num_objects}")
             g = g[np.isin(g.object_ids, sorted(want))]
-        if nms:
-            g = per_object_nms(g, self.per_object, self.nms_translation, self.nms_rotation_deg)
-        else:
-            g = g.sort()
+        T = cap.T_world_input
+        full = pts[cap.point_labels >= STRUCTURE] @ T[:3, :3].T + T[:3, 3]
+        g, st["full_resolution_rejects"] = self._select(g, full, nms)
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
         if cap.num_objects == 0:
@@ -239,6 +241,24 @@ class GraspDetector:
                             "or closed on no object")
         st["seconds"] = round(time.perf_counter() - t0, 3)
         return Detections(g.transform(invert_pose(cap.T_world_input)), cap.T_world_input, cap, st)
+
+    def _select(self, g: GraspSet, full: np.ndarray, nms: bool) -> tuple[GraspSet, int]:
+        """Per-object NMS (when ``nms``), and the hand against the kept points at full resolution (the 4 mm
+        voxel means can hide a thin gap). The check costs about 0.4 ms per grasp on a 1280 x 720 capture, so it
+        runs on the NMS survivors: a survivor that fails is dropped and NMS runs again without it, so a grasp
+        it had suppressed can take its place. Returns the grasps, best first, and how many failed."""
+        if not nms:
+            ok = hand_free(full, g, self.gripper) if len(g) else np.ones(0, dtype=bool)
+            return g[ok].sort(), int((~ok).sum())
+        rejected = 0
+        while True:
+            kept = per_object_nms(g, self.per_object, self.nms_translation, self.nms_rotation_deg)
+            ok = hand_free(full, kept, self.gripper) if len(kept) else np.ones(0, dtype=bool)
+            if ok.all():
+                return kept, rejected
+            rejected += int((~ok).sum())
+            bad = {r.tobytes() for r in kept.array[~ok]}
+            g = g[np.array([r.tobytes() not in bad for r in g.array], dtype=bool)]
 
     def _network(self, cap: PreparedCapture, thr: float, top_k: int, seed: int, bf16: bool,
                  num_centers: int | None, st: dict, virtual_table: bool = False) -> GraspSet:
