@@ -113,10 +113,13 @@ def per_object_nms(grasps: GraspSet, per_object: int, translation: float = 0.03,
     return GraspSet.concatenate(kept).sort() if kept else grasps
 
 
-def _with_object_ids(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
-    data = np.array(grasps.array)
-    data[:, -1] = ids
-    return GraspSet(data, grasps.gripper)
+def keep_objects(grasps: GraspSet, objects, num_objects: int, flag: str = "objects") -> GraspSet:
+    """The grasps on the object ids ``objects``; InputError naming ``flag`` for an id the capture lacks."""
+    want = sorted(set(int(v) for v in objects))
+    unknown = [k for k in want if not 1 <= k <= num_objects]
+    if unknown:
+        raise InputError(f"{flag} {unknown}: not found; this capture has objects 1..{num_objects}")
+    return grasps[np.isin(grasps.object_ids, want)]
 
 
 def _table_grid(xyz: np.ndarray, spacing: float, margin: float = 0.1) -> np.ndarray:
@@ -220,14 +223,10 @@ class GraspDetector:
         g = world_grasps[ok]
         st["after_view_rule"] = len(g)
         ids = assign_objects(cap.points, cap.labels, g, self.gripper)
-        g = _with_object_ids(g, ids)[ids > 0]
+        g = g.with_object_ids(ids)[ids > 0]
         st["on_objects"] = len(g)
         if objects is not None:
-            want = set(int(v) for v in objects)
-            unknown = sorted(want - set(range(1, cap.num_objects + 1)))
-            if unknown:
-                raise InputError(f"object id(s) {unknown} not found; this capture has objects 1..{cap.num_objects}")
-            g = g[np.isin(g.object_ids, sorted(want))]
+            g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input
         full = pts[cap.point_labels >= STRUCTURE] @ T[:3, :3].T + T[:3, 3]
         g, st["full_resolution_rejects"] = self._select(g, full, nms)

@@ -28,7 +28,8 @@ import numpy as np
 from .cli import ArgumentParser, check_writable, run, write_atomic, write_text_atomic
 from .cloud_io import (InputError, depth_to_cloud, image_size, pixel_colors, read_cloud, read_depth, read_extrinsics,
                        read_image)
-from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector  # noqa: F401  (re-exported)
+from .capture import CaptureConfig
+from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector, keep_objects  # noqa: F401
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 
@@ -232,10 +233,9 @@ def _body(args, p: ArgumentParser) -> int:
         raise InputError(f"--per-object must be >= 0, got {args.per_object}")
     T = read_extrinsics(args.extrinsics) if args.extrinsics else None
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
-                                        views=args.views)
+                                        views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height))
     need_colors = det.model.config.use_rgb or bool(args.render or args.export)
     pts, cols, inst, flat, shape = load_input(args, need_colors)
-    det.capture = type(det.capture)(**{**det.capture.__dict__, "workspace_height": args.workspace_height})
     if args.gripper:
         try:
             g = GripperConfig.from_dict(json.loads(Path(args.gripper).read_text()))
@@ -249,10 +249,7 @@ def _body(args, p: ArgumentParser) -> int:
               seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst)
     objects = _selected_objects(args, res, flat, shape)
     if objects is not None:
-        unknown = sorted(set(objects) - set(range(1, res.capture.num_objects + 1)))
-        if unknown:
-            raise InputError(f"--object {unknown}: not found; this capture has objects 1..{res.capture.num_objects}")
-        res = res._replace(grasps=res.grasps[np.isin(res.grasps.object_ids, objects)])
+        res = res._replace(grasps=keep_objects(res.grasps, objects, res.capture.num_objects, "--object"))
     gs, st = res.grasps, res.stages
     if args.output:
         write_output(args.output, gs, det.gripper, st)

@@ -650,6 +650,15 @@ class TestNMS:
     def test_empty(self) -> None:
         assert len(GraspSet.empty().nms()) == 0
 
+    def test_with_object_ids_changes_only_the_ids(self) -> None:
+        gs = _make_set(5)
+        out = gs.with_object_ids(np.array([3, 1, 4, 1, 5]))
+        assert out.object_ids.tolist() == [3, 1, 4, 1, 5]
+        np.testing.assert_array_equal(np.delete(out.array, 15, axis=1), np.delete(gs.array, 15, axis=1))
+        assert gs.with_object_ids(7).object_ids.tolist() == [7] * 5
+        with pytest.raises(ValueError, match="integers"):
+            gs.with_object_ids(np.full(5, 0.5))
+
 
 class TestGraspSetIO:
     def test_save_load_round_trip(self, tmp_path) -> None:

@@ -173,13 +173,8 @@ def test_checkpoint_with_garbage_meta(checkpoint, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def views(tmp_path_factory) -> Path:
-    from datagen.__main__ import main as datagen_main
-
-    out = tmp_path_factory.mktemp("views")
-    assert datagen_main(["--out", str(out), "--scenes", "2", "--views", "1", "--objects", "procedural",
-                         "--scene-type", "simple", "--seed", "5", "--no-progress"]) == 0
-    return out
+def views(procedural_views) -> Path:
+    return procedural_views(views=1, seed=5)
 
 
 def _one_line_exit_2(main, argv, capsys, *words) -> str:

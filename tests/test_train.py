@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from datagen.__main__ import main as datagen_main
 from regnet import load_checkpoint
 from regnet.train import main as train_main
 
@@ -20,11 +19,8 @@ COMMON = ["--preset", "small", "--points", "2048", "--batch-size", "2", "--quiet
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("views")
-    assert datagen_main(["--out", str(out), "--scenes", "2", "--views", "2", "--objects", "procedural",
-                         "--scene-type", "simple", "--seed", "3", "--no-progress"]) == 0
-    return out
+def data(procedural_views) -> Path:
+    return procedural_views(views=2, seed=3)
 
 
 def _history(run: Path) -> list[dict]:

@@ -439,6 +439,14 @@ class GraspSet:
         data[:, _SCORE] = _column(scores, len(self), "scores", 0.0)
         return GraspSet._trusted(data, self._gripper)
 
+    def with_object_ids(self, object_ids: np.ndarray | int) -> "GraspSet":
+        """The same grasps with new ``(n,)`` or scalar integer object ids (-1 = unknown)."""
+        data = np.array(self._data)
+        data[:, _OBJ] = _column(object_ids, len(self), "object_ids", -1.0)
+        if np.any(data[:, _OBJ] != np.round(data[:, _OBJ])):
+            raise ValueError("object_ids must be integers")
+        return GraspSet._trusted(data, self._gripper)
+
     def transform(self, T_new_old: np.ndarray) -> "GraspSet":
         """Change the reference frame: ``T_new_grasp = T_new_old @ T_old_grasp``.
 
