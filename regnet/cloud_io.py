@@ -496,11 +496,12 @@ def check_cloud(points: np.ndarray, name: str = "the cloud") -> np.ndarray:
     return finite
 
 
-def read_extrinsics(path: str) -> np.ndarray:
-    """A rigid 4 x 4 camera-to-world matrix from a text file (4 rows of 4 numbers, spaces or commas):
-    a rotation (orthonormal, det +1, to 1e-3), a translation, and the last row 0 0 0 1."""
+def read_extrinsics(path: str, flag: str = "--extrinsics") -> np.ndarray:
+    """A rigid 4 x 4 matrix from a text file (4 rows of 4 numbers, spaces or commas): a rotation
+    (orthonormal, det +1, to 1e-3), a translation, and the last row 0 0 0 1. ``flag`` names the file
+    in errors (``--extrinsics``: camera to world; ``--camera-pose``: camera to the cloud's frame)."""
     if not os.path.isfile(path):
-        raise InputError(f"--extrinsics {path}: no such file")
+        raise InputError(f"{flag} {path}: no such file")
     try:
         with open(path, "rb") as f:
             delim = "," if b"," in f.read(1 << 12) else None
@@ -508,8 +509,8 @@ def read_extrinsics(path: str) -> np.ndarray:
             warnings.simplefilter("ignore")  # an empty file: "input contained no data"
             T = np.loadtxt(path, dtype=np.float64, delimiter=delim, encoding="latin-1", max_rows=5)
     except (OSError, ValueError) as e:
-        raise InputError(f"--extrinsics {path}: unreadable ({_first_line(e)})") from None
-    return check_rigid(T, f"--extrinsics {path}")
+        raise InputError(f"{flag} {path}: unreadable ({_first_line(e)})") from None
+    return check_rigid(T, f"{flag} {path}")
 
 
 def check_rigid(T: np.ndarray, name: str) -> np.ndarray:

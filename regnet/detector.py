@@ -12,7 +12,10 @@ The pipeline, in small steps (each stage's counts are in :attr:`Detections.stage
    against every kept point, walls included;
 4. each grasp's object: the object label with the most points in its closing
    area; a grasp that closes on no object point (table, wall) is dropped;
-5. per-object non-maximum suppression, the best ``per_object`` grasps of each
+5. selection (:func:`regnet.selection.select`): grasps whose hand reaches into space
+   the camera did not see, or whose observed contacts are not antipodal, are
+   demoted behind those that pass;
+6. per-object non-maximum suppression, the best ``per_object`` grasps of each
    object, then all objects merged best first; optionally only some objects;
    the survivors' hands checked once more against the kept points at full
    resolution (the voxel grid's means can hide a thin gap), NMS again without
@@ -42,6 +45,7 @@ from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .geometry.rules import gripper_counts, hand_free, view_valid
 from .model.network import RegNet
+from .selection import SelectionConfig, select
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
 """The shipped weights, loaded when no path is given."""
@@ -142,17 +146,19 @@ class GraspDetector:
             between passes (the generator views scenes from every azimuth, so each turn is another training-
             like view: about twice the distinct grasps after NMS for three passes, for three times the
             network time).
+        selection: the selection checks' settings, or None for the network's order.
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
                  per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
-                 views: int = DEFAULT_VIEWS):
+                 views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig()):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
         self.per_object = int(per_object)
         self.nms_translation, self.nms_rotation_deg = float(nms_translation), float(nms_rotation_deg)
         self.views = int(views)
+        self.selection = selection
 
     @classmethod
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", **kw) -> "GraspDetector":
@@ -169,7 +175,7 @@ class GraspDetector:
     def __call__(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,
                  nms: bool = True, seed: int = 0, bf16: bool = False, no_table: bool = False,
                  instance: np.ndarray | None = None, objects: tuple[int, ...] | None = None,
-                 num_centers: int | None = None) -> Detections:
+                 num_centers: int | None = None, T_input_camera=None) -> Detections:
         """Grasps for one capture.
 
         Args:
@@ -185,6 +191,9 @@ class GraspDetector:
             instance: ``(N,)`` user instance ids per point (0 = background): objects are these instances.
             objects: only grasps on these object ids (of :attr:`PreparedCapture.labels`).
             num_centers: grasp centres per crop (default: the model's k1).
+            T_input_camera: ``(4, 4)`` pose of the camera that saw the points, in the input frame (default:
+                the identity, the input is in the camera's frame, as unprojected depth; with ``no_table`` and
+                no ``T_world_input`` the input is not a camera frame and the seen-free hand check is skipped).
 
         Raises:
             InputError: bad arguments or a capture without a usable table / workspace.
@@ -201,6 +210,7 @@ class GraspDetector:
         if not isinstance(top_k, (int, np.integer)) or top_k < 1:
             raise InputError(f"top_k must be a positive integer, got {top_k!r}")
         T_given = None if T_world_input is None else check_pose(T_world_input)
+        T_cam = None if T_input_camera is None else check_pose(T_input_camera, "T_input_camera")
         finite = check_cloud(pts)
         pts = pts[finite]
         if col is not None:
@@ -228,8 +238,16 @@ class GraspDetector:
         if objects is not None:
             g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input
-        full = pts[cap.point_labels >= STRUCTURE] @ T[:3, :3].T + T[:3, 3]
-        g, st["full_resolution_rejects"] = self._select(g, full, nms)
+        world = pts @ T[:3, :3].T + T[:3, 3]
+        if self.selection is not None:
+            if T_cam is None and not (no_table and T_given is None):
+                T_cam = np.eye(4)  # the input frame is the camera's
+            T_world_camera = None if T_cam is None else T @ T_cam
+            g, passed = select(g, world, self.gripper, T_world_camera, self.selection, normal_points=cap.points)
+            st["selection_passed"] = int(passed.sum())
+            if T_world_camera is None:
+                st["selection"] = "no camera pose: the seen-free hand check was skipped"
+        g, st["full_resolution_rejects"] = self._select(g, world[cap.point_labels >= STRUCTURE], nms)
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
         if cap.num_objects == 0:

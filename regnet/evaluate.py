@@ -20,7 +20,9 @@ meshes and the table with python-fcl (mesh collision-free ratio).
 
 A robot executes one grasp, so the top-k figures follow the first grasp and
 the first :data:`TOP_K` of every view, in the order ``regnet.infer`` returns
-them (:func:`regnet.postprocess.postprocess`: top-k, view check, NMS): the
+them (:func:`regnet.postprocess.postprocess`: top-k, view check, the selection
+checks of :mod:`regnet.selection` from the view's camera, NMS; ``--no-selection``
+for the network's order): the
 share of views with a grasp, and for the top-1 / top-k grasps the share that
 is scene-collision-free (no scene point in palm or fingers, fingertips above
 the table), mesh-collision-free, their antipodal score (0 when colliding) and
@@ -54,6 +56,7 @@ from .geometry.gripper import GripperConfig
 from .model.config import REFINE_RANKS
 from .geometry.rules import fingertips_above_table, hand_free, view_valid
 from .postprocess import postprocess
+from .selection import SelectionConfig
 
 
 SUCCESS_ANTIPODAL = 0.5
@@ -207,11 +210,13 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
     return build
 
 
-def run(files: list[str], predict, gripper: GripperConfig, collider_for=None) -> dict:
+def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
+        selection: SelectionConfig | None = SelectionConfig()) -> dict:
     """Evaluates ``predict(points, colors) -> GraspSet`` on view files: the
     paper's figures over the predictions' view-valid grasps, and the top-k
     figures over the predictions after ``regnet.infer``'s post-processing
-    (:func:`regnet.postprocess.postprocess` with no further score threshold)."""
+    (:func:`regnet.postprocess.postprocess` with no further score threshold,
+    with ``selection`` from the view's camera; None: the network's order)."""
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
         view, scene = _load_view(f)
@@ -220,7 +225,8 @@ def run(files: list[str], predict, gripper: GripperConfig, collider_for=None) ->
         gs = predict(view["points"].astype(np.float32), col.astype(np.float32))
         collider = collider_for(scene) if collider_for is not None else None
         t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper, collider=collider)
-        ranked = postprocess(gs, view["points"], gripper, score_threshold=None)
+        ranked = postprocess(gs, view["points"], gripper, score_threshold=None,
+                             T_points_camera=view["camera_pose"].astype(np.float64), selection=selection)
         t.add(check_top(ranked, scene["scene_points"], scene["scene_normals"], gripper, collider=collider))
         total.add(t)
         per_type[scene_type_of(scene)].add(t)
@@ -276,6 +282,8 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
     p.add_argument("--rank", choices=REFINE_RANKS,
                    help="order of the refined grasps (ModelConfig.refine_rank; default: each checkpoint's own)")
+    p.add_argument("--no-selection", action="store_true",
+                   help="top-k figures in the network's order, without regnet.selection's checks (infer --no-selection)")
     p.add_argument("--device", default="cpu", help="torch device of the networks: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
@@ -302,23 +310,25 @@ def _main(argv: list[str]) -> int:
     models = [(w, load_checkpoint(w)[0].to(device)) for w in args.weights]  # a CheckpointError: one line, exit 2
     model = models[0][1]
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
+    selection = None if args.no_selection else SelectionConfig()
     results = {}
     for w, m in models:
         if args.rank:
             m.config = dataclasses.replace(m.config, refine_rank=args.rank)
         name = f"REGNet ({m.config.variant})" + (f" {w}" if len(models) > 1 else "")
         results[name] = run(files, lambda pts, col, m=m: m.detect(pts, col, score_threshold=args.score_threshold),
-                            m.gripper, coll)
+                            m.gripper, coll, selection)
     if args.baseline:
         from .baselines import sample_and_evaluate
 
         results["sample-and-evaluate"] = run(files, lambda pts, col: sample_and_evaluate(pts, model.gripper),
-                                             model.gripper, coll)
+                                             model.gripper, coll, selection)
     print(markdown(results))
     if args.json:
         first = next(iter(results.values()))
         write_text_atomic(args.json, json.dumps({"collision_free_ratio": first["collision_free_ratio"],
-                                                 "antipodal_score": first["antipodal_score"], "methods": results},
+                                                 "antipodal_score": first["antipodal_score"],
+                                                 "selection": selection is not None, "methods": results},
                                                 indent=2), "--json")
     return 0
 

@@ -3,8 +3,10 @@
 Reads a cloud (any format of :mod:`regnet.cloud_io`) or a depth image (uint16
 PNG or ``.npy``) with intrinsics and an optional rgb image, runs
 :class:`regnet.detector.GraspDetector` (voxel grid, support plane, objects,
-crops of the training extent, the network, the view rule, per-object NMS), and
-returns the grasps **in the input's own frame**, each with the object it holds:
+crops of the training extent, the network, the view rule, the selection checks
+from the camera's viewpoint (``--camera-pose``; ``--no-selection`` for the
+network's order), per-object NMS), and returns the grasps **in the input's own
+frame**, each with the object it holds:
 a table on stdout, and optionally ``--output grasps.json|.npz|.npy``
 (17-column GraspNet-API), ``--render grasps.png`` (headless picture),
 ``--export scene.ply|.glb|.html``.
@@ -32,6 +34,7 @@ from .capture import CaptureConfig
 from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector, keep_objects  # noqa: F401
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
+from .selection import SelectionConfig
 
 _OUTPUT_EXTS = {"--output": (".json", ".npz", ".npy"), "--render": (".png",), "--export": (".ply", ".glb", ".html")}
 
@@ -122,6 +125,11 @@ def build_parser() -> ArgumentParser:
                    help="only grasps on the objects whose points lie mostly in this pixel box")
     p.add_argument("--scale", type=_positive("--scale"), default=1.0, help="factor to metres for the cloud (0.001 for mm)")
     p.add_argument("--extrinsics", help="4x4 camera-to-world text file (world: z up, table at z = 0)")
+    p.add_argument("--camera-pose", help="4x4 pose of the camera in the cloud's frame, text file (default: the "
+                                         "cloud is in the camera's frame, as --depth gives it)")
+    p.add_argument("--no-selection", action="store_true",
+                   help="the network's order: no demotion of grasps whose hand reaches into space the camera did "
+                        "not see or whose observed contacts are not antipodal (regnet.selection)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=_positive("--workspace-height"), default=0.35,
@@ -232,8 +240,12 @@ def _body(args, p: ArgumentParser) -> int:
     if args.per_object < 0:
         raise InputError(f"--per-object must be >= 0, got {args.per_object}")
     T = read_extrinsics(args.extrinsics) if args.extrinsics else None
+    T_cam = read_extrinsics(args.camera_pose, "--camera-pose") if args.camera_pose else None
+    if T_cam is not None and args.depth:
+        raise InputError("--camera-pose is for cloud files: --depth's cloud is in the camera's frame")
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
-                                        views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height))
+                                        views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
+                                        selection=None if args.no_selection else SelectionConfig())
     need_colors = det.model.config.use_rgb or bool(args.render or args.export)
     pts, cols, inst, flat, shape = load_input(args, need_colors)
     if args.gripper:
@@ -246,7 +258,7 @@ def _body(args, p: ArgumentParser) -> int:
                   "collision checks use yours", file=sys.stderr)
         det.gripper = g
     res = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
-              seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst)
+              seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
     objects = _selected_objects(args, res, flat, shape)
     if objects is not None:
         res = res._replace(grasps=keep_objects(res.grasps, objects, res.capture.num_objects, "--object"))

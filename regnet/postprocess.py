@@ -1,4 +1,4 @@
-"""Post-processing of predicted grasps: threshold, top-k, the view rule, NMS.
+"""Post-processing of predicted grasps: threshold, top-k, the view rule, selection, NMS.
 
 One small pure function over :class:`~regnet.geometry.GraspSet`, shared by the
 timing benchmark, evaluation and inference. The view rule itself (no observed
@@ -16,14 +16,16 @@ import numpy as np
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .geometry.rules import view_valid
+from .selection import SelectionConfig, select
 
 __all__ = ["postprocess", "view_valid"]
 
 
 def postprocess(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, score_threshold: float | None = 0.5,
                 top_k: int = 1000, min_closing_points: int = 16, nms: bool = True,
-                table_z: float | None = 0.0) -> GraspSet:
-    """Score threshold -> top ``top_k`` by score -> the view rule -> NMS.
+                table_z: float | None = 0.0, T_points_camera: np.ndarray | None = None,
+                selection: SelectionConfig | None = None) -> GraspSet:
+    """Score threshold -> top ``top_k`` by score -> the view rule -> selection -> NMS.
 
     Args:
         grasps: the detector's grasps, in the frame of ``points``.
@@ -36,6 +38,11 @@ def postprocess(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, sc
         table_z: table height in that frame, metres (0 in the network's
             gravity-aligned frame), or ``None`` where no table is known (the
             fingertip rule is then skipped).
+        T_points_camera: ``(4, 4)`` pose of the camera that saw ``points``, in their frame, or
+            ``None`` where it is unknown (the seen-free hand check is then skipped).
+        selection: :func:`regnet.selection.select`'s settings (grasps failing its checks are
+            demoted behind those that pass; what ``regnet.infer`` does by default), or ``None``
+            (the default) for the network's order.
 
     Returns:
         the surviving grasps, best first.
@@ -44,4 +51,6 @@ def postprocess(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, sc
         grasps = grasps[grasps.scores > score_threshold]
     grasps = grasps.top_k(top_k)
     grasps = grasps[view_valid(points, grasps, gripper, table_z, min_closing_points)]
+    if selection is not None:
+        grasps, _ = select(grasps, points, gripper, T_points_camera, selection)
     return grasps.nms() if nms else grasps

@@ -135,3 +135,10 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert list(r2["methods"]) == [f"REGNet (w_rn) {ck}", f"REGNet (direct_single) {ck2}"]
     assert r2["collision_free_ratio"] == r2["methods"][f"REGNet (w_rn) {ck}"]["collision_free_ratio"]
     assert r2["methods"][f"REGNet (w_rn) {ck}"]["predicted"] == r["methods"]["REGNet (w_rn)"]["predicted"]
+    # the selection checks change the order only: the paper's figures stay, the JSON says which order ran
+    assert r2["selection"] is True
+    assert evaluate_main(["--data", str(data), "--weights", str(ck), "--no-mesh-check", "--no-selection",
+                          "--json", str(out)]) == 0
+    r3 = json.loads(out.read_text())
+    assert r3["selection"] is False
+    assert r3["collision_free_ratio"] == r2["collision_free_ratio"] and r3["antipodal_score"] == r2["antipodal_score"]

@@ -18,6 +18,7 @@ from regnet.cloud_io import InputError
 from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts, view_valid
 from regnet.infer import GraspDetector, grasps_json, main, write_output
 from regnet.testing import known_grasp_scene
+from regnet.selection import SelectionConfig
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 BIN_INTRINSICS = ["927.17", "927.37", "651.32", "349.62"]
@@ -94,6 +95,28 @@ def test_detector_returns_object_grasps_in_the_input_frame(weights):
     assert set(one.grasps.object_ids.tolist()) == {int(gs.object_ids[0])}
     with pytest.raises(InputError, match="not found"):
         det(pc, s["colors"], T_world_input=T_wc, objects=[9])
+
+
+def test_selection_in_the_detector(weights):
+    pc, s, T_wc = camera_cloud()
+    plain = GraspDetector.from_pretrained(weights, views=1, selection=None)(pc, T_world_input=T_wc,
+                                                                            score_threshold=0.0)
+    assert "selection_passed" not in plain.stages and len(plain.grasps) > 0
+    res = GraspDetector.from_pretrained(weights, views=1)(pc, T_world_input=T_wc, score_threshold=0.0)
+    assert 0 <= res.stages["selection_passed"] <= res.stages["on_objects"]
+    # a check nothing passes demotes every grasp alike: the same grasps, in the same order, scores halved
+    strict = GraspDetector.from_pretrained(weights, views=1, selection=SelectionConfig(min_antipodal=1.0))
+    none = strict(pc, T_world_input=T_wc, score_threshold=0.0)
+    assert none.stages["selection_passed"] == 0
+    np.testing.assert_allclose(none.grasps.poses, plain.grasps.poses, atol=1e-9)
+    np.testing.assert_allclose(none.grasps.scores, plain.grasps.scores * 0.5)
+    # a segmented object without a table is not in a camera frame: the seen-free check is skipped unless a
+    # camera pose is given
+    det = GraspDetector.from_pretrained(weights, views=1)
+    can = det(pc, T_world_input=None, no_table=True, score_threshold=0.0)
+    assert "seen-free hand check was skipped" in can.stages["selection"]
+    with pytest.raises(InputError, match="T_input_camera"):
+        det(pc, T_input_camera=np.ones((4, 4)))
 
 
 def test_a_grasp_through_the_table_is_rejected_by_the_view_rule():
@@ -246,6 +269,11 @@ def _bad_input(case, tmp_path, weights):
             extra = ["--rgb", str(tmp_path / "c.png")]
         elif case == "device":
             extra = ["--device", "cuda:0" if not torch.cuda.is_available() else "tpu"]
+        elif case == "camerapose":
+            extra = ["--camera-pose", str(tmp_path / "none.txt")]
+        elif case == "camerabad":
+            (tmp_path / "cam.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 2 0\n0 0 0 1\n")
+            extra = ["--camera-pose", str(tmp_path / "cam.txt")]
     return [str(f), "--weights", w, *extra]
 
 
@@ -269,6 +297,8 @@ def _bad_input(case, tmp_path, weights):
     ("scaleneg", "--scale"),
     ("rgbcloud", "--rgb needs --depth"),
     ("device", "--device"),
+    ("camerapose", "--camera-pose"),
+    ("camerabad", "--camera-pose"),
 ])
 def test_cli_errors(case, words, tmp_path, capsys, weights):
     code, out, err = _run(capsys, _bad_input(case, tmp_path, weights))

@@ -1,0 +1,250 @@
+"""Grasp selection: which of the network's grasps a robot should try first.
+
+The network's ranking key (the RN's P(y=1)) knows only the sampled input cloud.
+Two checks against the capture itself, both from the observed points and the
+camera they were seen from, decide which grasps go first:
+
+* **seen-free hand**: every sample of the palm and fingers lies in space the
+  camera saw empty, i.e. not behind the observed surface along the camera's
+  rays (:func:`hidden_fraction`). A hand that reaches into unseen space, such
+  as the far finger behind an object, may close on a hidden surface: on
+  held-out generator views this was the main cause of a first grasp that
+  collides with the complete scene.
+* **antipodal contacts in view**: the authors' antipodal score of the grasp
+  computed from the observed points between the fingers and normals estimated
+  from the capture (:func:`view_antipodal`), at least
+  :attr:`SelectionConfig.min_antipodal`.
+
+Grasps that fail either check keep their place in the output but are demoted
+behind every grasp that passes: their score is multiplied by
+:attr:`SelectionConfig.demote` (0.5, so with the network's 0.5 threshold every
+passing grasp outranks every failing one). :func:`select` is applied after the
+view rule and before NMS, by :func:`regnet.postprocess.postprocess` and by
+:class:`regnet.detector.GraspDetector`; how the rule was chosen and what it
+buys: docs/experiments.md.
+
+Frames: ``T_points_camera`` is the camera's pose in the frame of the points and
+grasps (the generator's ``camera_pose`` for its views; the identity for a cloud
+in the camera's own frame, as ``regnet.infer`` reads depth images). The camera
+looks along its +z axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from . import ops
+from .baselines import antipodal_scores
+from .geometry.grasp_set import GraspSet
+from .geometry.gripper import GripperConfig
+from .geometry.rules import HAND_BOXES
+
+__all__ = ["MAX_CELLS", "SelectionConfig", "angular_spacing", "hand_samples", "hidden_fraction", "select", "view_antipodal",
+           "view_normals"]
+
+MAX_CELLS = 4_000_000
+"""Most cells of :func:`hidden_fraction`'s depth buffer (16 MB)."""
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Settings of :func:`select` (lengths in metres)."""
+
+    max_hidden: float = 0.0
+    """Largest share of the hand's samples allowed behind the observed surface (0: none)."""
+    min_antipodal: float = 0.3
+    """Smallest antipodal score of the grasp on the observed points (the authors' score, in [0, 1])."""
+    demote: float = 0.5
+    """Factor on the score of a grasp that fails a check, in [0, 1)."""
+    margin: float = 0.005
+    """A hand sample counts as hidden only this far behind the observed surface (depth noise)."""
+    cell_factor: float = 2.0
+    """The depth buffer's angular cell in multiples of the cloud's ray spacing (:func:`angular_spacing`;
+    1 leaves holes between the rays of a depth image, which would count as seen)."""
+    samples: int = 5
+    """Samples per axis of each hand box (palm, fingers): ``samples**3`` per box."""
+    normal_radius: float = 0.01
+    """Neighbourhood of the normals of the observed points (the baseline's)."""
+    normal_neighbours: int = 30
+
+    def __post_init__(self) -> None:
+        for name in ("max_hidden", "min_antipodal"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+        if not (np.isfinite(self.demote) and 0.0 <= self.demote < 1.0):
+            raise ValueError(f"demote must be in [0, 1), got {self.demote!r}")
+        if not (np.isfinite(self.margin) and self.margin >= 0.0):
+            raise ValueError(f"margin must be a finite number >= 0, got {self.margin!r}")
+        if not (np.isfinite(self.cell_factor) and self.cell_factor > 0.0):
+            raise ValueError(f"cell_factor must be > 0, got {self.cell_factor!r}")
+        if not (np.isfinite(self.normal_radius) and self.normal_radius > 0.0):
+            raise ValueError(f"normal_radius must be > 0, got {self.normal_radius!r}")
+        if int(self.samples) < 2 or int(self.normal_neighbours) < 3:
+            raise ValueError("samples must be >= 2 and normal_neighbours >= 3")
+
+
+def hand_samples(gripper: GripperConfig, samples: int = 5) -> np.ndarray:
+    """``(3 * samples**3, 3)`` points filling the palm and both fingers, in the grasp frame, metres
+    (a regular grid over each of :data:`~regnet.geometry.rules.HAND_BOXES`, faces included)."""
+    out = []
+    for lo, hi in gripper.boxes_array(HAND_BOXES).astype(np.float64):
+        axes = [np.linspace(lo[i], hi[i], samples) for i in range(3)]
+        out.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def _projective(p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(x/z, y/z)`` as ``(n, 2)`` and ``z`` ``(n,)`` of camera-frame points."""
+    z = p_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return p_cam[:, :2] / z[:, None], z
+
+
+def angular_spacing(points_cam: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
+    """The median angle between neighbouring rays of a camera-frame cloud ``(N, 3)``, radians
+    (one pixel's angle, ``1 / fx``, for a cloud unprojected from a depth image)."""
+    pts = points_cam[points_cam[:, 2] > 1e-6]
+    if len(pts) < 4:
+        return 0.0
+    uv, _ = _projective(pts)
+    known = np.zeros((len(uv), 3), np.float32)
+    known[:, :2] = uv
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(uv), size=min(sample, len(uv)), replace=False)
+    d2, _ = ops.three_nn(torch.from_numpy(known[pick])[None], torch.from_numpy(known)[None])
+    # the first neighbour is the point itself; the second is its nearest other ray (duplicates: 0, skipped)
+    d = np.sqrt(d2[0, :, 1].numpy().astype(np.float64))
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else 0.0
+
+
+def hidden_fraction(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig, T_points_camera: np.ndarray,
+                    cell: float | None = None, margin: float = 0.005, samples: int = 5,
+                    cell_factor: float = 2.0) -> np.ndarray:
+    """``(n,)`` share of each grasp's hand samples that lie behind the observed surface.
+
+    The observed points are binned by ray direction (square cells of ``cell``
+    radians in ``x/z``, ``y/z`` of the camera frame) into a depth buffer holding
+    the nearest depth per cell. A hand sample is hidden when its cell holds a
+    point more than ``margin`` nearer the camera than the sample. Cells without
+    a point (nothing seen there, or the ray passed the scene) and samples
+    behind the camera count as seen. The buffer spans the cloud's rays; where
+    that would take more than :data:`MAX_CELLS` cells (a very wide cloud), the
+    cell is enlarged to fit.
+
+    Args:
+        points: ``(N, 3)`` observed cloud, metres, the grasps' frame.
+        grasps: ``n`` grasps.
+        gripper: their gripper.
+        T_points_camera: ``(4, 4)`` camera pose in that frame (camera looking along +z).
+        cell: the buffer's angular cell, radians; None: ``cell_factor`` times the cloud's
+            :func:`angular_spacing`.
+        margin: metres.
+        samples: grid samples per axis of each hand box.
+        cell_factor: see ``cell``.
+    """
+    n = len(grasps)
+    if n == 0 or len(points) == 0:
+        return np.zeros(n)
+    T_cam = torch.from_numpy(np.linalg.inv(np.asarray(T_points_camera, dtype=np.float64))).float()
+    Rc, tc = T_cam[:3, :3], T_cam[:3, 3]
+    pc = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)) @ Rc.T + tc
+    pc = pc[pc[:, 2] > 1e-6]
+    if len(pc) == 0:
+        return np.zeros(n)
+    if cell is None:
+        cell = cell_factor * angular_spacing(pc.numpy())
+    if not cell > 0:
+        return np.zeros(n)
+    z = pc[:, 2]
+    uv = pc[:, :2] / z[:, None]
+    lo, hi = uv.min(dim=0).values, uv.max(dim=0).values
+    cell = max(float(cell), float(torch.sqrt(torch.prod(hi - lo + 1e-9) / MAX_CELLS)))
+    span = (torch.floor((hi - lo) / cell).long() + 1).tolist()
+    ij = torch.floor((uv - lo) / cell).long()
+    ij[:, 0].clamp_(max=span[0] - 1)
+    ij[:, 1].clamp_(max=span[1] - 1)
+    zbuf = torch.full((span[0] * span[1],), float("inf"))
+    zbuf.scatter_reduce_(0, ij[:, 0] * span[1] + ij[:, 1], z, "amin")
+    hs = torch.from_numpy(hand_samples(gripper, samples)).float()
+    # hand samples in the camera frame: T_cam_points @ T_points_grasp @ sample
+    R = Rc @ torch.tensor(grasps.rotations, dtype=torch.float32)  # (n, 3, 3)
+    t = torch.tensor(grasps.origins, dtype=torch.float32) @ Rc.T + tc
+    q = (hs @ R.transpose(1, 2) + t[:, None, :]).reshape(-1, 3)
+    qz = q[:, 2]
+    front = qz > 1e-6
+    qij = torch.floor((q[:, :2] / qz.clamp(min=1e-6)[:, None] - lo) / cell)
+    inside = front & (qij[:, 0] >= 0) & (qij[:, 0] < span[0]) & (qij[:, 1] >= 0) & (qij[:, 1] < span[1])
+    k = torch.where(inside, qij[:, 0] * span[1] + qij[:, 1], torch.zeros_like(qz)).long()
+    hidden = inside & (qz > zbuf[k] + margin)
+    return hidden.reshape(n, -1).double().mean(dim=1).numpy()
+
+
+def view_normals(points: np.ndarray, index: np.ndarray, radius: float = 0.01, k: int = 30) -> np.ndarray:
+    """``(len(index), 3)`` unit normals of ``points[index]`` by PCA of their first ``k`` neighbours
+    within ``radius`` among ``points (N, 3)`` (sign arbitrary: the antipodal score takes absolute values)."""
+    if len(index) == 0:
+        return np.zeros((0, 3), np.float32)
+    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
+    q = xyz[:, torch.from_numpy(np.asarray(index, dtype=np.int64))]
+    idx, cnt = ops.ball_query(xyz, q, float(radius), int(k))
+    nb = xyz[0][idx[0]]  # (m, k, 3); the kernel pads with the first hit
+    centred = nb - nb.mean(dim=1, keepdim=True)
+    _, vecs = torch.linalg.eigh((centred.transpose(1, 2) @ centred).double())
+    return vecs[..., 0].float().numpy()
+
+
+def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig, radius: float = 0.01,
+                   k: int = 30) -> np.ndarray:
+    """``(n,)`` the authors' antipodal score of each grasp on the observed points ``(N, 3)``, with
+    normals estimated from them (only at the points between some grasp's fingers)."""
+    if len(grasps) == 0 or len(points) == 0:
+        return np.zeros(len(grasps))
+    from .geometry.rules import CLOSING_BOX, kernel_inputs
+
+    xyz, c, R = kernel_inputs(points, grasps)
+    box = gripper.boxes()[CLOSING_BOX].astype(np.float32)
+    _, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], 256)
+    idx, count = idx[0].numpy(), count[0].numpy()
+    used = np.unique(np.concatenate([idx[i, : min(int(count[i]), 256)] for i in range(len(grasps))] + [[]]).astype(np.int64))
+    normals = np.zeros((len(points), 3), np.float32)
+    normals[used] = view_normals(points, used, radius, k)
+    return antipodal_scores(points, normals, grasps, gripper)
+
+
+def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_points_camera: np.ndarray | None,
+           cfg: SelectionConfig = SelectionConfig(), cell: float | None = None,
+           normal_points: np.ndarray | None = None) -> tuple[GraspSet, np.ndarray]:
+    """The grasps with the scores of those that fail a check multiplied by ``cfg.demote``, best first.
+
+    Args:
+        grasps: view-valid grasps in the frame of ``points``.
+        points: ``(N, 3)`` observed cloud, metres (full resolution: the depth buffer's rays).
+        gripper: the gripper.
+        T_points_camera: ``(4, 4)`` camera pose in that frame, or None where it is unknown (the
+            seen-free check is then skipped).
+        cfg: the checks' settings.
+        cell: the depth buffer's angular cell, radians (None: ``cfg.cell_factor`` times the
+            ray spacing of ``points``).
+        normal_points: the cloud for the normals and antipodal score (default ``points``; a
+            voxel-downsampled copy is faster on large captures).
+
+    Returns:
+        ``(grasps, passed)``: the re-scored grasps sorted best first, and ``(n,)`` bool, in that order,
+        whether each passed both checks.
+    """
+    n = len(grasps)
+    if n == 0:
+        return grasps, np.zeros(0, dtype=bool)
+    npts = points if normal_points is None else normal_points
+    ok = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours) >= cfg.min_antipodal
+    if T_points_camera is not None:
+        ok &= hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
+                              cfg.cell_factor) <= cfg.max_hidden
+    scores = np.where(ok, grasps.scores, grasps.scores * cfg.demote)
+    order = np.argsort(-scores, kind="stable")
+    return grasps.with_scores(scores)[order], ok[order]

@@ -1,0 +1,175 @@
+"""Tests for regnet.selection: the seen-free hand check, the antipodal score on the view, the demotion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from regnet.baselines import antipodal_scores
+from regnet.geometry import GraspSet, GripperConfig
+from regnet.postprocess import postprocess
+from regnet.selection import SelectionConfig, angular_spacing, hand_samples, hidden_fraction, select, view_antipodal
+
+G = GripperConfig()
+FX = 200.0  # pixels per unit of x/z: one pixel is 0.005 rad
+
+
+def rays(size: int = 200, fx: float = FX) -> np.ndarray:
+    """``(size*size, 3)`` unit ray directions of a pinhole camera looking along +z."""
+    u = (np.arange(size) - (size - 1) / 2) / fx
+    uu, vv = np.meshgrid(u, u, indexing="ij")
+    d = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def square_scene_depth(uv: np.ndarray) -> np.ndarray:
+    """Depth (z) along the rays ``uv = (x/z, y/z)`` of a wall at z = 1 behind a square patch at z = 0.7
+    covering |x/z|, |y/z| <= 0.1."""
+    return np.where(np.all(np.abs(uv) <= 0.1, axis=1), 0.7, 1.0)
+
+
+def square_scene_cloud() -> np.ndarray:
+    d = rays()
+    uv = d[:, :2] / d[:, 2:]
+    return d / d[:, 2:] * square_scene_depth(uv)[:, None]
+
+
+R_ALONG_Z = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+"""A grasp frame approaching along the camera's +z, closing along its x (columns: approach, closing, minor)."""
+
+
+def grasps_at(origins, R=R_ALONG_Z) -> GraspSet:
+    T = np.tile(np.eye(4), (len(origins), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = origins
+    return GraspSet.from_poses(T, gripper=G)
+
+
+def analytic_hidden(gs: GraspSet, margin: float, cell: float):
+    """Per grasp: the share of hand samples whose ray meets the scene nearer than the sample by more
+    than ``margin`` (the exact answer), and the share of samples within two cells of the patch's edge
+    (where a binned depth buffer may differ)."""
+    hs = hand_samples(G)
+    exact, edge = [], []
+    for T in gs.poses:
+        q = hs @ T[:3, :3].T + T[:3, 3]
+        uv = q[:, :2] / q[:, 2:]
+        exact.append(np.mean(square_scene_depth(uv) < q[:, 2] - margin))
+        edge.append(np.mean(np.any(np.abs(np.abs(uv) - 0.1) < 2 * cell, axis=1)))
+    return np.array(exact), np.array(edge)
+
+
+def test_angular_spacing_is_one_pixel():
+    assert angular_spacing(square_scene_cloud()) == pytest.approx(1 / FX, rel=0.02)
+
+
+def test_hidden_fraction_against_the_exact_scene():
+    cloud = square_scene_cloud()
+    gs = grasps_at([[0.15, 0.15, 0.5],  # in front of the wall, nothing between it and the camera
+                    [0.0, 0.0, 0.8],  # behind the patch: every sample hidden
+                    [0.07, 0.0, 0.8],  # straddling the patch's edge
+                    [0.0, 0.0, 0.6]])  # in front of the patch
+    frac = hidden_fraction(cloud, gs, G, np.eye(4))
+    exact, edge = analytic_hidden(gs, 0.005, 2 / FX)
+    assert frac[0] == 0.0 and frac[3] == 0.0
+    assert frac[1] == 1.0
+    assert 0.1 < exact[2] < 0.9  # the straddling case is a real mixture
+    assert np.all(np.abs(frac - exact) <= edge + 1e-9)
+
+
+def test_hidden_fraction_is_frame_independent():
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = q, rng.normal(size=3)  # T_world_camera
+    cloud = square_scene_cloud()
+    gs = grasps_at([[0.15, 0.15, 0.5], [0.0, 0.0, 0.8], [0.07, 0.0, 0.8]])
+    base = hidden_fraction(cloud, gs, G, np.eye(4))
+    moved = hidden_fraction(cloud @ T[:3, :3].T + T[:3, 3], gs.transform(T), G, T)
+    np.testing.assert_allclose(moved, base, atol=1e-9)
+
+
+def test_hidden_fraction_margin_and_empty_cells():
+    cloud = square_scene_cloud()
+    # 4 mm behind the wall's surface at most: within a 5 cm margin nothing is hidden
+    gs = grasps_at([[0.0, 0.0, 0.8]])
+    assert hidden_fraction(cloud, gs, G, np.eye(4), margin=0.2)[0] == 0.0
+    # rays outside the cloud's field of view count as seen
+    far = grasps_at([[2.0, 0.0, 1.5]])
+    assert hidden_fraction(cloud, far, G, np.eye(4))[0] == 0.0
+
+
+def sphere_scene(center=(0.0, 0.0, 0.6), radius=0.025):
+    """Observed points (a 0.0025 rad ray grid) of a ball in front of a wall at z = 1, and the ball's points
+    with their exact normals."""
+    d = rays(400, 400.0)
+    c = np.asarray(center)
+    b = d @ c
+    disc = b**2 - (c @ c - radius**2)
+    t = np.where(disc > 0, b - np.sqrt(np.clip(disc, 0, None)), np.inf)
+    t = np.minimum(t, 1.0 / d[:, 2])
+    p = d * t[:, None]
+    on_ball = np.abs(np.linalg.norm(p - c, axis=1) - radius) < 1e-6
+    n = (p[on_ball] - c) / radius
+    return p, p[on_ball], n
+
+
+def test_view_antipodal_matches_exact_normals():
+    cloud, ball, normals = sphere_scene()
+    rng = np.random.default_rng(0)
+    origins, rots = [], []
+    for a in rng.uniform(0, np.pi, 6):  # approach along +z, closing axis turned about it
+        ca, sa = np.cos(a), np.sin(a)
+        R = np.array([[0.0, ca, -sa], [0.0, sa, ca], [1.0, 0.0, 0.0]])
+        rots.append(R)
+        origins.append(np.array([0.0, 0.0, 0.6]) - R[:, 0] * G.depth / 2)
+    T = np.tile(np.eye(4), (len(rots), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = np.array(rots), np.array(origins)
+    gs = GraspSet.from_poses(T, gripper=G)
+    est = view_antipodal(cloud, gs, G)
+    exact = antipodal_scores(cloud[np.abs(np.linalg.norm(cloud - [0, 0, 0.6], axis=1) - 0.025) < 1e-6],
+                             normals, gs, G)
+    assert np.all(exact > 0.5)  # a ball closed across its silhouette is antipodal from every side
+    np.testing.assert_allclose(est, exact, atol=0.1)
+
+
+def test_select_demotes_a_hand_in_unseen_space():
+    cloud, _, _ = sphere_scene()
+    c = np.array([0.0, 0.0, 0.6])
+    front = grasps_at([c - [0, 0, G.depth / 2]])  # from the camera's side
+    R_back = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+    R_back[:, 2] = np.cross(R_back[:, 0], R_back[:, 1])
+    back = grasps_at([c + [0, 0, G.depth / 2]], R_back)  # from behind the ball: the palm lies in its shadow
+    gs = GraspSet.concatenate([front.with_scores(0.6), back.with_scores(0.9)])
+    assert hidden_fraction(cloud, gs, G, np.eye(4))[1] > 0
+    out, passed = select(gs, cloud, G, np.eye(4))
+    np.testing.assert_array_equal(passed, [True, False])
+    np.testing.assert_allclose(out.scores, [0.6, 0.45])  # the failing grasp's score halved, after the other
+    np.testing.assert_allclose(out.origins, gs.origins)
+    # without a camera only the antipodal check runs: both pass, the network's order stays
+    out, passed = select(gs, cloud, G, None)
+    assert passed.all() and np.allclose(out.scores, [0.9, 0.6])
+    # a stricter antipodal bound fails both: both demoted, the order kept
+    out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=1.0))
+    assert not passed.any() and np.allclose(out.scores, [0.45, 0.3])
+    # the same through postprocess
+    ranked = postprocess(gs, cloud, G, score_threshold=None, nms=False, table_z=None, T_points_camera=np.eye(4),
+                         selection=SelectionConfig())
+    np.testing.assert_allclose(ranked.scores, [0.6, 0.45])
+    plain = postprocess(gs, cloud, G, score_threshold=None, nms=False, table_z=None)
+    np.testing.assert_allclose(plain.scores, [0.9, 0.6])
+
+
+@pytest.mark.parametrize("kw", [dict(max_hidden=-0.1), dict(min_antipodal=1.5), dict(demote=1.0),
+                                dict(margin=float("nan")), dict(cell_factor=0.0), dict(samples=1),
+                                dict(normal_radius=0.0)])
+def test_selection_config_refuses_bad_values(kw):
+    with pytest.raises(ValueError):
+        SelectionConfig(**kw)
+
+
+def test_empty_inputs():
+    out, passed = select(GraspSet.empty(G), np.zeros((0, 3)), G, np.eye(4))
+    assert len(out) == 0 and passed.shape == (0,)
+    assert hidden_fraction(np.zeros((0, 3)), grasps_at([[0, 0, 0.5]]), G, np.eye(4)).tolist() == [0.0]
