@@ -19,10 +19,12 @@ the palm and fingers of every view-valid grasp against the scene's object
 meshes and the table with python-fcl (mesh collision-free ratio).
 
 A robot executes one grasp, so the top-k figures follow the first grasp and
-the first :data:`TOP_K` of every view, in the order ``regnet.infer`` returns
-them (:func:`regnet.postprocess.postprocess`: top-k, view check, the selection
-checks of :mod:`regnet.selection` from the view's camera, NMS; ``--no-selection``
-for the network's order): the
+the first :data:`TOP_K` of every view, as ``regnet.infer`` returns them: the
+:class:`~regnet.detector.GraspDetector` with infer's defaults on the view's
+cloud, given the view's world frame and camera pose (``--top-k-from
+postprocess``: the paper's single network pass after
+:func:`regnet.postprocess.postprocess`: top-k, view check, selection, NMS;
+``--no-selection``: without the selection checks of :mod:`regnet.selection`): the
 share of views with a grasp, and for the top-1 / top-k grasps the share that
 is scene-collision-free (no scene point in palm or fingers, fingertips above
 the table), mesh-collision-free, their antipodal score (0 when colliding) and
@@ -49,7 +51,7 @@ from .baselines import antipodal_scores
 from . import cli
 from .checkpoint import load_checkpoint
 from .cli import check_writable, torch_device, write_text_atomic
-from .cloud_io import load_arrays
+from .cloud_io import InputError, load_arrays
 from .data import check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
@@ -57,6 +59,7 @@ from .model.config import REFINE_RANKS
 from .geometry.rules import fingertips_above_table, hand_free, view_valid
 from .postprocess import postprocess
 from .selection import SelectionConfig
+from .detector import DEFAULT_VIEWS, GraspDetector
 
 
 SUCCESS_ANTIPODAL = 0.5
@@ -211,22 +214,33 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
 
 
 def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
-        selection: SelectionConfig | None = SelectionConfig()) -> dict:
+        selection: SelectionConfig | None = SelectionConfig(), detector=None, score_threshold: float = 0.5) -> dict:
     """Evaluates ``predict(points, colors) -> GraspSet`` on view files: the
     paper's figures over the predictions' view-valid grasps, and the top-k
-    figures over the predictions after ``regnet.infer``'s post-processing
-    (:func:`regnet.postprocess.postprocess` with no further score threshold,
-    with ``selection`` from the view's camera; None: the network's order)."""
+    figures over what ``regnet.infer`` returns: the ``detector``'s grasps for
+    the view's cloud (given its world frame and its camera's pose), or, without
+    one, the predictions after :func:`regnet.postprocess.postprocess` (no
+    further score threshold; ``selection`` from the view's camera, None: the
+    network's order)."""
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
         view, scene = _load_view(f)
         col = view["colors"]
-        col = col / 255.0 if col.dtype == np.uint8 else col
-        gs = predict(view["points"].astype(np.float32), col.astype(np.float32))
+        col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
+        pts = view["points"].astype(np.float32)
+        gs = predict(pts, col)
         collider = collider_for(scene) if collider_for is not None else None
         t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper, collider=collider)
-        ranked = postprocess(gs, view["points"], gripper, score_threshold=None,
-                             T_points_camera=view["camera_pose"].astype(np.float64), selection=selection)
+        T_world_camera = view["camera_pose"].astype(np.float64)
+        if detector is not None:
+            try:
+                ranked = detector(pts, col, T_world_input=np.eye(4), T_input_camera=T_world_camera,
+                                  score_threshold=score_threshold).grasps
+            except InputError:  # no object found on the table: no grasp, as regnet.infer would answer
+                ranked = GraspSet.empty(gripper)
+        else:
+            ranked = postprocess(gs, view["points"], gripper, score_threshold=None, T_points_camera=T_world_camera,
+                                 selection=selection)
         t.add(check_top(ranked, scene["scene_points"], scene["scene_normals"], gripper, collider=collider))
         total.add(t)
         per_type[scene_type_of(scene)].add(t)
@@ -284,9 +298,16 @@ def _main(argv: list[str]) -> int:
                    help="order of the refined grasps (ModelConfig.refine_rank; default: each checkpoint's own)")
     p.add_argument("--no-selection", action="store_true",
                    help="top-k figures in the network's order, without regnet.selection's checks (infer --no-selection)")
+    p.add_argument("--top-k-from", choices=("detector", "postprocess"), default="detector",
+                   help="the top-k figures' grasps: regnet.infer's detector on each view's cloud (default), or the "
+                        "single network pass of the paper's figures after regnet.postprocess")
+    p.add_argument("--views", type=int, default=DEFAULT_VIEWS,
+                   help=f"the detector's network passes per crop (infer --views, default {DEFAULT_VIEWS})")
     p.add_argument("--device", default="cpu", help="torch device of the networks: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
+    if args.views < 1:
+        p.error(f"--views {args.views}: must be >= 1")
     if args.max_views < 0:
         p.error(f"--max-views {args.max_views}: must be >= 0 (0 = every view)")
     if not math.isfinite(args.score_threshold):
@@ -316,8 +337,9 @@ def _main(argv: list[str]) -> int:
         if args.rank:
             m.config = dataclasses.replace(m.config, refine_rank=args.rank)
         name = f"REGNet ({m.config.variant})" + (f" {w}" if len(models) > 1 else "")
+        det = GraspDetector(m, views=args.views, selection=selection) if args.top_k_from == "detector" else None
         results[name] = run(files, lambda pts, col, m=m: m.detect(pts, col, score_threshold=args.score_threshold),
-                            m.gripper, coll, selection)
+                            m.gripper, coll, selection, det, args.score_threshold)
     if args.baseline:
         from .baselines import sample_and_evaluate
 
@@ -328,7 +350,8 @@ def _main(argv: list[str]) -> int:
         first = next(iter(results.values()))
         write_text_atomic(args.json, json.dumps({"collision_free_ratio": first["collision_free_ratio"],
                                                  "antipodal_score": first["antipodal_score"],
-                                                 "selection": selection is not None, "methods": results},
+                                                 "selection": selection is not None, "top_k_from": args.top_k_from,
+                                                 "methods": results},
                                                 indent=2), "--json")
     return 0
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -140,5 +141,20 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert evaluate_main(["--data", str(data), "--weights", str(ck), "--no-mesh-check", "--no-selection",
                           "--json", str(out)]) == 0
     r3 = json.loads(out.read_text())
-    assert r3["selection"] is False
+    assert r3["selection"] is False and r3["top_k_from"] == "detector"
     assert r3["collision_free_ratio"] == r2["collision_free_ratio"] and r3["antipodal_score"] == r2["antipodal_score"]
+    # the top-k figures count what the detector returns for each view's cloud, given its camera
+    from regnet.data import view_files
+    from regnet.evaluate import run
+
+    calls = []
+
+    def detector(points, colors, **kw):
+        calls.append(kw)
+        return SimpleNamespace(grasps=GraspSet.empty(g))  # no grasp: every top-1 figure is 0
+
+    g = GripperConfig()
+    files = view_files(str(data))
+    res = run(files, lambda pts, col: GraspSet.empty(g), g, None, detector=detector)
+    assert len(calls) == 2 and res["views_with_grasp"] == 0.0 and res["top1_success"] == 0.0
+    assert all(np.array_equal(c["T_world_input"], np.eye(4)) and c["T_input_camera"].shape == (4, 4) for c in calls)
