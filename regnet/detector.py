@@ -93,6 +93,20 @@ def check_pose(T, name: str = "T_world_input") -> np.ndarray:
     return check_rigid(T, name)
 
 
+def _default_camera(points: np.ndarray, no_table_frame: bool) -> tuple[np.ndarray | None, str]:
+    """The camera pose assumed when none is given: the input frame's origin, looking along +z (a depth
+    image's cloud, a cloud in its camera's frame), unless the input is a ``no_table`` object frame or more
+    than 2% of its points lie at z <= 0 (not in front of a camera there). Returns the pose (or None: the
+    seen-free check is skipped) and a note for the stages."""
+    if no_table_frame:
+        return None, "no camera pose (a --no-table frame): the seen-free hand check was skipped"
+    behind = float(np.mean(points[:, 2] <= 0.0)) if len(points) else 0.0
+    if behind > 0.02:
+        return None, (f"{behind:.0%} of the points lie at z <= 0, so the input is not a camera frame: the seen-free "
+                      "hand check was skipped (give the camera's pose: T_input_camera, --camera-pose)")
+    return np.eye(4), "camera at the input frame's origin"
+
+
 def assign_objects(world: np.ndarray, labels: np.ndarray, grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
     """``(n,)`` int: for each grasp (world frame) the object label with the most points in its closing
     area, 0 where it holds no object point."""
@@ -240,13 +254,11 @@ class GraspDetector:
         T = cap.T_world_input
         world = pts @ T[:3, :3].T + T[:3, 3]
         if self.selection is not None:
-            if T_cam is None and not (no_table and T_given is None):
-                T_cam = np.eye(4)  # the input frame is the camera's
+            if T_cam is None:
+                T_cam, st["selection"] = _default_camera(pts, no_table and T_given is None)
             T_world_camera = None if T_cam is None else T @ T_cam
             g, passed = select(g, world, self.gripper, T_world_camera, self.selection, normal_points=cap.points)
             st["selection_passed"] = int(passed.sum())
-            if T_world_camera is None:
-                st["selection"] = "no camera pose: the seen-free hand check was skipped"
         g, st["full_resolution_rejects"] = self._select(g, world[cap.point_labels >= STRUCTURE], nms)
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))

@@ -279,6 +279,8 @@ def _body(args, p: ArgumentParser) -> int:
         print(grasp_table(gs, args.show))
         if not len(gs) and "reason" in st:
             print(f"no grasps: {st['reason']}", file=sys.stderr)
+        if "skipped" in st.get("selection", "") and not args.no_table:
+            print(f"warning: {st['selection']}", file=sys.stderr)
         if args.verbose:
             print(json.dumps(st))
     return 0

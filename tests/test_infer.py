@@ -117,6 +117,15 @@ def test_selection_in_the_detector(weights):
     assert "seen-free hand check was skipped" in can.stages["selection"]
     with pytest.raises(InputError, match="T_input_camera"):
         det(pc, T_input_camera=np.ones((4, 4)))
+    # a cloud in a world frame (camera 0.7 m away, half the points at z <= 0) is no camera frame: the check is
+    # skipped with a note rather than run from a wrong viewpoint; given the camera's pose it runs
+    pw = pc @ T_wc[:3, :3].T + T_wc[:3, 3] - [0.0, 0.0, 0.05]
+    world = det(pw, score_threshold=0.0)
+    assert "not a camera frame" in world.stages["selection"]
+    T_pc = T_wc.copy()
+    T_pc[2, 3] -= 0.05  # the camera's pose in that frame
+    posed = det(pw, score_threshold=0.0, T_input_camera=T_pc)
+    assert "selection" not in posed.stages and "selection_passed" in posed.stages
 
 
 def test_a_grasp_through_the_table_is_rejected_by_the_view_rule():
