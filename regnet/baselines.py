@@ -45,11 +45,15 @@ class SampleConfig:
     """A view-valid candidate has at least this many points in its closing area."""
 
 
-def estimate_normals(points: np.ndarray, radius: float, k: int) -> np.ndarray:
-    """``(N, 3)`` unit normals by PCA of the ``k`` first neighbours within ``radius``, oriented up (+z)."""
+def estimate_normals(points: np.ndarray, radius: float, k: int, index: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals by PCA of the ``k`` first neighbours within ``radius`` among ``points (N, 3)``, oriented
+    up (+z): ``(N, 3)``, or ``(len(index), 3)`` for the points ``points[index]`` only."""
     xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
-    idx, cnt = ops.ball_query(xyz, xyz, radius, k)
-    nb = xyz[0][idx[0]]  # (N, k, 3); padding repeats the first hit, a mild weight only
+    if index is not None and len(index) == 0:
+        return np.zeros((0, 3), np.float32)
+    q = xyz if index is None else xyz[:, torch.from_numpy(np.asarray(index, dtype=np.int64))]
+    idx, cnt = ops.ball_query(xyz, q, radius, k)
+    nb = xyz[0][idx[0]]  # (m, k, 3); padding repeats the first hit, a mild weight only
     centred = nb - nb.mean(dim=1, keepdim=True)
     cov = centred.transpose(1, 2) @ centred
     _, vecs = torch.linalg.eigh(cov.double())

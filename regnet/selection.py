@@ -37,13 +37,12 @@ import numpy as np
 import torch
 
 from . import ops
-from .baselines import antipodal_scores
+from .baselines import antipodal_scores, estimate_normals
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .geometry.rules import HAND_BOXES
+from .geometry.rules import CLOSING_BOX, HAND_BOXES, kernel_inputs
 
-__all__ = ["MAX_CELLS", "SelectionConfig", "angular_spacing", "hand_samples", "hidden_fraction", "select", "view_antipodal",
-           "view_normals"]
+__all__ = ["MAX_CELLS", "SelectionConfig", "angular_spacing", "hand_samples", "hidden_fraction", "select", "view_antipodal"]
 
 MAX_CELLS = 4_000_000
 """Most cells of :func:`hidden_fraction`'s depth buffer (16 MB)."""
@@ -184,35 +183,19 @@ def hidden_fraction(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig
     return hidden.reshape(n, -1).double().mean(dim=1).numpy()
 
 
-def view_normals(points: np.ndarray, index: np.ndarray, radius: float = 0.01, k: int = 30) -> np.ndarray:
-    """``(len(index), 3)`` unit normals of ``points[index]`` by PCA of their first ``k`` neighbours
-    within ``radius`` among ``points (N, 3)`` (sign arbitrary: the antipodal score takes absolute values)."""
-    if len(index) == 0:
-        return np.zeros((0, 3), np.float32)
-    xyz = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))[None]
-    q = xyz[:, torch.from_numpy(np.asarray(index, dtype=np.int64))]
-    idx, cnt = ops.ball_query(xyz, q, float(radius), int(k))
-    nb = xyz[0][idx[0]]  # (m, k, 3); the kernel pads with the first hit
-    centred = nb - nb.mean(dim=1, keepdim=True)
-    _, vecs = torch.linalg.eigh((centred.transpose(1, 2) @ centred).double())
-    return vecs[..., 0].float().numpy()
-
-
 def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig, radius: float = 0.01,
                    k: int = 30) -> np.ndarray:
     """``(n,)`` the authors' antipodal score of each grasp on the observed points ``(N, 3)``, with
     normals estimated from them (only at the points between some grasp's fingers)."""
     if len(grasps) == 0 or len(points) == 0:
         return np.zeros(len(grasps))
-    from .geometry.rules import CLOSING_BOX, kernel_inputs
-
     xyz, c, R = kernel_inputs(points, grasps)
     box = gripper.boxes()[CLOSING_BOX].astype(np.float32)
     _, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], 256)
     idx, count = idx[0].numpy(), count[0].numpy()
-    used = np.unique(np.concatenate([idx[i, : min(int(count[i]), 256)] for i in range(len(grasps))] + [[]]).astype(np.int64))
+    used = np.unique(idx[np.arange(idx.shape[1]) < count[:, None]]).astype(np.int64)
     normals = np.zeros((len(points), 3), np.float32)
-    normals[used] = view_normals(points, used, radius, k)
+    normals[used] = estimate_normals(points, radius, k, used)
     return antipodal_scores(points, normals, grasps, gripper)
 
 
