@@ -173,3 +173,13 @@ def test_empty_inputs():
     out, passed = select(GraspSet.empty(G), np.zeros((0, 3)), G, np.eye(4))
     assert len(out) == 0 and passed.shape == (0,)
     assert hidden_fraction(np.zeros((0, 3)), grasps_at([[0, 0, 0.5]]), G, np.eye(4)).tolist() == [0.0]
+
+
+def test_normals_at_chosen_points_match_the_full_estimate():
+    from regnet.baselines import estimate_normals
+
+    cloud, _, _ = sphere_scene()
+    pick = np.random.default_rng(1).choice(len(cloud), 300, replace=False)
+    np.testing.assert_allclose(estimate_normals(cloud, 0.01, 30, pick), estimate_normals(cloud, 0.01, 30)[pick],
+                               atol=1e-5)
+    assert estimate_normals(cloud, 0.01, 30, np.zeros(0, np.int64)).shape == (0, 3)
