@@ -52,6 +52,9 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt
 
 _MAX_SEED = 2**63 - 1
 
+FALLBACK_THRESHOLD = 0.3
+"""The detector's default lower score bound for objects with no grasp above the threshold."""
+
 DEFAULT_VIEWS = 4
 """Network passes per crop (turned about the table normal between passes): with the shipped weights
 about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
@@ -161,11 +164,15 @@ class GraspDetector:
             like view: about twice the distinct grasps after NMS for three passes, for three times the
             network time).
         selection: the selection checks' settings, or None for the network's order.
+        fallback_threshold: an object none of whose grasps scores above the call's ``score_threshold`` keeps
+            its grasps scoring above this lower bound instead (their scores show it), so every object found
+            gets grasps where the network has any; None: no fallback.
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
                  per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
-                 views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig()):
+                 views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig(),
+                 fallback_threshold: float | None = FALLBACK_THRESHOLD):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
@@ -173,6 +180,7 @@ class GraspDetector:
         self.nms_translation, self.nms_rotation_deg = float(nms_translation), float(nms_rotation_deg)
         self.views = int(views)
         self.selection = selection
+        self.fallback_threshold = fallback_threshold
 
     @classmethod
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", **kw) -> "GraspDetector":
@@ -240,7 +248,10 @@ class GraspDetector:
         st["finite_points"] = int(len(pts))
         st["seconds_capture"] = round(time.perf_counter() - t0, 3)
 
-        world_grasps = self._network(cap, float(score_threshold), int(top_k), int(seed), bf16, num_centers, st,
+        thr = float(score_threshold)
+        fb = self.fallback_threshold
+        fb = fb if fb is not None and fb < thr else None
+        world_grasps = self._network(cap, thr if fb is None else fb, int(top_k), int(seed), bf16, num_centers, st,
                                      virtual_table=no_table)
         table_z = None if no_table else 0.0
         ok = view_valid(cap.points, world_grasps, self.gripper, table_z)
@@ -249,6 +260,11 @@ class GraspDetector:
         ids = assign_objects(cap.points, cap.labels, g, self.gripper)
         g = g.with_object_ids(ids)[ids > 0]
         st["on_objects"] = len(g)
+        if fb is not None:  # below the threshold only for objects with nothing above it
+            strong = g.scores > thr
+            weak_objects = ~np.isin(g.object_ids, g.object_ids[strong])
+            g = g[strong | weak_objects]
+            st["fallback_objects"] = int(len(np.unique(g.object_ids[weak_objects[strong | weak_objects]])))
         if objects is not None:
             g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input

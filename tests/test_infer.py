@@ -128,6 +128,20 @@ def test_selection_in_the_detector(weights):
     assert "selection" not in posed.stages and "selection_passed" in posed.stages
 
 
+def test_fallback_threshold_serves_objects_with_no_grasp_above_the_threshold(weights):
+    pc, _, T_wc = camera_cloud()
+    strict = GraspDetector.from_pretrained(weights, views=1, fallback_threshold=None)
+    loose = GraspDetector.from_pretrained(weights, views=1, fallback_threshold=0.3)
+    # the untrained network's P(y=1) lies in (0.5, 0.55) for these grasps
+    a, b = strict(pc, T_world_input=T_wc, score_threshold=0.5), loose(pc, T_world_input=T_wc, score_threshold=0.5)
+    assert len(a.grasps) > 0 and b.stages["fallback_objects"] == 0  # every object has grasps above 0.5: no change
+    np.testing.assert_array_equal(a.grasps.array, b.grasps.array)
+    a, b = strict(pc, T_world_input=T_wc, score_threshold=0.55), loose(pc, T_world_input=T_wc, score_threshold=0.55)
+    assert len(a.grasps) == 0 and len(b.grasps) > 0
+    assert b.stages["fallback_objects"] == len(np.unique(b.grasps.object_ids)) >= 1
+    assert (b.grasps.scores <= 0.55).all()
+
+
 def test_a_grasp_through_the_table_is_rejected_by_the_view_rule():
     g = GripperConfig()
     T = np.eye(4)
