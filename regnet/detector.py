@@ -52,7 +52,7 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt
 
 _MAX_SEED = 2**63 - 1
 
-FALLBACK_THRESHOLD = 0.3
+FALLBACK_THRESHOLD = 0.2
 """The detector's default lower score bound for objects with no grasp above the threshold."""
 
 DEFAULT_VIEWS = 4
