@@ -99,13 +99,22 @@ def sample_and_evaluate(points: np.ndarray, gripper: GripperConfig, cfg: SampleC
     return cand.with_scores(antipodal_scores(pts, normals, cand, gripper)).sort()
 
 
-def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
-                     max_points: int = 256) -> np.ndarray:
-    """The authors' antipodal score of each grasp from point normals (in [0, 1])."""
+def closing_crop(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
+                 max_points: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points between each grasp's fingers: ``(local (n, max_points, 3) in the grasp frame, idx (n,
+    max_points) into points, count (n,))`` (the ``crop_closing_area`` kernel over the closing box)."""
     xyz, c, R = kernel_inputs(points, grasps)
     box = gripper.boxes()[CLOSING_BOX].astype(np.float32)
     local, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], max_points)
-    local, idx, count = local[0].numpy(), idx[0].numpy(), count[0].numpy()
+    return local[0].numpy(), idx[0].numpy(), count[0].numpy()
+
+
+def antipodal_from_crop(crop: tuple[np.ndarray, np.ndarray, np.ndarray], normals: np.ndarray,
+                        grasps: GraspSet) -> np.ndarray:
+    """The authors' antipodal score (in [0, 1]) of each grasp from its :func:`closing_crop` and the
+    normals of the cropped points (``normals[idx]`` is read; other rows may be anything)."""
+    local, idx, count = crop
+    max_points = idx.shape[1]
     n_local = np.einsum("kpi,kij->kpj", normals[idx], grasps.rotations)  # normals in the grasp frame
     scores = np.zeros(len(grasps))
     for k in range(len(grasps)):
@@ -119,3 +128,9 @@ def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, 
         if left.any() and right.any():
             scores[k] = ny[left].mean() * ny[right].mean()
     return scores
+
+
+def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
+                     max_points: int = 256) -> np.ndarray:
+    """The authors' antipodal score of each grasp from point normals (in [0, 1])."""
+    return antipodal_from_crop(closing_crop(points, grasps, gripper, max_points), normals, grasps)

@@ -262,9 +262,9 @@ class GraspDetector:
         st["on_objects"] = len(g)
         if fb is not None:  # below the threshold only for objects with nothing above it
             strong = g.scores > thr
-            weak_objects = ~np.isin(g.object_ids, g.object_ids[strong])
-            g = g[strong | weak_objects]
-            st["fallback_objects"] = int(len(np.unique(g.object_ids[weak_objects[strong | weak_objects]])))
+            weak = ~np.isin(g.object_ids, g.object_ids[strong])  # the grasps of objects with no strong grasp
+            st["fallback_objects"] = int(len(np.unique(g.object_ids[weak])))
+            g = g[strong | weak]
         if objects is not None:
             g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input

@@ -37,10 +37,10 @@ import numpy as np
 import torch
 
 from . import ops
-from .baselines import antipodal_scores, estimate_normals
+from .baselines import antipodal_from_crop, closing_crop, estimate_normals
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
-from .geometry.rules import CLOSING_BOX, HAND_BOXES, kernel_inputs
+from .geometry.rules import HAND_BOXES
 
 __all__ = ["MAX_CELLS", "SelectionConfig", "angular_spacing", "hand_samples", "hidden_fraction", "select", "view_antipodal"]
 
@@ -96,20 +96,17 @@ def hand_samples(gripper: GripperConfig, samples: int = 5) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _projective(p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(x/z, y/z)`` as ``(n, 2)`` and ``z`` ``(n,)`` of camera-frame points."""
-    z = p_cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return p_cam[:, :2] / z[:, None], z
-
-
 def angular_spacing(points_cam: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
     """The median angle between neighbouring rays of a camera-frame cloud ``(N, 3)``, radians
     (one pixel's angle, ``1 / fx``, for a cloud unprojected from a depth image)."""
     pts = points_cam[points_cam[:, 2] > 1e-6]
-    if len(pts) < 4:
+    return _ray_spacing(pts[:, :2] / pts[:, 2:], sample, seed)
+
+
+def _ray_spacing(uv: np.ndarray, sample: int = 2000, seed: int = 0) -> float:
+    """:func:`angular_spacing` of rays given as ``(x/z, y/z)`` ``(n, 2)``."""
+    if len(uv) < 4:
         return 0.0
-    uv, _ = _projective(pts)
     known = np.zeros((len(uv), 3), np.float32)
     known[:, :2] = uv
     rng = np.random.default_rng(seed)
@@ -155,12 +152,12 @@ def hidden_fraction(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig
     pc = pc[pc[:, 2] > 1e-6]
     if len(pc) == 0:
         return np.zeros(n)
-    if cell is None:
-        cell = cell_factor * angular_spacing(pc.numpy())
-    if not cell > 0:
-        return np.zeros(n)
     z = pc[:, 2]
     uv = pc[:, :2] / z[:, None]
+    if cell is None:
+        cell = cell_factor * _ray_spacing(uv.numpy())
+    if not cell > 0:
+        return np.zeros(n)
     lo, hi = uv.min(dim=0).values, uv.max(dim=0).values
     cell = max(float(cell), float(torch.sqrt(torch.prod(hi - lo + 1e-9) / MAX_CELLS)))
     span = (torch.floor((hi - lo) / cell).long() + 1).tolist()
@@ -189,14 +186,12 @@ def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
     normals estimated from them (only at the points between some grasp's fingers)."""
     if len(grasps) == 0 or len(points) == 0:
         return np.zeros(len(grasps))
-    xyz, c, R = kernel_inputs(points, grasps)
-    box = gripper.boxes()[CLOSING_BOX].astype(np.float32)
-    _, idx, count = ops.crop_closing_area(xyz, c, R, box[0], box[1], 256)
-    idx, count = idx[0].numpy(), count[0].numpy()
+    crop = closing_crop(points, grasps, gripper)
+    _, idx, count = crop
     used = np.unique(idx[np.arange(idx.shape[1]) < count[:, None]]).astype(np.int64)
     normals = np.zeros((len(points), 3), np.float32)
     normals[used] = estimate_normals(points, radius, k, used)
-    return antipodal_scores(points, normals, grasps, gripper)
+    return antipodal_from_crop(crop, normals, grasps)
 
 
 def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_points_camera: np.ndarray | None,
