@@ -15,11 +15,13 @@ camera they were seen from, decide which grasps go first:
   from the capture (:func:`view_antipodal`), at least
   :attr:`SelectionConfig.min_antipodal`.
 
-Grasps that fail either check keep their place in the output but are demoted
-behind every grasp that passes: their score is multiplied by
-:attr:`SelectionConfig.demote` (0.5, so with the network's 0.5 threshold every
-passing grasp outranks every failing one). :func:`select` is applied after the
-view rule and before NMS, by :func:`regnet.postprocess.postprocess` and by
+The grasps are then ranked by a key that mixes the network's score with the
+antipodal score in view, ``(1 - w) * score + w * view_antipodal`` with
+``w`` = :attr:`SelectionConfig.antipodal_weight`, and grasps that fail either
+check keep their place in the output but are demoted: their key is multiplied
+by :attr:`SelectionConfig.demote` (0.5). The key becomes the grasps' score.
+:func:`select` is applied after the view rule and before NMS, by
+:func:`regnet.postprocess.postprocess` and by
 :class:`regnet.detector.GraspDetector`; how the rule was chosen and what it
 buys: docs/experiments.md.
 
@@ -57,7 +59,10 @@ class SelectionConfig:
     min_antipodal: float = 0.3
     """Smallest antipodal score of the grasp on the observed points (the authors' score, in [0, 1])."""
     demote: float = 0.5
-    """Factor on the score of a grasp that fails a check, in [0, 1)."""
+    """Factor on the ranking key of a grasp that fails a check, in [0, 1)."""
+    antipodal_weight: float = 0.5
+    """Weight ``w`` of the antipodal score in view in the ranking key ``(1 - w) * score + w * view antipodal``,
+    in [0, 1] (0: the network's score alone)."""
     margin: float = 0.005
     """A hand sample counts as hidden only this far behind the observed surface (depth noise)."""
     cell_factor: float = 2.0
@@ -70,7 +75,7 @@ class SelectionConfig:
     normal_neighbours: int = 30
 
     def __post_init__(self) -> None:
-        for name in ("max_hidden", "min_antipodal"):
+        for name in ("max_hidden", "min_antipodal", "antipodal_weight"):
             v = getattr(self, name)
             if not (np.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be in [0, 1], got {v!r}")
@@ -197,7 +202,8 @@ def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
 def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_points_camera: np.ndarray | None,
            cfg: SelectionConfig = SelectionConfig(), cell: float | None = None,
            normal_points: np.ndarray | None = None) -> tuple[GraspSet, np.ndarray]:
-    """The grasps with the scores of those that fail a check multiplied by ``cfg.demote``, best first.
+    """The grasps re-scored by the ranking key (the module's docstring), best first: ``(1 - w) * score +
+    w * view antipodal``, times ``cfg.demote`` for those that fail a check.
 
     Args:
         grasps: view-valid grasps in the frame of ``points``.
@@ -219,10 +225,12 @@ def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_point
     if n == 0:
         return grasps, np.zeros(0, dtype=bool)
     npts = points if normal_points is None else normal_points
-    ok = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours) >= cfg.min_antipodal
+    anti = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours)
+    ok = anti >= cfg.min_antipodal
     if T_points_camera is not None:
         ok &= hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
                               cfg.cell_factor) <= cfg.max_hidden
-    scores = np.where(ok, grasps.scores, grasps.scores * cfg.demote)
+    key = (1.0 - cfg.antipodal_weight) * grasps.scores + cfg.antipodal_weight * anti
+    scores = np.where(ok, key, key * cfg.demote)
     order = np.argsort(-scores, kind="stable")
     return grasps.with_scores(scores)[order], ok[order]

@@ -104,8 +104,10 @@ def test_selection_in_the_detector(weights):
     assert "selection_passed" not in plain.stages and len(plain.grasps) > 0
     res = GraspDetector.from_pretrained(weights, views=1)(pc, T_world_input=T_wc, score_threshold=0.0)
     assert 0 <= res.stages["selection_passed"] <= res.stages["on_objects"]
-    # a check nothing passes demotes every grasp alike: the same grasps, in the same order, scores halved
-    strict = GraspDetector.from_pretrained(weights, views=1, selection=SelectionConfig(min_antipodal=1.0))
+    # a check nothing passes demotes every grasp alike: with the network's score as the ranking key, the same
+    # grasps in the same order, scores halved
+    strict = GraspDetector.from_pretrained(weights, views=1,
+                                           selection=SelectionConfig(min_antipodal=1.0, antipodal_weight=0.0))
     none = strict(pc, T_world_input=T_wc, score_threshold=0.0)
     assert none.stages["selection_passed"] == 0
     np.testing.assert_allclose(none.grasps.poses, plain.grasps.poses, atol=1e-9)

@@ -143,27 +143,53 @@ def test_select_demotes_a_hand_in_unseen_space():
     back = grasps_at([c + [0, 0, G.depth / 2]], R_back)  # from behind the ball: the palm lies in its shadow
     gs = GraspSet.concatenate([front.with_scores(0.6), back.with_scores(0.9)])
     assert hidden_fraction(cloud, gs, G, np.eye(4))[1] > 0
-    out, passed = select(gs, cloud, G, np.eye(4))
+    plain = SelectionConfig(antipodal_weight=0.0)  # the network's score as the key
+    out, passed = select(gs, cloud, G, np.eye(4), plain)
     np.testing.assert_array_equal(passed, [True, False])
     np.testing.assert_allclose(out.scores, [0.6, 0.45])  # the failing grasp's score halved, after the other
     np.testing.assert_allclose(out.origins, gs.origins)
     # without a camera only the antipodal check runs: both pass, the network's order stays
-    out, passed = select(gs, cloud, G, None)
+    out, passed = select(gs, cloud, G, None, plain)
     assert passed.all() and np.allclose(out.scores, [0.9, 0.6])
     # a stricter antipodal bound fails both: both demoted, the order kept
-    out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=1.0))
+    out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=1.0, antipodal_weight=0.0))
     assert not passed.any() and np.allclose(out.scores, [0.45, 0.3])
     # the same through postprocess
     ranked = postprocess(gs, cloud, G, score_threshold=None, nms=False, table_z=None, T_points_camera=np.eye(4),
-                         selection=SelectionConfig())
+                         selection=plain)
     np.testing.assert_allclose(ranked.scores, [0.6, 0.45])
-    plain = postprocess(gs, cloud, G, score_threshold=None, nms=False, table_z=None)
-    np.testing.assert_allclose(plain.scores, [0.9, 0.6])
+    unranked = postprocess(gs, cloud, G, score_threshold=None, nms=False, table_z=None)
+    np.testing.assert_allclose(unranked.scores, [0.9, 0.6])
+
+
+def test_select_ranks_by_the_score_mixed_with_the_antipodal_score_in_view():
+    cloud, _, _ = sphere_scene()
+    c = np.array([0.0, 0.0, 0.6])
+    on = grasps_at([c - [0, 0, G.depth / 2]])  # closes across the ball: antipodal in view
+    off = grasps_at([c + [0, 0.018, -G.depth / 2]])  # the closing area over the ball's flank: normals across it
+    gs = GraspSet.concatenate([on.with_scores(0.6), off.with_scores(0.9)])
+    anti = view_antipodal(cloud, gs, G)
+    assert anti[0] > 0.5 and anti[0] - anti[1] > 0.1
+    w = 0.7
+    out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=0.0, antipodal_weight=w))
+    key = (1 - w) * gs.scores + w * anti
+    assert passed.all()
+    order = np.argsort(-key)
+    np.testing.assert_allclose(out.scores, key[order])
+    np.testing.assert_allclose(out.origins, gs.origins[order])
+    # the weight decides the order: the network's score alone keeps the flank grasp first
+    out, _ = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=0.0, antipodal_weight=0.0))
+    np.testing.assert_allclose(out.origins, gs.origins[[1, 0]])
+    # a failing grasp's key is demoted
+    out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=1.0, antipodal_weight=w))
+    assert not passed.any()
+    np.testing.assert_allclose(np.sort(out.scores)[::-1], np.sort(0.5 * key)[::-1])
 
 
 @pytest.mark.parametrize("kw", [dict(max_hidden=-0.1), dict(min_antipodal=1.5), dict(demote=1.0),
                                 dict(margin=float("nan")), dict(cell_factor=0.0), dict(samples=1),
-                                dict(normal_radius=0.0)])
+                                dict(normal_radius=0.0), dict(antipodal_weight=1.5),
+                                dict(antipodal_weight=float("nan"))])
 def test_selection_config_refuses_bad_values(kw):
     with pytest.raises(ValueError):
         SelectionConfig(**kw)
