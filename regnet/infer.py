@@ -128,8 +128,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--camera-pose", help="4x4 pose of the camera in the cloud's frame, text file (default: the "
                                          "cloud is in the camera's frame, as --depth gives it)")
     p.add_argument("--no-selection", action="store_true",
-                   help="the network's order: no demotion of grasps whose hand reaches into space the camera did "
-                        "not see or whose observed contacts are not antipodal (regnet.selection)")
+                   help="the network's order and score: no ranking by the antipodal score of the observed contacts, "
+                        "no demotion of grasps whose hand reaches into space the camera did not see or whose "
+                        "observed contacts are not antipodal (regnet.selection)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=_positive("--workspace-height"), default=0.35,
@@ -142,7 +143,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--views", type=_positive_int("--views"), default=DEFAULT_VIEWS,
                    help="network passes per crop, each with the crop turned about the table normal "
                         f"(default {DEFAULT_VIEWS}; more: more distinct grasps, slower)")
-    p.add_argument("--score-threshold", type=_unit_interval, default=0.5)
+    p.add_argument("--score-threshold", type=_unit_interval, default=0.5,
+                   help="keep the network's grasps whose P(y=1) exceeds this, in [0, 1) (default 0.5; before the "
+                        "selection re-scores them)")
     p.add_argument("--nms", dest="nms", action="store_true", default=True, help="per-object NMS (default)")
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")
