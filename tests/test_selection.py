@@ -183,7 +183,8 @@ def test_select_ranks_by_the_score_mixed_with_the_antipodal_score_in_view():
     # a failing grasp's key is demoted
     out, passed = select(gs, cloud, G, np.eye(4), SelectionConfig(min_antipodal=1.0, antipodal_weight=w))
     assert not passed.any()
-    np.testing.assert_allclose(np.sort(out.scores)[::-1], np.sort(0.5 * key)[::-1])
+    np.testing.assert_allclose(out.scores, 0.5 * key[order])
+    np.testing.assert_allclose(out.origins, gs.origins[order])
 
 
 @pytest.mark.parametrize("kw", [dict(max_hidden=-0.1), dict(min_antipodal=1.5), dict(demote=1.0),
