@@ -339,15 +339,19 @@ def resume_from(last: Path, cfg: TrainConfig, model: RegNet, opt: torch.optim.Op
     return Resumed(epoch + 1, history if isinstance(history, list) else [])
 
 
-def init_weights(model: RegNet, init: str) -> list[str]:
+def init_weights(model: RegNet, init: str) -> tuple[list[str], list[str]]:
     """``--init``: copies the matching tensors of checkpoint ``init`` into ``model``; returns the names
-    left at their initial values. Refuses a checkpoint that fits under half of the backbone."""
-    loaded, fresh = init_from(model, read_checkpoint(init)["state_dict"])
+    left at their initial values and those widened for colour (an xyz-only checkpoint into an rgb model,
+    :func:`init_from`). Refuses a checkpoint that fits under half of the backbone."""
+    blob = read_checkpoint(init)
+    ck_rgb = bool(json.loads(blob["model_config"]).get("use_rgb", True))
+    extra = model.config.in_channels if (model.config.use_rgb and not ck_rgb) else 0
+    loaded, fresh, widened = init_from(model, blob["state_dict"], extra_inputs=extra)
     n_bb = sum(k.startswith("backbone.") for k in model.state_dict())
     if sum(k.startswith("backbone.") for k in loaded) < n_bb / 2:
         raise InputError(f"--init {init} does not fit this model (fewer than half of the backbone tensors have "
                          "the same name and shape)")
-    return fresh
+    return fresh, widened
 
 
 def epoch_batches(n: int, cfg: TrainConfig, epoch: int, rank: int = 0, world: int = 1) -> list[np.ndarray]:
@@ -395,10 +399,13 @@ def train(cfg: TrainConfig) -> dict:
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_epoch, history = 0, []
     if cfg.init:
-        fresh = init_weights(model, cfg.init)
+        fresh, widened = init_weights(model, cfg.init)
         if fresh and rank == 0 and not cfg.quiet:
             print(f"regnet.train: --init left {len(fresh)} tensors at their initial values (not in {cfg.init} "
                   f"with this shape): {', '.join(fresh[:6])}{' ...' if len(fresh) > 6 else ''}", flush=True)
+        if widened and rank == 0 and not cfg.quiet:
+            print(f"regnet.train: --init {cfg.init} is xyz only: the colour inputs of {', '.join(widened)} "
+                  "start at zero (the model starts as its function)", flush=True)
     if cfg.resume:
         start_epoch, history = resume_from(out / "last.pt", cfg, model, opt)
     ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
@@ -457,15 +464,33 @@ def train(cfg: TrainConfig) -> dict:
     return {"history": history}
 
 
-def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:
+def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor],
+              extra_inputs: int = 0) -> tuple[list[str], list[str], list[str]]:
     """Copies every tensor of ``state`` whose name and shape match into ``model``.
 
-    Returns ``(loaded, fresh)`` names; ``fresh`` keep their initial values
-    (another variant's heads, or the first layer of an xyz-only model)."""
+    With ``extra_inputs = c`` (an xyz-only checkpoint into an rgb model: ``c`` = 3), a 2-D weight of
+    ``state`` with ``c`` input columns fewer than the model's is copied into the model's first columns
+    and the last ``c`` are set to zero. The colour inputs are the last columns of every layer that takes
+    them (the first set abstraction's ``[relative xyz, rgb]``, the last feature propagation's
+    ``[interpolated, rgb]``), so the widened model computes exactly the checkpoint's function, whatever
+    the colours, and training starts from it and learns what colour adds.
+
+    Returns ``(loaded, fresh, widened)`` names; ``fresh`` keep their initial values (another
+    variant's heads, or the first layer of a model whose inputs differ otherwise)."""
     own = model.state_dict()
     take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    widened = []
+    if extra_inputs > 0:
+        for k, v in state.items():
+            o = own.get(k)
+            if (k not in take and o is not None and v.dim() == 2 and o.dim() == 2 and o.shape[0] == v.shape[0]
+                    and o.shape[1] == v.shape[1] + extra_inputs):
+                w = torch.zeros_like(o)
+                w[:, : v.shape[1]] = v
+                take[k] = w
+                widened.append(k)
     model.load_state_dict(take, strict=False)
-    return sorted(take), sorted(k for k in own if k not in take)
+    return sorted(take), sorted(k for k in own if k not in take), sorted(widened)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -289,3 +289,37 @@ def test_several_data_folders_train_together_and_must_share_a_gripper(data, tmp_
     (other / "manifest.json").write_text(json.dumps(m))
     _fails(capsys, ["--data", str(data), str(other), "--out", str(tmp_path / "bad"), "--epochs", "1", *COMMON],
            "different grippers")
+
+
+def test_an_xyz_checkpoint_widens_into_an_rgb_model_that_starts_as_its_function(tmp_path):
+    from regnet.checkpoint import save_checkpoint
+    from regnet.model.config import ModelConfig
+    from regnet.model.network import RegNet
+    from regnet.train import init_weights
+
+    torch.manual_seed(0)
+    xyz = RegNet(ModelConfig.preset("small", "xyz_only", num_points=2048))
+    with torch.no_grad():  # BN statistics away from their defaults, so the check covers the folded eval path
+        for m in xyz.modules():
+            if isinstance(m, torch.nn.BatchNorm1d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+    ck = save_checkpoint(tmp_path / "xyz.pt", xyz.eval())
+    rgb = RegNet(ModelConfig.preset("small", "w_rn", num_points=2048))
+    fresh, widened = init_weights(rgb, str(ck))
+    assert fresh == [] and widened == ["backbone.fp.2.mlp.0.weight", "backbone.sa.0.mlp.0.weight"]
+    w = rgb.state_dict()["backbone.sa.0.mlp.0.weight"]
+    assert torch.equal(w[:, :3], xyz.state_dict()["backbone.sa.0.mlp.0.weight"]) and not w[:, 3:].any()
+    g = torch.Generator().manual_seed(1)
+    pts = torch.rand(1, 2048, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, 0.05])
+    rgb.eval()
+    with torch.no_grad():
+        f0, s0 = xyz.encode(pts, None)
+        for _ in range(2):  # any colours: the colour inputs start at zero
+            f1, s1 = rgb.encode(pts, torch.rand(1, 2048, 3, generator=g))
+            assert torch.allclose(f0, f1, atol=1e-5) and torch.allclose(s0, s1, atol=1e-5)
+    # an rgb checkpoint into an rgb model widens nothing; into an xyz model its first layers stay fresh
+    ck2 = save_checkpoint(tmp_path / "rgb.pt", rgb)
+    assert init_weights(RegNet(ModelConfig.preset("small", "w_rn", num_points=2048)), str(ck2)) == ([], [])
+    fresh, widened = init_weights(RegNet(ModelConfig.preset("small", "xyz_only", num_points=2048)), str(ck2))
+    assert widened == [] and fresh == ["backbone.fp.2.mlp.0.weight", "backbone.sa.0.mlp.0.weight"]
