@@ -45,7 +45,7 @@ from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .geometry.rules import gripper_counts, hand_free, view_valid
 from .model.network import RegNet
-from .selection import SelectionConfig, select
+from .selection import SelectionConfig, SelectionFeatures, rank, selection_features
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
 """The shipped weights, loaded when no path is given."""
@@ -71,6 +71,31 @@ class Detections(NamedTuple):
     """The labelled, downsampled capture in the world frame (points, labels, crops)."""
     stages: dict
     """What each stage kept, and seconds."""
+
+
+class Candidates(NamedTuple):
+    """One capture's grasps before selection and NMS (:meth:`GraspDetector.candidates`), and what the
+    remaining steps need: :meth:`GraspDetector.finish` turns them into :class:`Detections`. Everything
+    is in the world frame (z up, support plane at z = 0)."""
+
+    grasps: GraspSet
+    """View-valid grasps on objects, with ``object_ids``, in the network's order (P(y=1), best first)."""
+    network_grasps: int
+    """Grasps the network returned, before the view rule."""
+    points: np.ndarray
+    """``(N, 3)`` the finite input points at full resolution (the seen-free check's rays)."""
+    structure: np.ndarray
+    """``(M, 3)`` the full-resolution points kept as objects or structure (the final hand check's)."""
+    T_world_camera: np.ndarray | None
+    """``(4, 4)`` the camera's pose, or None where unknown (the seen-free check is skipped)."""
+    T_world_input: np.ndarray
+    """``(4, 4)`` input -> world."""
+    capture: PreparedCapture
+    """The labelled, downsampled capture (its points carry the normals of the antipodal check)."""
+    stages: dict
+    """What each stage kept so far, and seconds (:attr:`Detections.stages`)."""
+    started: float
+    """``time.perf_counter()`` at the call's start."""
 
 
 def _as_array(a, name: str) -> np.ndarray:
@@ -220,6 +245,17 @@ class GraspDetector:
         Raises:
             InputError: bad arguments or a capture without a usable table / workspace.
         """
+        c = self.candidates(points, colors, T_world_input, score_threshold, top_k, seed, bf16, no_table, instance,
+                            objects, num_centers, T_input_camera)
+        return self.finish(c, self.selection, nms)
+
+    def candidates(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,
+                   seed: int = 0, bf16: bool = False, no_table: bool = False, instance: np.ndarray | None = None,
+                   objects: tuple[int, ...] | None = None, num_centers: int | None = None,
+                   T_input_camera=None) -> Candidates:
+        """Steps 1-4 of the pipeline (arguments as :meth:`__call__`): the grasps that selection and NMS
+        then order and thin. ``self(...)`` is ``self.finish(self.candidates(...), self.selection, nms)``;
+        the two halves let a study rank one capture's candidates under several selection settings."""
         t0 = time.perf_counter()
         pts = _as_array(points, "points")
         col = None if colors is None else check_colors(_as_array(colors, "colors"), len(pts))
@@ -269,23 +305,40 @@ class GraspDetector:
             g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input
         world = pts @ T[:3, :3].T + T[:3, 3]
-        if self.selection is not None:
-            if T_cam is None:
-                T_cam, st["selection"] = _default_camera(pts, no_table and T_given is None)
-            T_world_camera = None if T_cam is None else T @ T_cam
-            g, passed = select(g, world, self.gripper, T_world_camera, self.selection, normal_points=cap.points)
+        if T_cam is None:
+            T_cam, st["selection"] = _default_camera(pts, no_table and T_given is None)
+        T_world_camera = None if T_cam is None else T @ T_cam
+        return Candidates(g, len(world_grasps), world, world[cap.point_labels >= STRUCTURE], T_world_camera, T, cap,
+                          st, t0)
+
+    def finish(self, c: Candidates, selection: SelectionConfig | None, nms: bool = True,
+               features: SelectionFeatures | None = None) -> Detections:
+        """Steps 5-6 of the pipeline on :meth:`candidates`' output: selection with ``selection`` (None: the
+        network's order), per-object NMS (when ``nms``) and the full-resolution hand check. ``features``:
+        the candidates' :func:`~regnet.selection.selection_features`, if already computed (the same for
+        every ``selection`` with the same measuring settings)."""
+        st = dict(c.stages)
+        g = c.grasps
+        if selection is not None:
+            if features is None:
+                features = selection_features(g, c.points, self.gripper, c.T_world_camera, selection,
+                                              normal_points=c.capture.points)
+            g, passed = rank(g, features, selection) if len(g) else (g, np.zeros(0, dtype=bool))
             st["selection_passed"] = int(passed.sum())
-        g, st["full_resolution_rejects"] = self._select(g, world[cap.point_labels >= STRUCTURE], nms)
+        elif "selection" in st:
+            del st["selection"]
+        g, st["full_resolution_rejects"] = self._select(g, c.structure, nms)
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
+        cap = c.capture
         if cap.num_objects == 0:
             st["reason"] = ("no object found standing on the support plane; for one segmented object without a "
                             "table pass --no-table (its frame z up, or --extrinsics)")
-        elif len(world_grasps) and not len(g):
+        elif c.network_grasps and not len(g):
             st["reason"] = ("every grasp collided with the observed cloud, had too few points between the fingers, "
                             "or closed on no object")
-        st["seconds"] = round(time.perf_counter() - t0, 3)
-        return Detections(g.transform(invert_pose(cap.T_world_input)), cap.T_world_input, cap, st)
+        st["seconds"] = round(time.perf_counter() - c.started, 3)
+        return Detections(g.transform(invert_pose(c.T_world_input)), c.T_world_input, cap, st)
 
     def _select(self, g: GraspSet, full: np.ndarray, nms: bool) -> tuple[GraspSet, int]:
         """Per-object NMS (when ``nms``), and the hand against the kept points at full resolution (the 4 mm

@@ -181,7 +181,7 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
     return t
 
 
-def _load_view(path: str) -> tuple[dict, dict]:
+def load_view(path: str) -> tuple[dict, dict]:
     """``(view arrays, scene arrays)`` of a view file checked by :func:`check_view_file` (InputError if bad)."""
     check_view_file(path, need_scene=True)
     view = load_arrays(path)
@@ -224,7 +224,7 @@ def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
     network's order)."""
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
-        view, scene = _load_view(f)
+        view, scene = load_view(f)
         col = view["colors"]
         col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
         pts = view["points"].astype(np.float32)

@@ -34,6 +34,7 @@ looks along its +z axis.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -44,7 +45,8 @@ from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .geometry.rules import HAND_BOXES
 
-__all__ = ["MAX_CELLS", "SelectionConfig", "angular_spacing", "hand_samples", "hidden_fraction", "select", "view_antipodal"]
+__all__ = ["MAX_CELLS", "SelectionConfig", "SelectionFeatures", "angular_spacing", "hand_samples", "hidden_fraction",
+           "rank", "select", "selection_features", "view_antipodal"]
 
 MAX_CELLS = 4_000_000
 """Most cells of :func:`hidden_fraction`'s depth buffer (16 MB)."""
@@ -199,11 +201,57 @@ def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
     return antipodal_from_crop(crop, normals, grasps)
 
 
+class SelectionFeatures(NamedTuple):
+    """What :func:`rank` needs of each of ``n`` grasps, computed once from the capture (:func:`selection_features`)."""
+
+    view_antipodal: np.ndarray
+    """``(n,)`` the antipodal score on the observed points (:func:`view_antipodal`), in [0, 1]."""
+    hidden: np.ndarray | None
+    """``(n,)`` share of the hand's samples behind the observed surface (:func:`hidden_fraction`), or
+    None where the camera is unknown (the seen-free check is then skipped)."""
+
+
+def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig,
+                       T_points_camera: np.ndarray | None, cfg: SelectionConfig = SelectionConfig(),
+                       cell: float | None = None, normal_points: np.ndarray | None = None) -> SelectionFeatures:
+    """The two checks' measurements of ``grasps`` (arguments as :func:`select`; of ``cfg`` only the
+    measuring settings count: margin, cell_factor, samples, normal_radius, normal_neighbours)."""
+    npts = points if normal_points is None else normal_points
+    anti = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours)
+    hidden = None
+    if T_points_camera is not None:
+        hidden = hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
+                                 cfg.cell_factor)
+    return SelectionFeatures(anti, hidden)
+
+
+def rank(grasps: GraspSet, features: SelectionFeatures,
+         cfg: SelectionConfig = SelectionConfig()) -> tuple[GraspSet, np.ndarray]:
+    """The grasps re-scored by the ranking key, best first: ``(1 - w) * score + w * view antipodal``
+    (``w`` = ``cfg.antipodal_weight``), times ``cfg.demote`` for those that fail a check
+    (``view antipodal < cfg.min_antipodal``, or ``hidden > cfg.max_hidden``); ties keep the input order.
+
+    Returns:
+        ``(grasps, passed)``: the re-scored grasps sorted best first, and ``(n,)`` bool, in that order,
+        whether each passed both checks.
+    """
+    anti, hidden = features
+    if len(anti) != len(grasps) or (hidden is not None and len(hidden) != len(grasps)):
+        raise ValueError(f"features of {len(anti)} grasps for {len(grasps)} grasps")
+    ok = anti >= cfg.min_antipodal
+    if hidden is not None:
+        ok &= hidden <= cfg.max_hidden
+    key = (1.0 - cfg.antipodal_weight) * grasps.scores + cfg.antipodal_weight * anti
+    scores = np.where(ok, key, key * cfg.demote)
+    order = np.argsort(-scores, kind="stable")
+    return grasps.with_scores(scores)[order], ok[order]
+
+
 def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_points_camera: np.ndarray | None,
            cfg: SelectionConfig = SelectionConfig(), cell: float | None = None,
            normal_points: np.ndarray | None = None) -> tuple[GraspSet, np.ndarray]:
-    """The grasps re-scored by the ranking key (the module's docstring), best first: ``(1 - w) * score +
-    w * view antipodal``, times ``cfg.demote`` for those that fail a check.
+    """The grasps re-scored by the ranking key (the module's docstring), best first: :func:`rank` of their
+    :func:`selection_features`.
 
     Args:
         grasps: view-valid grasps in the frame of ``points``.
@@ -221,16 +269,6 @@ def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_point
         ``(grasps, passed)``: the re-scored grasps sorted best first, and ``(n,)`` bool, in that order,
         whether each passed both checks.
     """
-    n = len(grasps)
-    if n == 0:
+    if len(grasps) == 0:
         return grasps, np.zeros(0, dtype=bool)
-    npts = points if normal_points is None else normal_points
-    anti = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours)
-    ok = anti >= cfg.min_antipodal
-    if T_points_camera is not None:
-        ok &= hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
-                              cfg.cell_factor) <= cfg.max_hidden
-    key = (1.0 - cfg.antipodal_weight) * grasps.scores + cfg.antipodal_weight * anti
-    scores = np.where(ok, key, key * cfg.demote)
-    order = np.argsort(-scores, kind="stable")
-    return grasps.with_scores(scores)[order], ok[order]
+    return rank(grasps, selection_features(grasps, points, gripper, T_points_camera, cfg, cell, normal_points), cfg)

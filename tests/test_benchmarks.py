@@ -39,3 +39,51 @@ def test_forward_benchmark_small(tmp_path):
     r = json.loads(out.read_text())
     assert r["gflop"] > 0 and r["forward_fp32_ms"] > 0 and r["forward_bf16_ms"] > 0
     assert 0.0 <= r["bf16_top50_agreement"] <= 1.0
+
+
+def test_selection_study_reproduces_the_detector_and_ranks_by_each_rule(procedural_views, tmp_path, capsys):
+    import numpy as np
+
+    from benchmarks import selection_study
+    from regnet.detector import DEFAULT_WEIGHTS, GraspDetector
+    from regnet.evaluate import load_view, main as evaluate_main
+    from regnet.data import view_files
+    from regnet.selection import SelectionConfig, rank, selection_features
+
+    data = procedural_views(views=2, seed=3)
+    out, ev = tmp_path / "s.json", tmp_path / "e.json"
+    grid = ["--min-antipodal", "0.3", "--max-hidden", "0", "1", "--antipodal-weight", "0", "0.5"]
+    assert selection_study.main(["--data", str(data), "--views", "1", "--quiet", *grid, "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    got = r["results"][str(DEFAULT_WEIGHTS)]
+    default = selection_study.rule_name(SelectionConfig())
+    assert r["default_rule"] == default and r["views"] == 4
+    assert list(got) == [f"antipodal >= 0.3, hidden <= {h}, w {w}" for h in (0, 1) for w in (0, 0.5)] + [
+        selection_study.NETWORK_ORDER]
+    assert f"**{default} (default)**" in capsys.readouterr().out
+    # the default rule and the network's order give regnet.evaluate's top-k figures for the same views
+    for flags, rule in (([], default), (["--no-selection"], selection_study.NETWORK_ORDER)):
+        assert evaluate_main(["--data", str(data), "--views", "1", *flags, "--json", str(ev)]) == 0
+        want = json.loads(ev.read_text())["methods"]["REGNet (xyz_only)"]
+        for k in ("views_with_grasp", "top1_scene_collision_free", "top1_mesh_collision_free", "top1_antipodal_score",
+                  "top1_success", "top5_success", "top5_antipodal_score"):
+            assert got[rule][k] == want[k], (rule, k)
+    # finish() with the features computed once is finish() computing them; the key is rank()'s, best first
+    det = GraspDetector.from_pretrained(views=1)
+    view, _ = load_view(view_files(str(data))[0])
+    c = det.candidates(view["points"], view["colors"], T_world_input=np.eye(4), T_input_camera=view["camera_pose"])
+    feats = selection_features(c.grasps, c.points, det.gripper, c.T_world_camera, normal_points=c.capture.points)
+    assert len(c.grasps) > 1
+    scores = []
+    for w in (0.0, 1.0):
+        cfg = SelectionConfig(antipodal_weight=w)
+        a, b = det.finish(c, cfg, features=feats).grasps, det.finish(c, cfg).grasps
+        assert np.array_equal(a.array, b.array) and len(a) > 0
+        assert np.isin(a.scores, rank(c.grasps, feats, cfg)[0].scores).all() and np.all(np.diff(a.scores) <= 0)
+        scores.append(a.scores)
+    assert not np.array_equal(scores[0], scores[1])  # the network's P(y=1) against the antipodal score in view
+    # bad input: one line naming the argument, exit 2
+    assert selection_study.main(["--data", str(data), "--antipodal-weight", "1.5"]) == 2
+    assert "--antipodal-weight 1.5" in capsys.readouterr().err
+    assert selection_study.main(["--data", str(tmp_path / "none")]) == 2
+    assert "--data" in capsys.readouterr().err

@@ -352,7 +352,7 @@ _VIEW_KEYS = ("points", "colors", "object_id", "confidence", "grasp_poses", "gra
        scene=st.sampled_from(["keep", "gone", "truncated"]), keep=st.floats(0.5, 1.0))
 def test_random_view_files_load_or_are_refused(views, work, drop, resize, dtype, nan, scene, keep):
     from regnet.data import ViewDataset, check_view_file
-    from regnet.evaluate import _load_view
+    from regnet.evaluate import load_view
     from regnet.geometry.gripper import GripperConfig
 
     src = sorted(views.glob("*_view_*.npz"))[0]
@@ -389,7 +389,7 @@ def test_random_view_files_load_or_are_refused(views, work, drop, resize, dtype,
             assert str(view) in str(e) or str(sf) in str(e)
             continue
         if need_scene:  # what the evaluation reads
-            v, s = _load_view(str(view))
+            v, s = load_view(str(view))
             assert s["scene_normals"].shape == s["scene_points"].shape and len(v["points"]) > 0
         else:  # what training reads
             xyz, rgb, t = ViewDataset(d, 256, GripperConfig(), files=[str(view)])[0]
