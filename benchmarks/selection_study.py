@@ -41,6 +41,8 @@ from regnet.selection import SelectionConfig, selection_features
 
 NETWORK_ORDER = "network order (no selection)"
 """The name of the rule without selection."""
+PAPER_FIGURES = ("collision_free_ratio", "antipodal_score", "predicted", "view_valid", "scene_valid")
+"""The paper's figures over one network pass, which the study does not measure (``regnet.evaluate`` does)."""
 
 
 def rule_name(cfg: SelectionConfig) -> str:
@@ -87,7 +89,7 @@ def study(det: GraspDetector, files: list[str], rules: dict[str, SelectionConfig
         if progress:
             print(f"view {i + 1}/{len(files)}: {len(c.grasps)} candidates, {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr, flush=True)
-    return {name: t.metrics() for name, t in tallies.items()}
+    return {name: {k: v for k, v in t.metrics().items() if k not in PAPER_FIGURES} for name, t in tallies.items()}
 
 
 def markdown(results: dict[str, dict[str, dict]], default: str) -> str:

@@ -61,6 +61,7 @@ def test_selection_study_reproduces_the_detector_and_ranks_by_each_rule(procedur
     assert list(got) == [f"antipodal >= 0.3, hidden <= {h}, w {w}" for h in (0, 1) for w in (0, 0.5)] + [
         selection_study.NETWORK_ORDER]
     assert f"**{default} (default)**" in capsys.readouterr().out
+    assert "collision_free_ratio" not in got[default]  # the paper's figures: not measured here, so not reported
     # the default rule and the network's order give regnet.evaluate's top-k figures for the same views
     for flags, rule in (([], default), (["--no-selection"], selection_study.NETWORK_ORDER)):
         assert evaluate_main(["--data", str(data), "--views", "1", *flags, "--json", str(ev)]) == 0
