@@ -34,9 +34,8 @@ import numpy as np
 from regnet.checkpoint import load_checkpoint
 from regnet.cli import ArgumentParser, check_writable, run, write_text_atomic
 from regnet.cloud_io import InputError
-from regnet.data import check_view_files, read_manifest, view_files
 from regnet.detector import DEFAULT_VIEWS, GraspDetector
-from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory
+from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory, views_to_evaluate
 from regnet.selection import SelectionConfig, selection_features
 
 NETWORK_ORDER = "network order (no selection)"
@@ -117,18 +116,9 @@ def _body(args, p: ArgumentParser) -> int:
                       _floats(p, "--antipodal-weight", args.antipodal_weight))
     if args.views < 1:
         p.error(f"--views {args.views}: must be >= 1")
-    if args.max_views < 0:
-        p.error(f"--max-views {args.max_views}: must be >= 0 (0 = every view)")
-    if not os.path.isdir(args.data):
-        p.error(f"--data {args.data} is not a folder")
     if args.json:
         check_writable(args.json, "--json")
-    files = view_files(args.data)
-    if not files:
-        p.error(f"no generator view files (*_view_*.npz) under --data {args.data}")
-    files = files[: args.max_views] if args.max_views else files
-    read_manifest(args.data)
-    check_view_files(files, need_scene=True)
+    files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
         from regnet.detector import DEFAULT_WEIGHTS
 

@@ -188,6 +188,22 @@ def load_view(path: str) -> tuple[dict, dict]:
     return view, load_arrays(os.path.join(os.path.dirname(path), str(view["scene_file"])))
 
 
+def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
+    """The first ``max_views`` (0: every) view files of the generator folder ``data``, each checked with its
+    scene file; :class:`InputError` naming ``--data`` or ``--max-views`` otherwise (before any work)."""
+    if max_views < 0:
+        raise InputError(f"--max-views {max_views}: must be >= 0 (0 = every view)")
+    if not os.path.isdir(data):
+        raise InputError(f"--data {data} is not a folder")
+    files = view_files(data)
+    if not files:
+        raise InputError(f"no generator view files (*_view_*.npz) under --data {data}")
+    files = files[:max_views] if max_views else files
+    read_manifest(data)
+    check_view_files(files, need_scene=True)
+    return files
+
+
 def mesh_collider_factory(data_root: str, gripper: GripperConfig):
     """``scene dict -> collider`` using the generator's meshes (python-fcl), or None when unavailable."""
     try:
@@ -308,21 +324,11 @@ def _main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     if args.views < 1:
         p.error(f"--views {args.views}: must be >= 1")
-    if args.max_views < 0:
-        p.error(f"--max-views {args.max_views}: must be >= 0 (0 = every view)")
     if not math.isfinite(args.score_threshold):
         p.error(f"--score-threshold {args.score_threshold}: must be a finite number")
-    if not os.path.isdir(args.data):
-        p.error(f"--data {args.data} is not a folder")
     if args.json:
         check_writable(args.json, "--json")
-    files = view_files(args.data)
-    if not files:
-        p.error(f"no generator view files (*_view_*.npz) under --data {args.data}")
-    if args.max_views:
-        files = files[: args.max_views]
-    read_manifest(args.data)
-    check_view_files(files, need_scene=True)
+    files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
         from .infer import DEFAULT_WEIGHTS
 
