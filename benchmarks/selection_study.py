@@ -34,8 +34,8 @@ import numpy as np
 from regnet.checkpoint import load_checkpoint
 from regnet.cli import ArgumentParser, check_writable, run, write_text_atomic
 from regnet.cloud_io import InputError
-from regnet.detector import DEFAULT_VIEWS, GraspDetector
-from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory, views_to_evaluate
+from regnet.detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, GraspDetector
+from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory, view_inputs, views_to_evaluate
 from regnet.selection import SelectionConfig, selection_features
 
 NETWORK_ORDER = "network order (no selection)"
@@ -69,9 +69,7 @@ def study(det: GraspDetector, files: list[str], rules: dict[str, SelectionConfig
     t0 = time.perf_counter()
     for i, f in enumerate(files):
         view, scene = load_view(f)
-        col = view["colors"]
-        col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
-        pts = view["points"].astype(np.float32)
+        pts, col = view_inputs(view)
         collider = collider_for(scene) if collider_for is not None else None
         try:
             c = det.candidates(pts, col, T_world_input=np.eye(4), T_input_camera=view["camera_pose"].astype(np.float64))
@@ -120,8 +118,6 @@ def _body(args, p: ArgumentParser) -> int:
         check_writable(args.json, "--json")
     files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
-        from regnet.detector import DEFAULT_WEIGHTS
-
         args.weights = [str(DEFAULT_WEIGHTS)]
     models = [(w, load_checkpoint(w)[0]) for w in args.weights]  # a CheckpointError: one line, exit 2
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, models[0][1].gripper)

@@ -88,6 +88,8 @@ class Candidates(NamedTuple):
     """``(M, 3)`` the full-resolution points kept as objects or structure (the final hand check's)."""
     T_world_camera: np.ndarray | None
     """``(4, 4)`` the camera's pose, or None where unknown (the seen-free check is skipped)."""
+    camera_note: str | None
+    """How the camera's pose was found when none was given (the selection's stage note), else None."""
     T_world_input: np.ndarray
     """``(4, 4)`` input -> world."""
     capture: PreparedCapture
@@ -305,11 +307,12 @@ class GraspDetector:
             g = keep_objects(g, objects, cap.num_objects)
         T = cap.T_world_input
         world = pts @ T[:3, :3].T + T[:3, 3]
+        note = None
         if T_cam is None:
-            T_cam, st["selection"] = _default_camera(pts, no_table and T_given is None)
+            T_cam, note = _default_camera(pts, no_table and T_given is None)
         T_world_camera = None if T_cam is None else T @ T_cam
-        return Candidates(g, len(world_grasps), world, world[cap.point_labels >= STRUCTURE], T_world_camera, T, cap,
-                          st, t0)
+        return Candidates(g, len(world_grasps), world, world[cap.point_labels >= STRUCTURE], T_world_camera, note, T,
+                          cap, st, t0)
 
     def finish(self, c: Candidates, selection: SelectionConfig | None, nms: bool = True,
                features: SelectionFeatures | None = None) -> Detections:
@@ -320,13 +323,13 @@ class GraspDetector:
         st = dict(c.stages)
         g = c.grasps
         if selection is not None:
+            if c.camera_note is not None:
+                st["selection"] = c.camera_note
             if features is None:
                 features = selection_features(g, c.points, self.gripper, c.T_world_camera, selection,
                                               normal_points=c.capture.points)
-            g, passed = rank(g, features, selection) if len(g) else (g, np.zeros(0, dtype=bool))
+            g, passed = rank(g, features, selection)
             st["selection_passed"] = int(passed.sum())
-        elif "selection" in st:
-            del st["selection"]
         g, st["full_resolution_rejects"] = self._select(g, c.structure, nms)
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))

@@ -188,6 +188,14 @@ def load_view(path: str) -> tuple[dict, dict]:
     return view, load_arrays(os.path.join(os.path.dirname(path), str(view["scene_file"])))
 
 
+def view_inputs(view: dict) -> tuple[np.ndarray, np.ndarray]:
+    """A view's cloud as the network and the detector take it: ``(N, 3)`` float32 points and ``(N, 3)``
+    float32 colours in [0, 1] (the files store uint8)."""
+    col = view["colors"]
+    col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
+    return view["points"].astype(np.float32), col
+
+
 def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
     """The first ``max_views`` (0: every) view files of the generator folder ``data``, each checked with its
     scene file; :class:`InputError` naming ``--data`` or ``--max-views`` otherwise (before any work)."""
@@ -241,9 +249,7 @@ def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
         view, scene = load_view(f)
-        col = view["colors"]
-        col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
-        pts = view["points"].astype(np.float32)
+        pts, col = view_inputs(view)
         gs = predict(pts, col)
         collider = collider_for(scene) if collider_for is not None else None
         t = evaluate_grasps(gs, view["points"], scene["scene_points"], scene["scene_normals"], gripper, collider=collider)
