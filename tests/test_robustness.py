@@ -258,7 +258,8 @@ def _valid_or_clear(path: str) -> None:
         assert str(e).strip() and len(str(e).splitlines()) == 1
         return
     assert pts.ndim == 2 and pts.shape[1] == 3 and pts.dtype == np.float64
-    assert cols is None or (cols.shape == pts.shape and np.isfinite(cols).all() and 0 <= cols.min() <= cols.max() <= 1)
+    assert cols is None or (cols.shape == pts.shape and np.isfinite(cols).all()
+                            and (cols.size == 0 or 0 <= cols.min() <= cols.max() <= 1))  # an empty cloud has no colour to range
 
 
 @pytest.fixture(scope="module")
