@@ -29,7 +29,7 @@ from .config import SCENE_TYPES, SceneConfig
 from .layout import BOX, FLOOR_Z, Obstacles, SceneLayout
 from .objects import ObjectAsset
 
-__all__ = ["DropResult", "contact_pairs", "drop_objects", "initial_poses"]
+__all__ = ["DropResult", "add_static_scene", "contact_pairs", "drop_objects", "initial_poses"]
 
 
 @dataclass
@@ -85,6 +85,45 @@ def initial_poses(assets: list[ObjectAsset], cfg: SceneConfig, rng: np.random.Ge
     return T
 
 
+def add_static_scene(spec, table_half: tuple[float, float], table_thickness: float, obstacles: Obstacles,
+                     friction: list[float], condim: int, solref: tuple[float, float] | None = None,
+                     walls: list[tuple[list[float], list[float]]] = ()) -> None:
+    """Adds the static geoms to ``spec``'s world body, in this order: the table box (top at z = 0), the floor
+    plane at :data:`~datagen.layout.FLOOR_Z`, the temporary ``walls`` (box half sizes and centres, condim 3:
+    geoms 2, 3, ...), then the obstacles (boxes and upright cylinders). The drop simulation and the grasp
+    simulation (:mod:`datagen.sim`) share it."""
+    import mujoco
+
+    wb = spec.worldbody
+    extra = {} if solref is None else {"solref": list(solref)}
+    hx, hy = table_half
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, 0.5 * table_thickness],
+                pos=[0.0, 0.0, -0.5 * table_thickness], condim=condim, friction=friction, **extra)
+    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1], pos=[0.0, 0.0, FLOOR_Z], condim=3)
+    for size, pos in walls:
+        wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, condim=3)
+    q = np.zeros(4)
+    for kind, size, T in zip(obstacles.kind, obstacles.size, obstacles.pose):
+        mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).ravel())
+        if kind == BOX:
+            wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(0.5 * size).tolist(), pos=T[:3, 3].tolist(),
+                        quat=q.tolist(), condim=condim, friction=friction, **extra)
+        else:
+            wb.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(size[0]), 0.5 * float(size[2]), 0.0],
+                        pos=T[:3, 3].tolist(), quat=q.tolist(), condim=condim, friction=friction, **extra)
+
+
+def bin_walls(half: float, thickness: float = 0.02, height: float = 1.5) -> list[tuple[list[float], list[float]]]:
+    """The four walls of a square temporary bin around the table centre, inner half side ``half``: (box half
+    sizes, centre) each, metres."""
+    t, hz = 0.5 * thickness, 0.5 * height
+    out = []
+    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        size = [t, half + t, hz] if sx else [half + t, t, hz]
+        out.append((size, [sx * (half + t), sy * (half + t), hz]))
+    return out
+
+
 def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, walls: bool = False,
                  layout: SceneLayout | None = None):
     import mujoco
@@ -97,30 +136,9 @@ def _build_model(assets: list[ObjectAsset], T0: np.ndarray, cfg: SceneConfig, wa
     wb = spec.worldbody
     hx, hy = layout.table_half if layout is not None else (cfg.table_half_extent, cfg.table_half_extent)
     fr = list(cfg.friction)
-    wb.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[hx, hy, 0.5 * cfg.table_thickness],
-        pos=[0.0, 0.0, -0.5 * cfg.table_thickness],
-        condim=6,
-        friction=fr,
-    )
-    wb.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1], pos=[0.0, 0.0, FLOOR_Z], condim=3)
-    if walls:  # geoms 2..5: the temporary bin of the stacked scenes
-        b, t, hz = cfg.stack_bin_half, 0.01, 0.75
-        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            size = [t, b + t, hz] if sx else [b + t, t, hz]
-            wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=[sx * (b + t), sy * (b + t), hz], condim=3)
+    add_static_scene(spec, (hx, hy), cfg.table_thickness, layout.obstacles if layout is not None else Obstacles.empty(),
+                     fr, 6, walls=bin_walls(cfg.stack_bin_half) if walls else [])  # walls: geoms 2..5
     q = np.zeros(4)
-    if layout is not None:
-        ob = layout.obstacles
-        for kind, size, T in zip(ob.kind, ob.size, ob.pose):
-            mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).ravel())
-            if kind == BOX:
-                wb.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(0.5 * size).tolist(), pos=T[:3, 3].tolist(),
-                            quat=q.tolist(), condim=6, friction=fr)
-            else:
-                wb.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[float(size[0]), 0.5 * float(size[2]), 0.0],
-                            pos=T[:3, 3].tolist(), quat=q.tolist(), condim=6, friction=fr)
     for i, a in enumerate(assets):
         spec.add_mesh(
             name=f"hull{i}",

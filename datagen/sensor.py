@@ -26,7 +26,7 @@ Noise model (all parameters in the camera's :class:`datagen.config.NoiseConfig`)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -37,16 +37,20 @@ from .layout import DISTRACTOR_ID, TABLE_COLOR, TABLE_ID, Obstacles, obstacle_me
 
 __all__ = [
     "MISS_ID",
+    "DepthImage",
+    "PixelHits",
     "RayHits",
     "SceneMeshes",
     "TABLE_COLOR",
     "View",
     "look_at_pose",
     "ray_window",
+    "render_depth",
     "render_view",
     "sample_camera_poses",
     "sample_scene_cloud",
     "sample_surface",
+    "sense_pixels",
     "table_mesh",
 ]
 
@@ -295,21 +299,38 @@ def rotate(points: np.ndarray, R: np.ndarray) -> np.ndarray:
     return np.einsum("ij,kj->ik", points, R)
 
 
-def render_view(
-    scene: SceneMeshes,
-    T_wc: np.ndarray,
-    cam: CameraConfig,
-    workspace: WorkspaceConfig,
-    rng: np.random.Generator,
-    cull: bool = False,
-) -> View:
-    """Render one noisy single view with ``cam`` and its noise (see the module docstring), cropped to the workspace.
+class PixelHits(NamedTuple):
+    """The noisy readings of a camera's pixels (:func:`sense_pixels`), before any workspace crop."""
 
-    With ``cull`` only the pixels of :func:`ray_window` are cast (the result keeps the camera's
-    intrinsics; other pixels could not have given workspace points).
+    pixel: np.ndarray
+    """(n,) int64 flat pixel index ``v * width + u`` of each reading (full-image pixel grid)."""
+    points: np.ndarray
+    """(n, 3) float64 noisy points in the camera frame (OpenCV axes), metres; ``points[:, 2]`` is the depth."""
+    depth: np.ndarray
+    """(n,) float64 noisy depth along the camera's z axis, metres (the value a depth image holds)."""
+    object_id: np.ndarray
+    """(n,) int32 object id of the surface each reading saw (0 table, k object k, negative obstacles)."""
+    part: np.ndarray
+    """(n,) int64 index into :attr:`SceneMeshes.part_colors`."""
+    cos_incidence: np.ndarray
+    """(n,) cosine of the angle between the ray and the surface normal (the shading)."""
+
+
+def sense_pixels(scene: SceneMeshes, T_wc: np.ndarray, cam: CameraConfig, rng: np.random.Generator,
+                 window: tuple[int, int, int, int] | None = None,
+                 near: Callable[[np.ndarray], np.ndarray] | None = None) -> PixelHits:
+    """Cast one ray per pixel of ``cam`` at pose ``T_wc`` and apply the noise model (module docstring).
+
+    Args:
+        window: ``(u0, u1, v0, v1)`` pixel rectangle to cast (default: the whole image).
+        near: optional filter of the noise-free world hits (``(m, 3) -> (m,) bool``): hits it rejects are
+            dropped before the noise model (the culled cast's workspace test).
+
+    Returns:
+        the readings that survive the dropouts and the range gate (a depth image's valid pixels).
     """
     noise = cam.noise
-    u0, u1, v0, v1 = ray_window(T_wc, cam, workspace) if cull else (0, cam.width, 0, cam.height)
+    u0, u1, v0, v1 = window if window is not None else (0, cam.width, 0, cam.height)
     H, W = v1 - v0, u1 - u0
     v, u = np.mgrid[v0:v1, u0:u1].astype(np.float64)
     u, v = u.ravel(), v.ravel()
@@ -325,9 +346,8 @@ def render_view(
     t, obj, nrm, part = scene.cast(np.broadcast_to(o, d_world.shape), d_world)
     hits = np.flatnonzero(np.isfinite(t))
     vi = hits  # from here on only the pixels that hit something
-    if cull:  # ... and whose noise-free point is near the workspace (noise moves points by millimetres)
-        p0 = o + d_world[hits] * t[hits, None]
-        vi = hits[_in_box(p0, workspace, CULL_MARGIN)]
+    if near is not None:  # ... and whose noise-free point passes the filter (noise moves points by millimetres)
+        vi = hits[near(o + d_world[hits] * t[hits, None])]
     z = t[vi]  # camera-frame depth (d_cam z = 1)
     dv_ = d_world[vi]
     cos_t = np.abs(np.sum(dv_ * nrm[vi], axis=1)) / np.linalg.norm(dv_, axis=1)
@@ -357,16 +377,70 @@ def render_view(
         keep &= (z_noisy > noise.min_range) & (z_noisy < noise.max_range)
         pc = np.stack([(uj[vi] - cam.cx + du) / cam.fx, (vj[vi] - cam.cy + dv) / cam.fy, np.ones(nv)], axis=1) * z_noisy[:, None]
     else:
+        z_noisy = z
         keep = z > 0
         pc = d_cam[vi] * z[:, None]
-    pw = rotate(pc, R) + o
-    keep &= _in_box(pw, workspace)
-    idx = np.flatnonzero(keep)
-    oid = obj[vi][idx]
-    shade = 0.7 + 0.3 * cos_t[idx]
-    col_noise = rng.normal(0.0, noise.color_noise, (len(idx), 3)) if noise.enabled else 0.0
-    rgb = np.clip(scene.part_colors[part[vi][idx]] * shade[:, None] + col_noise, 0.0, 1.0)
-    return View(pw[idx], rgb, oid.astype(np.int32), T_wc.copy())
+    k = np.flatnonzero(keep)
+    pix = (v[vi[k]].astype(np.int64) * cam.width + u[vi[k]].astype(np.int64))
+    return PixelHits(pix, pc[k], z_noisy[k], obj[vi[k]], part[vi[k]], cos_t[k])
+
+
+def _shaded_colors(scene: SceneMeshes, hits: PixelHits, noise, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) rgb in [0, 1] of readings: the part's colour shaded by the incidence, plus colour noise."""
+    shade = 0.7 + 0.3 * hits.cos_incidence
+    col_noise = rng.normal(0.0, noise.color_noise, (len(hits.pixel), 3)) if noise.enabled else 0.0
+    return np.clip(scene.part_colors[hits.part] * shade[:, None] + col_noise, 0.0, 1.0)
+
+
+def render_view(
+    scene: SceneMeshes,
+    T_wc: np.ndarray,
+    cam: CameraConfig,
+    workspace: WorkspaceConfig,
+    rng: np.random.Generator,
+    cull: bool = False,
+) -> View:
+    """Render one noisy single view with ``cam`` and its noise (see the module docstring), cropped to the workspace.
+
+    With ``cull`` only the pixels of :func:`ray_window` are cast (the result keeps the camera's
+    intrinsics; other pixels could not have given workspace points).
+    """
+    window = ray_window(T_wc, cam, workspace) if cull else None
+    near = (lambda p: _in_box(p, workspace, CULL_MARGIN)) if cull else None
+    hits = sense_pixels(scene, T_wc, cam, rng, window, near)
+    pw = rotate(hits.points, T_wc[:3, :3]) + T_wc[:3, 3]
+    idx = np.flatnonzero(_in_box(pw, workspace))
+    hits = PixelHits(*(a[idx] for a in hits))
+    rgb = _shaded_colors(scene, hits, cam.noise, rng)
+    return View(pw[idx], rgb, hits.object_id.astype(np.int32), T_wc.copy())
+
+
+class DepthImage(NamedTuple):
+    """A depth camera's frame as a user's camera gives it (:func:`render_depth`)."""
+
+    depth: np.ndarray
+    """(H, W) float32 depth along the camera's z axis, metres; 0 where the sensor gave no reading."""
+    rgb: np.ndarray
+    """(H, W, 3) uint8 colour registered to the depth image (white where no surface was hit)."""
+    intrinsics: tuple[float, float, float, float]
+    """``(fx, fy, cx, cy)`` pixels."""
+    object_id: np.ndarray
+    """(H, W) int32 ground-truth object id of each reading (:data:`MISS_ID` without one): for tests and pictures."""
+
+
+def render_depth(scene: SceneMeshes, T_wc: np.ndarray, cam: CameraConfig, rng: np.random.Generator) -> DepthImage:
+    """The whole noisy depth image (and colour) of ``cam`` at ``T_wc``: the same rays and noise as
+    :func:`render_view`, not cropped to a workspace, each reading stored at its pixel."""
+    hits = sense_pixels(scene, T_wc, cam, rng)
+    n = cam.width * cam.height
+    depth = np.zeros(n, np.float32)
+    depth[hits.pixel] = hits.depth
+    rgb = np.full((n, 3), 255, np.uint8)
+    rgb[hits.pixel] = np.round(255.0 * _shaded_colors(scene, hits, cam.noise, rng)).astype(np.uint8)
+    oid = np.full(n, MISS_ID, np.int32)
+    oid[hits.pixel] = hits.object_id
+    shape = (cam.height, cam.width)
+    return DepthImage(depth.reshape(shape), rgb.reshape(shape + (3,)), (cam.fx, cam.fy, cam.cx, cam.cy), oid.reshape(shape))
 
 
 def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,205 @@
+"""``python -m benchmarks.clutter``: closed-loop clutter removal in MuJoCo (the paper's Table IV, simulated).
+
+Each round places objects on the table (``--protocol paper``: 10 dropped in a pile, up to 15 attempts;
+``--protocol vgn --scene pile|packed``: VGN / GIGA's 5 objects, a round ends after 2 failures in a row),
+shows the method one noisy depth image of the scene per attempt (the generator's sensor model), executes
+the FIRST grasp it returns with a simulated hand of the ``GripperConfig`` (pre-grasp, approach, close,
+lift 10 cm, hold 1 s) and removes what it lifted. :mod:`datagen.sim` holds the simulation and the
+protocols; docs/evaluation.md describes them and the figures.
+
+Writes ``--out DIR``: ``rounds.jsonl`` (one finished round per line, written as each round ends: a rerun
+with the same arguments resumes after the last finished round and gives the same figures),
+``config.json``, ``summary.json`` and, with ``--render``, one picture per attempt under ``DIR/render/``.
+Prints a markdown table of the figures; ``--json PATH`` writes them too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from regnet.cli import ArgumentParser, check_writable, run, write_text_atomic
+from regnet.cloud_io import InputError
+
+PROTOCOL_NAMES = ("paper", "vgn")
+MAX_ROUNDS = 100000
+
+
+def _bounded_int(text: str, lo: int, hi: int, flag: str) -> int:
+    """``text`` as an integer in ``[lo, hi]``; InputError naming ``flag`` otherwise."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise InputError(f"{flag} {text!r}: not an integer") from None
+    if not lo <= v <= hi:
+        raise InputError(f"{flag} {v}: must be in [{lo}, {hi}]")
+    return v
+
+
+def build_parser() -> ArgumentParser:
+    from datagen.config import CAMERAS, PLACEMENTS
+
+    p = ArgumentParser(prog="python -m benchmarks.clutter", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="run folder (created; a rerun with the same arguments resumes)")
+    p.add_argument("--protocol", choices=PROTOCOL_NAMES, default="paper",
+                   help="paper: 10 objects, up to 15 attempts; vgn: 5 objects, 2 failures in a row end a round")
+    p.add_argument("--scene", choices=("pile", "packed"), default="pile", help="with --protocol vgn: pile or packed")
+    p.add_argument("--rounds", type=str, default="10", help=f"rounds (1-{MAX_ROUNDS}, default 10)")
+    p.add_argument("--method", default="regnet", help="regnet, baseline, random, or module:function (default regnet)")
+    p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
+    p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, or a folder of meshes")
+    p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (for a folder)")
+    p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
+    p.add_argument("--camera", choices=sorted(CAMERAS), default="kinect_v2", help="camera model (default kinect_v2)")
+    p.add_argument("--placement", choices=sorted(PLACEMENTS), default="kinect_v2", help="camera placement (default kinect_v2)")
+    p.add_argument("--friction", type=float, default=1.0, help="sliding friction of every contact (default 1.0)")
+    p.add_argument("--seed", type=str, default="0", help="base seed; round r uses SeedSequence([seed, r])")
+    p.add_argument("--threads", type=str, default="0", help="torch threads (0: torch's default; 1-256)")
+    p.add_argument("--render", action="store_true", help="one picture per attempt under OUT/render/")
+    p.add_argument("--json", default=None, help="also write the summary here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _config(args):
+    from datagen.sim.clutter import ClutterConfig
+    from datagen.sim.physics import PhysicsConfig
+
+    rounds = _bounded_int(args.rounds, 1, MAX_ROUNDS, "--rounds")
+    seed = _bounded_int(args.seed, 0, 2**63 - 1, "--seed")
+    if not (np.isfinite(args.friction) and 0.0 < args.friction <= 5.0):
+        raise InputError(f"--friction {args.friction}: must be in (0, 5]")
+    protocol = "paper" if args.protocol == "paper" else f"vgn-{args.scene}"
+    cfg = ClutterConfig(protocol=protocol, camera=args.camera, placement=args.placement, seed=seed,
+                        physics=PhysicsConfig(friction=float(args.friction)))
+    return cfg, rounds
+
+
+def _render(path: Path, img, T_wc: np.ndarray, T_wg, att, end: str | None, gripper) -> None:
+    from regnet.cloud_io import depth_to_cloud
+    from regnet.geometry import GraspSet
+    from regnet.raster import draw_text
+    from regnet.render import render_grasps, write_png
+
+    pts, flat = depth_to_cloud(img.depth, img.intrinsics)
+    world = pts @ T_wc[:3, :3].T + T_wc[:3, 3]
+    near = np.abs(world[:, :2]).max(axis=1) < 0.3
+    cols = img.rgb.reshape(-1, 3)[flat][near]
+    if T_wg is None:
+        g = GraspSet.empty(gripper)
+        label = end or ""
+    else:
+        g = GraspSet.from_poses(np.asarray(T_wg)[None], scores=1.0 if att.success else 0.0, gripper=gripper)
+        label = "success" if att.success else f"fail: {att.reason}"
+        if att.geometric_good:
+            label += " (geometric: good)"
+    pic = render_grasps(world[near], cols, g, gripper, width=640, height=480, views=("oblique", "top"))
+    draw_text(pic, label, 8, pic.shape[0] - 20, color=(0, 120, 0) if (att is not None and att.success) else (200, 0, 0))
+    write_png(path, pic)
+
+
+def markdown(name: str, s: dict) -> str:
+    f = ", ".join(f"{k} {v}" for k, v in s["failures"].items() if v)
+    sr, cr = s["success_rate_mean_std"], s["completion_rate_mean_std"]
+    gv = s["geometric_vs_physical"]
+    return ("| method | protocol | rounds | attempts | success rate % | completion rate % | per round: SR / CR (mean +- std) "
+            "| failures | geometric good: held / not held; not good: held | s / attempt |\n|---|---|---|---|---|---|---|---|---|---|\n"
+            f"| {name} | {s['protocol']} | {s['rounds']} | {s['attempts']} | {s['success_rate']:.1f} | {s['completion_rate']:.1f} "
+            f"| {sr[0]:.1f} +- {sr[1]:.1f} / {cr[0]:.1f} +- {cr[1]:.1f} | {f or 'none'} "
+            f"| {gv['good_and_held']} / {gv['good_not_held']}; {gv['not_good_but_held']} | {s['seconds_per_attempt_total']:.2f} |")
+
+
+def _main(args) -> int:
+    from datagen.objects import ObjectError, make_object_set
+
+    cfg, n_rounds = _config(args)
+    threads = _bounded_int(args.threads, 0, 256, "--threads")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    if args.json:
+        check_writable(args.json, "--json")
+    if args.weights is not None and args.method != "regnet":
+        raise InputError(f"--weights is only used by --method regnet (got --method {args.method})")
+    try:
+        objects = make_object_set(args.objects, args.scale, args.cache if args.cache else "default")
+    except ObjectError as e:
+        raise InputError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    run_cfg = {"clutter": cfg.to_dict(), "method": args.method, "weights": args.weights, "objects": args.objects,
+               "scale": args.scale}
+    cfg_path = out / "config.json"
+    if cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        if old != json.loads(json.dumps(run_cfg)):
+            raise InputError(f"--out {out}: holds a run with other settings ({cfg_path}); use another folder")
+    else:
+        write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    from datagen.sim.clutter import RoundResult, make_method, run_round, summarize
+    from regnet.geometry import GripperConfig
+
+    try:
+        method = make_method(args.method, args.weights, cfg.seed)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    gripper = getattr(method, "gripper", None) or GripperConfig()
+    log = out / "rounds.jsonl"
+    done: dict[int, RoundResult] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            try:
+                r = RoundResult.from_dict(json.loads(line))
+            except (ValueError, KeyError, TypeError):
+                continue  # a line cut by an interruption: that round runs again
+            done[r.index] = r
+    todo = [i for i in range(n_rounds) if i not in done]
+    render_dir = out / "render"
+    if args.render:
+        render_dir.mkdir(exist_ok=True)
+    from tqdm import tqdm
+
+    bar = tqdm(total=n_rounds, initial=n_rounds - len(todo), disable=args.no_progress, unit="round", file=sys.stderr)
+    cache: dict = {}
+    with open(log, "a") as fh:
+        for i in todo:
+            hook = None
+            if args.render:
+                def hook(k, img, T_wc, T_wg, att, end, i=i):
+                    _render(render_dir / f"round_{i:04d}_attempt_{k:02d}.png", img, T_wc, T_wg, att, end, gripper)
+            r = run_round(i, objects, method, gripper, cfg, hook, cache)
+            fh.write(json.dumps(r.to_dict()) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+            done[i] = r
+            rr = [done[k] for k in sorted(done) if k < n_rounds]
+            s = summarize(rr)
+            bar.set_postfix(success=f"{s['success_rate']:.0f}%", completion=f"{s['completion_rate']:.0f}%")
+            bar.update(1)
+    bar.close()
+    rounds = [done[k] for k in range(n_rounds)]
+    s = summarize(rounds)
+    s["seconds_per_attempt_total"] = round(sum(r.seconds for r in rounds) / max(1, s["attempts"]), 3)
+    s.update(protocol=cfg.protocol, method=args.method, objects=args.objects, camera=cfg.camera, friction=cfg.physics.friction,
+             seed=cfg.seed)
+    text = json.dumps(s, indent=1)
+    write_text_atomic(out / "summary.json", text, "--out")
+    if args.json:
+        write_text_atomic(args.json, text, "--json")
+    print(markdown(args.method, s))
+    return 0
+
+
+def main(argv=None) -> int:
+    return run(build_parser(), argv, _main)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

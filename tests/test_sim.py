@@ -1,0 +1,204 @@
+"""The grasp simulation (datagen.sim): the hand, execution outcomes, physics that holds, rounds, the CLI."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from datagen.objects import ObjectAsset, _hull, make_object_set, procedural_asset  # noqa: E402
+from datagen.sim.clutter import ClutterConfig, make_method, run_round, summarize  # noqa: E402
+from datagen.sim.physics import PhysicsConfig, object_physics  # noqa: E402
+from datagen.sim.world import SimWorld  # noqa: E402
+from regnet.geometry import GripperConfig  # noqa: E402
+
+G = GripperConfig()
+CFG = PhysicsConfig()
+
+
+def grasp(approach, closing, origin) -> np.ndarray:
+    """``T_world_grasp`` from the approach and closing directions and the finger-base position."""
+    a = np.asarray(approach, float) / np.linalg.norm(approach)
+    y = np.asarray(closing, float) / np.linalg.norm(closing)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
+    T[:3, 3] = origin
+    return T
+
+
+def box_world(name="box_small", xy=(0.0, 0.0), cfg=CFG):
+    """One procedural object resting on the table."""
+    a = procedural_asset(name)
+    T = np.eye(4)
+    T[:2, 3] = xy
+    T[2, 3] = -a.vertices[:, 2].min() + 0.0005
+    w = SimWorld([object_physics(a, cfg, decompose=False)], T[None], G, cfg)
+    w.settle()
+    return w, a
+
+
+def top_down(a, xy=(0.0, 0.0), dx=0.0):
+    """A top-down grasp closing along x across the object, the fingertips 2 cm below its top."""
+    top = a.vertices[:, 2].max() - a.vertices[:, 2].min()
+    return grasp([0, 0, -1], [1, 0, 0], [xy[0] + dx, xy[1], top + 0.0005 - 0.02 + G.depth])
+
+
+def test_box_top_down_grasp_is_lifted():
+    w, a = box_world()  # 4 x 5 x 6 cm: the 4 cm side between the fingers
+    out = w.execute(top_down(a))
+    assert out.success and out.reason is None and out.lifted == [0]
+    assert abs(out.width - 0.04) < 0.003  # the fingers stopped on the box's faces
+    assert not w.active[0]  # a lifted object leaves the scene
+    assert not w.on_table().any()
+
+
+def test_grasp_in_empty_air_is_an_empty_close():
+    w, a = box_world()
+    out = w.execute(grasp([0, 0, -1], [1, 0, 0], [0.2, 0.2, 0.15]))
+    assert not out.success and out.reason == "empty close"
+    assert out.width < CFG.min_width
+    assert w.active[0] and w.on_table()[0]  # the box was not touched
+    assert np.linalg.norm(w.object_poses()[0, :2, 3]) < 1e-3
+
+
+def test_palm_inside_the_table_fails_at_pregrasp():
+    w, a = box_world()
+    z0 = w.object_poses()[0].copy()
+    out = w.execute(grasp([1, 0, 0], [0, 1, 0], [-0.02, 0.15, 0.0]))  # the hand's slab straddles the table top
+    assert not out.success and out.reason == "pre-grasp collision"
+    assert np.allclose(w.object_poses()[0], z0, atol=1e-4)  # nothing moved: the attempt never started
+
+
+def test_held_object_stays_held_through_a_long_hold():
+    cfg = replace(CFG, hold_time=3.0)
+    w, a = box_world("box_tall", cfg=cfg)  # 4.5 x 6 x 14 cm, grasped 1 cm off its centre line
+    out = w.execute(top_down(a, dx=0.0))
+    assert out.success
+    assert out.creep < 5e-4  # less than half a millimetre in 3 s with the noslip solver
+
+
+def test_fingers_do_not_pass_through_a_thin_wall():
+    # a 3 mm plate standing upright, 8 cm wide and 6 cm tall, grasped across its thickness
+    import trimesh
+
+    m = trimesh.creation.box(extents=(0.003, 0.08, 0.06))
+    v = np.asarray(m.vertices, float)
+    hv, hf = _hull(v)
+    a = ObjectAsset("plate", v, np.asarray(m.faces, np.int32), hv, hf)
+    T = np.eye(4)
+    T[2, 3] = 0.0305
+    for cfg in (CFG, replace(CFG, closing_speed=2.0)):
+        w = SimWorld([object_physics(a, cfg, decompose=False)], T[None], G, cfg)
+        w.settle()
+        out = w.execute(grasp([0, 0, -1], [1, 0, 0], [0.0, 0.0, 0.061 - 0.02 + G.depth]))
+        assert out.width > 0.0  # never a negative opening
+        if out.success:  # a success holds the plate between the fingers, pressed in by at most a few mm
+            assert 0.001 < out.width < 0.0035 and out.penetration <= cfg.max_penetration
+    assert out.success or out.reason == "penetration"
+
+
+def _cup() -> ObjectAsset:
+    """An open cup 10 cm wide (wider than the gripper opens), 4-5 mm walls: only its rim can be grasped."""
+    import trimesh
+
+    prof = np.array([(0, 0), (0.05, 0), (0.05, 0.06), (0.045, 0.06), (0.045, 0.005), (0, 0.005)])
+    m = trimesh.creation.revolve(prof, sections=32)
+    v = np.asarray(m.vertices, float)
+    v -= [0.0, 0.0, 0.03]
+    hv, hf = _hull(v)
+    return ObjectAsset("cup_test", v, np.asarray(m.faces, np.int32), hv, hf)
+
+
+def test_rim_grasp_needs_the_decomposition(tmp_path):
+    a = _cup()
+    T = np.eye(4)
+    T[2, 3] = 0.0305
+    rim = grasp([0, 0, -1], [1, 0, 0], [0.0475, 0.0, 0.061 - 0.025 + G.depth])  # one finger inside, one outside
+    res = {}
+    for decompose in (True, False):
+        ob = object_physics(a, CFG, decompose=decompose, cache_dir=tmp_path)
+        assert len(ob.parts) > 4 if decompose else len(ob.parts) == 1
+        w = SimWorld([ob], T[None], G, CFG)
+        w.settle()
+        res[decompose] = w.execute(rim)
+    assert res[True].success
+    assert not res[False].success  # as one hull the cup is solid: the inner finger lands on its lid
+    assert list(tmp_path.glob("coacd/cup_test_*.npz"))  # computed once, cached
+
+
+def test_mass_from_the_ycb_table_or_density():
+    cfg = CFG
+    ob = object_physics(procedural_asset("box_small"), cfg, decompose=False)
+    assert ob.mass_source == "density" and abs(ob.mass - 500.0 * 0.04 * 0.05 * 0.06) < 1e-6
+    a = procedural_asset("box_small")
+    mug = ObjectAsset("025_mug", a.vertices, a.faces, a.hull_vertices, a.hull_faces)
+    m = object_physics(mug, cfg, decompose=False, scale=0.5)
+    assert m.mass_source == "YCB" and abs(m.mass - 0.118 * 0.125) < 1e-9
+
+
+def test_round_is_reproducible_and_summarised():
+    objs = make_object_set("procedural")
+    cfg = ClutterConfig(protocol="vgn-packed", seed=3)
+    method = make_method("random", seed=1)
+    r1 = run_round(0, objs, method, G, cfg)
+    r2 = run_round(0, objs, method, G, cfg)
+    d1, d2 = r1.to_dict(), r2.to_dict()
+    for d in (d1, d2):
+        d.pop("seconds")
+        for att in d["attempts"]:
+            att.pop("seconds_detect"), att.pop("seconds_physics")
+    assert d1 == d2
+    assert 3 <= len(r1.objects) <= 5 and r1.attempts  # a packed placement that keeps colliding is left out
+    assert r1.end in ("clear", "nothing detected", "failures in a row")
+    s = summarize([r1])
+    assert s["attempts"] == len(r1.attempts) and s["successes"] == r1.successes
+    assert s["completion_rate"] == pytest.approx(100.0 * sum(len(a.lifted) for a in r1.attempts) / len(r1.objects), abs=0.01)
+    assert sum(s["failures"].values()) == len(r1.attempts) - r1.successes
+
+
+def _cli(*args):
+    from benchmarks.clutter import main
+
+    return main(list(args))
+
+
+def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
+    common = ["--protocol", "vgn", "--scene", "packed", "--objects", "procedural", "--method", "random", "--no-progress"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _cli("--out", str(a), "--rounds", "2", *common) == 0
+    assert "| random | vgn-packed | 2 |" in capsys.readouterr().out
+    assert _cli("--out", str(a), "--rounds", "1", *common) == 0  # fewer rounds: reads them back, runs none
+    first = (a / "rounds.jsonl").read_text().splitlines()
+    assert len(first) == 2
+    assert _cli("--out", str(b), "--rounds", "2", *common, "--render") == 0
+    other = [x if x != "random" else "baseline" for x in common]
+    assert _cli("--out", str(b), "--rounds", "2", *other) == 2
+    assert "other settings" in capsys.readouterr().err  # a folder holds one run
+    sa, sb = json.loads((a / "summary.json").read_text()), json.loads((b / "summary.json").read_text())
+    assert sa["rounds"] == 1 and sb["rounds"] == 2
+    drop = ("seconds_per_attempt", "seconds_detect_per_attempt", "seconds_per_attempt_total")
+    la = [json.loads(x) for x in first]
+    lb = [json.loads(x) for x in (b / "rounds.jsonl").read_text().splitlines()]
+    for x, y in zip(la, lb):
+        assert [t["success"] for t in x["attempts"]] == [t["success"] for t in y["attempts"]]
+        assert x["objects"] == y["objects"] and x["end"] == y["end"]
+    assert len(list((b / "render").glob("round_*_attempt_*.png"))) >= sum(len(x["attempts"]) for x in lb)
+    assert {k: v for k, v in sb.items() if k not in drop}["attempts"] == sum(len(x["attempts"]) for x in lb)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--rounds", "0"], "--rounds"),
+    (["--method", "nope"], "--method"),
+    (["--method", "os:no_such_fn"], "--method"),
+    (["--friction", "-1"], "--friction"),
+    (["--objects", "/no/such/dir"], "--objects"),
+    (["--method", "random", "--weights", "x.pt"], "--weights"),
+])
+def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
+    assert _cli("--out", str(tmp_path / "o"), *args) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
