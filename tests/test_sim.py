@@ -202,3 +202,15 @@ def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], lines
+
+
+def test_objects_from_a_folder_of_meshes(tmp_path):
+    import trimesh
+
+    for name, ext in (("brick", (0.04, 0.06, 0.05)), ("slab", (0.05, 0.03, 0.07))):
+        trimesh.creation.box(extents=ext).export(tmp_path / f"{name}.stl")
+    objs = make_object_set(str(tmp_path), cache_dir=tmp_path / "cache")
+    cfg = ClutterConfig(protocol="vgn-packed", seed=0)
+    r = run_round(0, objs, make_method("random", seed=0), G, cfg)
+    assert set(r.objects) <= {"brick", "slab"} and len(r.objects) >= 3  # 5 drawn with replacement from 2
+    assert list((tmp_path / "cache" / "coacd").glob("brick_*.npz"))  # file-based objects are decomposed and cached
