@@ -9,7 +9,7 @@ protocols; docs/evaluation.md describes them and the figures.
 
 Writes ``--out DIR``: ``rounds.jsonl`` (one finished round per line, written as each round ends: a rerun
 with the same arguments resumes after the last finished round and gives the same figures),
-``config.json``, ``summary.json`` and, with ``--render``, one picture per attempt under ``DIR/render/``.
+``config.json`` and ``summary.json``; ``--render DIR`` writes one picture per attempt into ``DIR``.
 Prints a markdown table of the figures; ``--json PATH`` writes them too.
 """
 
@@ -59,7 +59,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--friction", type=float, default=1.0, help="sliding friction of every contact (default 1.0)")
     p.add_argument("--seed", type=str, default="0", help="base seed; round r uses SeedSequence([seed, r])")
     p.add_argument("--threads", type=str, default="0", help="torch threads (0: torch's default; 1-256)")
-    p.add_argument("--render", action="store_true", help="one picture per attempt under OUT/render/")
+    p.add_argument("--render", metavar="DIR", default=None, help="write one picture per attempt into DIR (created)")
     p.add_argument("--json", default=None, help="also write the summary here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -161,9 +161,11 @@ def _main(args) -> int:
                 continue  # a line cut by an interruption: that round runs again
             done[r.index] = r
     todo = [i for i in range(n_rounds) if i not in done]
-    render_dir = out / "render"
-    if args.render:
-        render_dir.mkdir(exist_ok=True)
+    render_dir = Path(args.render) if args.render else None
+    if render_dir is not None:
+        if render_dir.exists() and not render_dir.is_dir():
+            raise InputError(f"--render {render_dir}: exists and is not a folder")
+        render_dir.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
     bar = tqdm(total=n_rounds, initial=n_rounds - len(todo), disable=args.no_progress, unit="round", file=sys.stderr)
@@ -171,7 +173,7 @@ def _main(args) -> int:
     with open(log, "a") as fh:
         for i in todo:
             hook = None
-            if args.render:
+            if render_dir is not None:
                 def hook(k, img, T_wc, T_wg, att, end, i=i):
                     _render(render_dir / f"round_{i:04d}_attempt_{k:02d}.png", img, T_wc, T_wg, att, end, gripper)
             r = run_round(i, objects, method, gripper, cfg, hook, cache)

@@ -174,7 +174,7 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     assert _cli("--out", str(a), "--rounds", "1", *common) == 0  # fewer rounds: reads them back, runs none
     first = (a / "rounds.jsonl").read_text().splitlines()
     assert len(first) == 2
-    assert _cli("--out", str(b), "--rounds", "2", *common, "--render") == 0
+    assert _cli("--out", str(b), "--rounds", "2", *common, "--render", str(tmp_path / "pics")) == 0
     other = [x if x != "random" else "baseline" for x in common]
     assert _cli("--out", str(b), "--rounds", "2", *other) == 2
     assert "other settings" in capsys.readouterr().err  # a folder holds one run
@@ -186,7 +186,7 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     for x, y in zip(la, lb):
         assert [t["success"] for t in x["attempts"]] == [t["success"] for t in y["attempts"]]
         assert x["objects"] == y["objects"] and x["end"] == y["end"]
-    assert len(list((b / "render").glob("round_*_attempt_*.png"))) >= sum(len(x["attempts"]) for x in lb)
+    assert len(list((tmp_path / "pics").glob("round_*_attempt_*.png"))) >= sum(len(x["attempts"]) for x in lb)
     assert {k: v for k, v in sb.items() if k not in drop}["attempts"] == sum(len(x["attempts"]) for x in lb)
 
 
