@@ -2,26 +2,44 @@
 
 Top-level API: :class:`RegNet` (the network), :class:`ModelConfig`,
 :class:`GripperConfig`, :class:`GraspSet`, and the kernels in :mod:`regnet.ops`.
+
+Every name is imported on first use, so that ``import regnet`` (and with it a
+command line such as ``python -m regnet.infer``) costs no torch import until
+something needs the network: ``regnet-infer --help`` and a wrong command answer
+at once. The compiled kernels are loaded, and a stale build refused, when
+:mod:`regnet.ops` is first imported: by any of the names below.
 """
 
 from __future__ import annotations
 
+import importlib
+
 __version__ = "0.1.0"
 
-from . import ops  # noqa: F401  (registers torch.ops.regnet.*)
-from .checkpoint import load_checkpoint, save_checkpoint
-from .geometry import GraspSet, GripperConfig
-from .model import ModelConfig, RegNet, SceneTargets
-
+_LAZY = {
+    "ops": ("regnet.ops", None),  # registers torch.ops.regnet.*
+    "load_checkpoint": ("regnet.checkpoint", "load_checkpoint"),
+    "save_checkpoint": ("regnet.checkpoint", "save_checkpoint"),
+    "GraspSet": ("regnet.geometry", "GraspSet"),
+    "GripperConfig": ("regnet.geometry", "GripperConfig"),
+    "ModelConfig": ("regnet.model", "ModelConfig"),
+    "RegNet": ("regnet.model", "RegNet"),
+    "SceneTargets": ("regnet.model", "SceneTargets"),
+    "GraspDetector": ("regnet.detector", "GraspDetector"),
+}
 
 
 def __getattr__(name: str):
-    # lazy, so that `python -m regnet.infer` does not import regnet.infer twice
-    if name == "GraspDetector":
-        from .detector import GraspDetector
+    if name not in _LAZY:
+        raise AttributeError(f"module 'regnet' has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    importlib.import_module("regnet.ops")  # the kernels first: a stale or missing build is reported as before
+    value = importlib.import_module(module)
+    return value if attr is None else getattr(value, attr)
 
-        return GraspDetector
-    raise AttributeError(f"module 'regnet' has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_LAZY])
 
 
 __all__ = [

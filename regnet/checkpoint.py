@@ -18,15 +18,12 @@ from typing import Any
 import torch
 
 from .geometry.gripper import GripperConfig
+from .inputs import CheckpointError, InputError, input_file
 from .model.config import ModelConfig
 from .model.network import RegNet
 
 FORMAT = "regnet-checkpoint"
 VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file that is missing, unreadable or does not match."""
 
 
 def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any] | None = None,
@@ -59,11 +56,22 @@ def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any]
     return path
 
 
+def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> None:
+    """Refuses, without torch and before any load, a checkpoint path that is not a readable regular file
+    (:func:`regnet.inputs.input_file`: missing, a folder, a FIFO, a device); :class:`CheckpointError`
+    naming ``flag`` (``--weights``, ``--resume``, ``--init``) when given."""
+    try:
+        input_file(path, flag, what="checkpoint")
+    except InputError as e:
+        if flag is None and str(e).endswith(": no such file"):
+            raise CheckpointError(f"weights file not found: {os.fspath(path)}") from None
+        raise CheckpointError(f"{'' if flag else 'weights file '}{e}") from None
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """The raw checkpoint dict, validated; raises :class:`CheckpointError` with what is wrong."""
+    check_checkpoint_file(path)
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"weights file not found: {path}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable file

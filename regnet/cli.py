@@ -20,14 +20,58 @@ call :func:`add_verbose` on it, and wrap it, ``def main(argv=None): return guard
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import signal
 import sys
 import tempfile
 import traceback
 from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
-from .cloud_io import InputError
+from .inputs import CheckpointError, InputError
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is (as SIGINT raises KeyboardInterrupt), so that it unwinds through
+    the writers' clean-up; :func:`guard` ends it with one line and exit 143 (SIGINT: 130)."""
+
+
+def _shown(text: str) -> str:
+    """An argument as a message quotes it: at most 40 characters."""
+    return repr(text if len(text) <= 40 else text[:37] + "...")
+
+
+def int_in(lo: int, hi: int):
+    """An argparse ``type``: an integer ``lo <= v <= hi``. Its message (``argument --views: must be an
+    integer from 1 to 64, got '0'``) is kept by argparse, which replaces a ValueError's by "invalid value"."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer from {lo:,} to {hi:,}, got {_shown(text)}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def number_in(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False):
+    """An argparse ``type``: a finite number in the interval from ``lo`` to ``hi`` (``lo_open`` /
+    ``hi_open``: that end excluded), e.g. ``number_in(0, 1, hi_open=True)`` for [0, 1)."""
+    span = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)):
+            raise argparse.ArgumentTypeError(f"must be a number in {span}, got {_shown(text)}")
+        return v
+    parse.__name__ = "number"
+    return parse
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -115,7 +159,8 @@ def fail(prog: str, e: BaseException, verbose: bool = False) -> int:
 def run(p: argparse.ArgumentParser, argv: Sequence[str] | None, body: Callable[[argparse.Namespace], int],
         errors: tuple[type[BaseException], ...] = ()) -> int:
     """Parses ``argv`` with ``p`` and returns ``body(args)``; bad input of the command line, an
-    :class:`InputError`, a ``CheckpointError`` or one of ``errors`` becomes one stderr line and 2."""
+    :class:`InputError`, a ``CheckpointError`` or one of ``errors`` becomes one stderr line and 2
+    (SIGINT / SIGTERM: :func:`guard`)."""
     add_verbose(p)
     return guard(p.prog, lambda a: int(body(p.parse_args(a))), argv, errors)
 
@@ -123,10 +168,11 @@ def run(p: argparse.ArgumentParser, argv: Sequence[str] | None, body: Callable[[
 def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | None,
           errors: tuple[type[BaseException], ...] = ()) -> int:
     """``main(argv)`` (a command's whole main, which parses with an :class:`ArgumentParser`), with an
-    :class:`InputError`, a ``CheckpointError`` or one of ``errors`` turned into one stderr line and 2."""
-    from .checkpoint import CheckpointError
-
+    :class:`InputError`, a ``CheckpointError`` or one of ``errors`` turned into one stderr line and 2;
+    SIGINT (Ctrl-C) and SIGTERM end it with ``prog: interrupted`` and 130, ``prog: terminated`` and 143
+    (the signal's numbers plus 128), never a traceback."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    installed, old = _raise_on_sigterm()
     try:
         return main(argv)
     except (InputError, CheckpointError, *errors) as e:
@@ -134,3 +180,24 @@ def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | Non
     except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, as a Unix tool killed by SIGPIPE
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except KeyboardInterrupt as e:
+        if "--verbose" in argv:
+            traceback.print_exception(e, file=sys.stderr)
+        term = isinstance(e, Terminated)
+        print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr, flush=True)
+        return 143 if term else 130
+    finally:
+        if installed:
+            signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
+def _raise_on_sigterm() -> tuple[bool, object]:
+    """Makes SIGTERM raise :class:`Terminated` (main thread only); returns (whether it did, the old handler)."""
+    try:
+        return True, signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: signals cannot be handled here
+        return False, None

@@ -23,15 +23,13 @@ import sys
 import tempfile
 import warnings
 import zipfile
+import zlib
 from typing import IO, Callable, Iterator, NamedTuple
 
 import numpy as np
 
 from ._open3d import import_open3d
-
-
-class InputError(ValueError):
-    """Bad user input; the message is meant for the user as is."""
+from .inputs import InputError, input_file  # noqa: F401 - InputError's documented home is still here
 
 
 def _o3d():
@@ -78,6 +76,7 @@ def array_headers(path: str | os.PathLike) -> dict[str, ArrayHeader]:
     """``{name: ArrayHeader}`` of every array in an ``.npz`` (or ``{"": header}`` for an ``.npy``),
     read from the headers only; raises :class:`InputError` for a file that is not a complete one."""
     path = os.fspath(path)
+    input_file(path)  # a FIFO or a device would block or never end in zipfile's reads
     try:
         if not zipfile.is_zipfile(path):
             with open(path, "rb") as f:
@@ -337,10 +336,7 @@ def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | 
     that declares more points than the file holds is refused, not filled with zeros); ``.xyz`` /
     ``.xyzrgb`` are read as text (spaces, tabs or commas); ``.npy`` / ``.npz`` must hold real numbers
     (not bool, complex or objects). Raises :class:`InputError` saying what is wrong."""
-    if not os.path.exists(path):
-        raise InputError(f"{path}: no such file")
-    if not os.path.isfile(path):
-        raise InputError(f"{path}: not a file")
+    input_file(path)
     ext = os.path.splitext(path)[1].lower()
     cols = None
     if ext in (".ply", ".pcd", ".pts"):
@@ -386,8 +382,7 @@ def read_cloud(path: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray | 
 
 def read_image(path: str, what: str) -> np.ndarray:
     """An image file as an array: ``.npy`` (2-D, or 3-D with 3/4 channels) or PNG/JPEG (open3d)."""
-    if not os.path.exists(path):
-        raise InputError(f"{what} {path}: no such file")
+    input_file(path, what)
     if path.lower().endswith(".npy"):
         try:
             with open(path, "rb") as f:
@@ -398,25 +393,54 @@ def read_image(path: str, what: str) -> np.ndarray:
         except Exception as e:  # noqa: BLE001  (numpy's many ways to fail on a damaged file)
             raise InputError(f"{what} {path}: unreadable .npy ({_first_line(e)})") from None
     else:
+        check_image_file(path, what)
         o3d = _o3d()
-        with open(path, "rb") as f:
-            sig = f.read(8)
-        if not (sig.startswith(b"\x89PNG") or sig.startswith(b"\xff\xd8")):
-            raise InputError(f"{what} {path}: not a PNG or JPEG image (nor a .npy array)")
-        img = o3d.io.read_image(path)
+        with captured_output() as said:  # open3d reports a damaged image only as a warning
+            img = o3d.io.read_image(path)
         a = np.asarray(img)
-        if a.size == 0:
-            raise InputError(f"{what} {path}: unreadable image (truncated or damaged)")
-    if a.dtype.kind not in "uif" or a.ndim not in (2, 3):
+        complaint = [_strip_ansi(s) for s in said() if "warning" in s.lower() or "error" in s.lower()]
+        if a.size == 0 or complaint:
+            raise InputError(f"{what} {path}: unreadable image (truncated or damaged"
+                             f"{': ' + ' / '.join(complaint[:2])[:160] if complaint else ''})")
+    if a.dtype.kind not in "buif" or a.ndim not in (2, 3):
         raise InputError(f"{what} {path}: expected a 2-D numeric image, got dtype {a.dtype} and shape {a.shape}")
     return a
+
+
+def check_image_file(path: str, what: str) -> None:
+    """Refuses a PNG that is truncated or damaged (every chunk complete, its CRC right, up to IEND) or a
+    JPEG without its end marker, before a decoder that fills the missing rows with black reads it; and a
+    file that is neither."""
+    with open(path, "rb") as f:
+        data = f.read()
+    name = f"{what} {path}"
+    if data.startswith(b"\xff\xd8"):
+        if b"\xff\xd9" not in data[-4096:]:
+            raise InputError(f"{name}: truncated JPEG (no end-of-image marker)")
+        return
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise InputError(f"{name}: not a PNG or JPEG image (nor a .npy array)")
+    pos = 8
+    while True:
+        if pos + 12 > len(data):
+            raise InputError(f"{name}: truncated PNG (it ends at byte {len(data):,}, before its IEND chunk)")
+        n = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 12 + n
+        if end > len(data):
+            raise InputError(f"{name}: truncated PNG (its {kind.decode('latin-1')} chunk needs {n:,} bytes, "
+                             f"{len(data) - pos - 12:,} remain)")
+        if zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+            raise InputError(f"{name}: damaged PNG (the CRC of its {kind.decode('latin-1')} chunk is wrong)")
+        if kind == b"IEND":
+            return
+        pos = end
 
 
 def image_size(path: str, what: str) -> tuple[int, int] | None:
     """``(height, width)`` of a PNG (its IHDR chunk) or ``.npy`` (its header) without decoding the pixels;
     None for other formats. Raises InputError for a missing file or a damaged header."""
-    if not os.path.exists(path):
-        raise InputError(f"{what} {path}: no such file")
+    input_file(path, what)
     if path.lower().endswith(".npy"):
         with open(path, "rb") as f:
             shape = npy_header(f, os.path.getsize(path), f"{what} {path}").shape
@@ -438,10 +462,17 @@ def read_depth(path: str, depth_scale: float = 1000.0) -> np.ndarray:
         if a.shape[2] != 1:
             raise InputError(f"--depth {path}: a depth image has one channel, this one has {a.shape[2]}")
         a = a[:, :, 0]
+    if a.dtype.kind == "b" or a.dtype.itemsize == 1:
+        raise InputError(f"--depth {path}: {a.dtype} pixels (an 8-bit image) hold no depth; give the sensor's "
+                         "16-bit PNG or a .npy of depth values")
     d = a.astype(np.float64) / depth_scale
     d[~np.isfinite(d) | (d < 0)] = 0.0
     if not (d > 0).any():
         raise InputError(f"--depth {path}: no pixel has a depth reading (all zero)")
+    med = float(np.median(d[d > 0]))
+    if med > MAX_EXTENT:
+        raise InputError(f"--depth {path}: the median reading is {med:.3g} m at --depth-scale {depth_scale:g} "
+                         "(depth units per metre): is --depth-scale right (1000 for millimetres, 1 for metres)?")
     return d
 
 
@@ -479,6 +510,8 @@ def pixel_colors(rgb: np.ndarray, shape: tuple[int, int], path: str) -> np.ndarr
                          f"{shape[1]} x {shape[0]}")
     if rgb.ndim != 3 or rgb.shape[2] < 3:
         raise InputError(f"--rgb {path}: expected a colour image with 3 channels, got shape {rgb.shape}")
+    if rgb.dtype.kind not in "uif":
+        raise InputError(f"--rgb {path}: {rgb.dtype} pixels are not colours")
     c = rgb[:, :, :3].reshape(-1, 3).astype(np.float64)
     return c / (65535.0 if rgb.dtype == np.uint16 else 255.0 if rgb.dtype.kind in "ui" else 1.0)
 
@@ -491,17 +524,37 @@ def check_cloud(points: np.ndarray, name: str = "the cloud") -> np.ndarray:
     if not finite.any():
         raise InputError(f"{name} has no finite points (all NaN or inf)")
     ext = np.ptp(points[finite], axis=0).max()
-    if ext > 20.0:
-        raise InputError(f"{name} spans {ext:.0f} units: it looks like millimetres; pass --scale 0.001 to use metres")
+    if ext > MAX_EXTENT:
+        raise InputError(f"{name} spans {ext:.3g} units: it looks like millimetres; give metres (regnet-infer: "
+                         "--scale 0.001)")
     return finite
+
+
+MAX_EXTENT = 20.0
+"""A capture spanning more than this many metres (a depth whose median is farther) is in other units."""
+
+
+def check_cloud_extent(points: np.ndarray, name: str, fix: str) -> None:
+    """Refuses a cloud whose finite points span more than :data:`MAX_EXTENT` metres, saying ``fix``
+    (``--scale 0.001`` for a cloud file, ``--depth-scale`` for a depth image); an empty or all-NaN cloud
+    passes (the detector names it)."""
+    finite = points[np.isfinite(points).all(axis=1)] if len(points) else points
+    if len(finite):
+        ext = float(np.ptp(finite, axis=0).max())
+        if ext > MAX_EXTENT:
+            raise InputError(f"{name}: the points span {ext:.3g} m, far more than a table-top capture: it looks "
+                             f"like millimetres; check {fix}")
+
+
+EXTRINSICS_MAX_BYTES = 1 << 16
+"""An ``--extrinsics`` / ``--camera-pose`` text file holds at most this many bytes (64 KiB)."""
 
 
 def read_extrinsics(path: str, flag: str = "--extrinsics") -> np.ndarray:
     """A rigid 4 x 4 matrix from a text file (4 rows of 4 numbers, spaces or commas): a rotation
     (orthonormal, det +1, to 1e-3), a translation, and the last row 0 0 0 1. ``flag`` names the file
     in errors (``--extrinsics``: camera to world; ``--camera-pose``: camera to the cloud's frame)."""
-    if not os.path.isfile(path):
-        raise InputError(f"{flag} {path}: no such file")
+    input_file(path, flag, EXTRINSICS_MAX_BYTES, "4 x 4 matrix text file")
     try:
         with open(path, "rb") as f:
             delim = "," if b"," in f.read(1 << 12) else None

@@ -47,17 +47,12 @@ from .geometry.rules import gripper_counts, hand_free, view_valid
 from .model.network import RegNet
 from .selection import SelectionConfig, SelectionFeatures, rank, selection_features
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
-"""The shipped weights, loaded when no path is given."""
+from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS  # noqa: F401 - their home is torch-free (CLI --help)
 
 _MAX_SEED = 2**63 - 1
 
 FALLBACK_THRESHOLD = 0.2
 """The detector's default lower score bound for objects with no grasp above the threshold."""
-
-DEFAULT_VIEWS = 4
-"""Network passes per crop (turned about the table normal between passes): with the shipped weights
-about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
 
 
 class Detections(NamedTuple):

@@ -19,22 +19,34 @@ temporary file and renamed, so an interruption leaves nothing half-written
 from __future__ import annotations
 
 import json
-import math
 import os
-import signal
 import sys
-from pathlib import Path
 
-import numpy as np
+from .cli import ArgumentParser, check_writable, int_in, number_in, run, write_atomic, write_text_atomic
+from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS
+from .inputs import InputError, input_file, read_json
 
-from .cli import ArgumentParser, check_writable, run, write_atomic, write_text_atomic
-from .cloud_io import (InputError, depth_to_cloud, image_size, pixel_colors, read_cloud, read_depth, read_extrinsics,
-                       read_image)
-from .capture import CaptureConfig
-from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector, keep_objects  # noqa: F401
-from .geometry.grasp_set import GraspSet
-from .geometry.gripper import GripperConfig
-from .selection import SelectionConfig
+# numpy, torch and the detector are imported when the arguments and the input files have passed their checks
+# (check_args): `regnet-infer --help` and a wrong command answer without them (~0.1 s instead of ~3 s).
+_LAZY = {"GraspDetector": "regnet.detector", "Detections": "regnet.detector", "keep_objects": "regnet.detector",
+         "GraspSet": "regnet.geometry.grasp_set", "GripperConfig": "regnet.geometry.gripper",
+         "CaptureConfig": "regnet.capture", "SelectionConfig": "regnet.selection"}
+
+
+def __getattr__(name: str):  # the names this module has always offered, imported on first use
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+MAX_TOP_K = 100_000
+"""Upper bound of ``--top-k`` (grasps per crop before the view rule), ``--per-object`` and ``--show``."""
+MAX_OBJECT_ID = 1_000_000
+"""Upper bound of an ``--object`` id (ids are 1..K, K the objects found)."""
+MAX_PIXEL = 100_000
+"""Upper bound of a ``--pixel`` / ``--box`` coordinate (the image's size is checked when it is known)."""
 
 _OUTPUT_EXTS = {"--output": (".json", ".npz", ".npy"), "--render": (".png",), "--export": (".ply", ".glb", ".html")}
 
@@ -78,72 +90,61 @@ def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict) 
     elif ext == ".npz":
         write_atomic(path, gs.save, "--output")
     elif ext == ".npy":
+        import numpy as np
+
         write_atomic(path, lambda t: np.save(t, gs.to_graspnet_array()), "--output")
     else:
         raise InputError(f"--output must end in .json, .npz or .npy, got {path!r}")
 
 
-def _number(name: str, cast, ok, what: str):
-    """An argparse type: ``cast(text)`` that must satisfy ``ok``, else InputError naming ``name`` (and ``what``)."""
-    def parse(text: str):
-        try:
-            v = cast(text)
-        except ValueError:
-            raise InputError(f"{name} must be {'an integer' if cast is int else 'a number'}, got {text!r}") from None
-        if not ok(v):
-            raise InputError(f"{name} must be {what}, got {text}")
-        return v
-    return parse
-
-
-def _positive(name: str):
-    return _number(name, float, lambda v: math.isfinite(v) and v > 0, "a positive finite number")
-
-
-def _positive_int(name: str):
-    return _number(name, int, lambda v: v >= 1, ">= 1")
-
-
-_unit_interval = _number("--score-threshold", float, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
-_seed = _number("--seed", int, lambda v: 0 <= v < 2**63, "in [0, 2**63)")
+_seed = int_in(0, 2**63 - 1)
 
 
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m regnet.infer", description="6-DoF grasps for a point cloud or depth image (REGNet).")
     p.add_argument("cloud", nargs="?", help=".ply/.pcd/.xyz/.npy/.npz point cloud (metres, or see --scale)")
-    p.add_argument("--depth", help="depth image instead of a cloud: uint16 PNG or .npy (with --intrinsics)")
-    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"), help="pinhole, pixels")
-    p.add_argument("--depth-scale", type=_positive("--depth-scale"), default=1000.0,
-                   help="depth units per metre (default 1000: millimetres)")
+    p.add_argument("--depth", help="depth image instead of a cloud: 16-bit PNG or .npy (with --intrinsics); an 8-bit "
+                                   "PNG is refused (it holds no depth)")
+    p.add_argument("--intrinsics", nargs=4, type=number_in(-1e6, 1e6), metavar=("FX", "FY", "CX", "CY"),
+                   help="pinhole, pixels (--depth only)")
+    p.add_argument("--depth-scale", type=number_in(1e-3, 1e6),
+                   help="depth units per metre, 0.001 to 1e6 (default 1000: millimetres; --depth only)")
     p.add_argument("--rgb", help="colour image matching --depth (PNG/JPEG or .npy)")
     p.add_argument("--segmentation", help="instance image matching --depth (PNG/.npy, 0 = background): objects "
                                           "are these instances")
-    p.add_argument("--mask", help="image matching --depth: only pixels with a non-zero value are used")
-    p.add_argument("--object", type=int, nargs="+", metavar="ID", help="only grasps on these object ids")
-    p.add_argument("--pixel", type=int, nargs=2, metavar=("U", "V"), help="only grasps on the object at this pixel")
-    p.add_argument("--box", type=int, nargs=4, metavar=("U0", "V0", "U1", "V1"),
-                   help="only grasps on the objects whose points lie mostly in this pixel box")
-    p.add_argument("--scale", type=_positive("--scale"), default=1.0, help="factor to metres for the cloud (0.001 for mm)")
+    p.add_argument("--mask", help="image matching --depth (PNG/.npy, bool or numbers): only pixels with a non-zero "
+                                  "value are used")
+    p.add_argument("--object", type=int_in(1, MAX_OBJECT_ID), nargs="+", metavar="ID",
+                   help=f"only grasps on these object ids (1 to {MAX_OBJECT_ID:,})")
+    p.add_argument("--pixel", type=int_in(0, MAX_PIXEL), nargs=2, metavar=("U", "V"),
+                   help="only grasps on the object at this pixel (inside the --depth image)")
+    p.add_argument("--box", type=int_in(0, MAX_PIXEL), nargs=4, metavar=("U0", "V0", "U1", "V1"),
+                   help="only grasps on the objects whose points lie mostly in this pixel box (u0 < u1, v0 < v1, "
+                        "inside the --depth image)")
+    p.add_argument("--scale", type=number_in(1e-6, 1e3),
+                   help="factor to metres for the cloud file, 1e-6 to 1000 (0.001 for mm; default 1)")
     p.add_argument("--extrinsics", help="4x4 camera-to-world text file (world: z up, table at z = 0)")
     p.add_argument("--camera-pose", help="4x4 pose of the camera in the cloud's frame, text file (default: the "
-                                         "cloud is in the camera's frame, as --depth gives it)")
+                                         "cloud is in the camera's frame, as --depth gives it; cloud files only)")
     p.add_argument("--no-selection", action="store_true",
                    help="the network's order and score: no ranking by the antipodal score of the observed contacts, "
                         "no demotion of grasps whose hand reaches into space the camera did not see or whose "
                         "observed contacts are not antipodal (regnet.selection)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
-    p.add_argument("--workspace-height", type=_positive("--workspace-height"), default=0.35,
-                   help="keep points up to this height above the table, metres (default 0.35)")
+    p.add_argument("--workspace-height", type=number_in(0, 10, lo_open=True), default=0.35,
+                   help="keep points up to this height above the table, metres, at most 10 (default 0.35)")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    p.add_argument("--gripper", help="GripperConfig JSON; warns when it differs from the checkpoint's")
+    p.add_argument("--gripper", help="GripperConfig JSON (at most 1 MiB); warns when it differs from the checkpoint's")
     p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
-    p.add_argument("--top-k", type=_positive_int("--top-k"), default=1000, help="grasps per crop before the view rule")
-    p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
-    p.add_argument("--views", type=_positive_int("--views"), default=DEFAULT_VIEWS,
+    p.add_argument("--top-k", type=int_in(1, MAX_TOP_K), default=1000,
+                   help=f"grasps per crop before the view rule, 1 to {MAX_TOP_K:,} (default 1000)")
+    p.add_argument("--per-object", type=int_in(0, MAX_TOP_K), default=0,
+                   help=f"grasps kept per object after NMS, 0 to {MAX_TOP_K:,} (0 = all)")
+    p.add_argument("--views", type=int_in(1, MAX_VIEWS), default=DEFAULT_VIEWS,
                    help="network passes per crop, each with the crop turned about the table normal "
-                        f"(default {DEFAULT_VIEWS}; more: more distinct grasps, slower)")
-    p.add_argument("--score-threshold", type=_unit_interval, default=0.5,
+                        f"(1 to {MAX_VIEWS}, default {DEFAULT_VIEWS}; more: more distinct grasps, slower)")
+    p.add_argument("--score-threshold", type=number_in(0, 1, hi_open=True), default=0.5,
                    help="keep the network's grasps whose P(y=1) exceeds this, in [0, 1) (default 0.5; before the "
                         "selection re-scores them)")
     p.add_argument("--nms", dest="nms", action="store_true", default=True, help="per-object NMS (default)")
@@ -154,14 +155,94 @@ def build_parser() -> ArgumentParser:
                    help="the --render picture's views, tiled left to right (default oblique)")
     p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
-    p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--show", type=int, default=10, help="grasps listed on stdout")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of RANSAC and the network's sampling, 0 to 2**63 - 1")
+    p.add_argument("--show", type=int_in(0, MAX_TOP_K), default=10, help="grasps listed on stdout (0 to 100,000)")
     p.add_argument("--verbose", action="store_true", help="what each stage kept, timings; tracebacks on errors")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
 
-def _image_for_depth(path: str, what: str, shape: tuple[int, int]) -> np.ndarray:
+_DEPTH_ONLY = ("rgb", "segmentation", "mask", "pixel", "box", "intrinsics", "depth_scale")
+_INPUT_FILES = ("depth", "rgb", "segmentation", "mask", "extrinsics", "camera_pose", "weights")
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_args(args) -> dict | None:
+    """Every check of the command line that needs neither numpy's decoding nor torch, before any work:
+    one input mode (a cloud file, or ``--depth`` with ``--intrinsics``) and no flag that means nothing in it;
+    ``--box`` ordered; each output path writable with its extension; each input file a readable regular file
+    (:func:`regnet.inputs.input_file`: no FIFO, device or folder); ``--pixel`` / ``--box`` inside the depth
+    image where its header tells its size; ``--device`` spelled right. Fills in the defaults of ``--scale``
+    and ``--depth-scale``; returns the ``--gripper`` JSON (None without one). Raises :class:`InputError`."""
+    if (args.cloud is None) == (args.depth is None):
+        raise InputError("give either a cloud file or --depth with --intrinsics" if args.cloud is None else
+                         f"give either the cloud file {args.cloud} or --depth {args.depth}, not both")
+    if args.depth is None:
+        for dest in _DEPTH_ONLY:
+            if getattr(args, dest) is not None:
+                raise InputError(f"{_flag(dest)} needs --depth (it refers to the depth image; the cloud file "
+                                 "needs none)")
+    else:
+        if not args.intrinsics:
+            raise InputError("--depth needs --intrinsics FX FY CX CY")
+        fx, fy = args.intrinsics[:2]
+        if fx <= 0 or fy <= 0:
+            raise InputError(f"--intrinsics: fx and fy must be positive, got {fx:g} {fy:g}")
+        if args.scale is not None:
+            raise InputError("--scale is for cloud files; a --depth image's units are set by --depth-scale")
+        if args.camera_pose is not None:
+            raise InputError("--camera-pose is for cloud files: --depth's cloud is in the camera's frame")
+        if args.object and (args.pixel or args.box):
+            raise InputError("--object and --pixel / --box both choose objects: give one of them")
+        if args.pixel and args.box:
+            raise InputError("--pixel and --box both choose objects: give one of them")
+    args.scale = 1.0 if args.scale is None else args.scale
+    args.depth_scale = 1000.0 if args.depth_scale is None else args.depth_scale
+    if args.box is not None:
+        u0, v0, u1, v1 = args.box
+        if not (u0 < u1 and v0 < v1):
+            raise InputError(f"--box {u0} {v0} {u1} {v1}: needs u0 < u1 and v0 < v1")
+    dev = args.device
+    if not (dev == "cpu" or dev == "cuda" or (dev.startswith("cuda:") and dev[5:].isdigit())):
+        raise InputError(f"--device {dev}: must be cpu, cuda or cuda:N")
+    for flag in ("--output", "--render", "--export"):
+        path = getattr(args, flag[2:])
+        if path:
+            check_output_path(flag, path)
+    if args.cloud is not None:
+        input_file(args.cloud)
+    for dest in _INPUT_FILES:
+        if getattr(args, dest) is not None:
+            input_file(getattr(args, dest), _flag(dest))
+    if args.depth is not None and (args.pixel or args.box):
+        from .cloud_io import image_size
+
+        size = image_size(args.depth, "--depth")
+        if size is not None:
+            _check_pixels(args, size)
+    return read_json(args.gripper, "--gripper") if args.gripper else None
+
+
+def _check_pixels(args, shape: tuple[int, int]) -> None:
+    """``--pixel`` / ``--box`` inside an image of ``shape`` (height, width)."""
+    H, W = shape
+    if args.pixel is not None:
+        u, v = args.pixel
+        if not (u < W and v < H):
+            raise InputError(f"--pixel {u} {v}: outside the {W} x {H} depth image (0 <= u < {W}, 0 <= v < {H})")
+    if args.box is not None:
+        u0, v0, u1, v1 = args.box
+        if not (u1 <= W and v1 <= H):
+            raise InputError(f"--box {u0} {v0} {u1} {v1}: not inside the {W} x {H} depth image (u1 <= {W}, "
+                             f"v1 <= {H})")
+
+
+def _image_for_depth(path: str, what: str, shape: tuple[int, int]):
+    from .cloud_io import read_image
+
     a = read_image(path, what)
     if a.shape[:2] != tuple(shape):
         raise InputError(f"{what} {path}: size {a.shape[1]} x {a.shape[0]} differs from the depth image's "
@@ -169,27 +250,29 @@ def _image_for_depth(path: str, what: str, shape: tuple[int, int]) -> np.ndarray
     return a if a.ndim == 2 else a[:, :, 0]
 
 
-def load_input(args, need_colors: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None,
-                                                         np.ndarray | None, tuple | None]:
-    """``(points, colors, instance ids per point, flat pixel index per point, depth shape)`` of the CLI's input.
-    ``need_colors=False`` (a geometry-only model and no picture to draw) checks ``--rgb``'s size and skips
-    decoding it."""
-    if (args.cloud is None) == (args.depth is None):
-        raise InputError("give either a cloud file or --depth with --intrinsics")
+def load_input(args, need_colors: bool = True) -> tuple:
+    """``(points, colors, instance ids per point, flat pixel index per point, depth shape)`` of the CLI's input
+    (after :func:`check_args`). ``need_colors=False`` (a geometry-only model and no picture to draw) checks
+    ``--rgb``'s size and skips decoding it."""
+    import numpy as np
+
+    from .cloud_io import check_cloud_extent, depth_to_cloud, image_size, pixel_colors, read_cloud, read_depth, read_image
+
     if args.depth is None:
-        for flag in ("rgb", "segmentation", "mask", "pixel", "box"):
-            if getattr(args, flag) is not None:
-                raise InputError(f"--{flag} needs --depth (it refers to the depth image's pixels)")
         pts, cols = read_cloud(args.cloud, args.scale)
+        check_cloud_extent(pts, args.cloud, "--scale 0.001")
         return pts, cols, None, None, None
-    if not args.intrinsics:
-        raise InputError("--depth needs --intrinsics FX FY CX CY")
     depth = read_depth(args.depth, args.depth_scale)
+    _check_pixels(args, depth.shape)
     if args.mask:
-        depth = np.where(_image_for_depth(args.mask, "--mask", depth.shape) != 0, depth, 0.0)
+        m = _image_for_depth(args.mask, "--mask", depth.shape)
+        if m.dtype.kind == "f" and not np.isfinite(m).all():
+            raise InputError(f"--mask {args.mask}: holds NaN or inf; a mask is 0 (unused) or non-zero (used)")
+        depth = np.where(m != 0, depth, 0.0)
         if not (depth > 0).any():
             raise InputError(f"--mask {args.mask}: no masked pixel has a depth reading")
     pts, flat = depth_to_cloud(depth, tuple(args.intrinsics))
+    check_cloud_extent(pts, f"--depth {args.depth}", f"--depth-scale (now {args.depth_scale:g} units per metre)")
     cols = None
     if args.rgb:
         size = image_size(args.rgb, "--rgb")
@@ -207,8 +290,11 @@ def load_input(args, need_colors: bool = True) -> tuple[np.ndarray, np.ndarray |
     return pts, cols, inst, flat, depth.shape
 
 
-def _selected_objects(args, det: Detections, flat: np.ndarray | None, shape) -> list[int] | None:
-    """The object ids chosen by ``--object``, ``--pixel`` or ``--box`` (None: all)."""
+def _selected_objects(args, det, flat, shape) -> list[int] | None:
+    """The object ids chosen by ``--object``, ``--pixel`` or ``--box`` (None: all); the pixels were checked
+    against the image by :func:`load_input`."""
+    import numpy as np
+
     if args.object:
         return list(args.object)
     if args.pixel is None and args.box is None:
@@ -216,13 +302,9 @@ def _selected_objects(args, det: Detections, flat: np.ndarray | None, shape) -> 
     H, W = shape
     if args.pixel is not None:
         u, v = args.pixel
-        if not (0 <= u < W and 0 <= v < H):
-            raise InputError(f"--pixel {u} {v}: outside the {W} x {H} image")
         u0, v0, u1, v1 = u - 3, v - 3, u + 4, v + 4
     else:
         u0, v0, u1, v1 = args.box
-        if not (0 <= u0 < u1 <= W and 0 <= v0 < v1 <= H):
-            raise InputError(f"--box {u0} {v0} {u1} {v1}: not a box inside the {W} x {H} image (u0 < u1, v0 < v1)")
     v, u = np.divmod(flat, W)
     inside = (u >= u0) & (u < u1) & (v >= v0) & (v < v1)
     labels = det.capture.point_labels[inside]
@@ -236,30 +318,34 @@ def _selected_objects(args, det: Detections, flat: np.ndarray | None, shape) -> 
 
 
 def _body(args, p: ArgumentParser) -> int:
-    for flag in ("--output", "--render", "--export"):
-        path = getattr(args, flag[2:])
-        if path:
-            check_output_path(flag, path)
-    if args.per_object < 0:
-        raise InputError(f"--per-object must be >= 0, got {args.per_object}")
+    gripper_json = check_args(args)  # everything known without numpy's decoding or torch, before any import
+    from .capture import CaptureConfig
+    from .cloud_io import read_extrinsics
+    from .detector import GraspDetector, keep_objects
+    from .geometry.gripper import GripperConfig
+    from .selection import SelectionConfig
+
+    gripper = None
+    if gripper_json is not None:
+        try:
+            gripper = GripperConfig.from_dict(gripper_json)
+        except (TypeError, ValueError) as e:
+            raise InputError(f"--gripper {args.gripper}: {e}") from None
+        problem = gripper.grasp_problem()
+        if problem:
+            raise InputError(f"--gripper {args.gripper}: {problem}")
     T = read_extrinsics(args.extrinsics) if args.extrinsics else None
     T_cam = read_extrinsics(args.camera_pose, "--camera-pose") if args.camera_pose else None
-    if T_cam is not None and args.depth:
-        raise InputError("--camera-pose is for cloud files: --depth's cloud is in the camera's frame")
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                         selection=None if args.no_selection else SelectionConfig())
     need_colors = det.model.config.use_rgb or bool(args.render or args.export)
     pts, cols, inst, flat, shape = load_input(args, need_colors)
-    if args.gripper:
-        try:
-            g = GripperConfig.from_dict(json.loads(Path(args.gripper).read_text()))
-        except (OSError, ValueError) as e:
-            raise InputError(f"--gripper {args.gripper}: {e}") from None
-        if g != det.model.gripper and not args.quiet:
+    if gripper is not None:
+        if gripper != det.model.gripper and not args.quiet:
             print(f"warning: --gripper differs from the checkpoint's gripper {det.model.gripper.to_dict()}; "
                   "collision checks use yours", file=sys.stderr)
-        det.gripper = g
+        det.gripper = gripper
     res = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
               seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
     objects = _selected_objects(args, res, flat, shape)
@@ -290,9 +376,9 @@ def _body(args, p: ArgumentParser) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m regnet.infer``: 0, or 2 with one line on stderr for bad input (SIGINT 130, SIGTERM 143,
+    both unwinding through the writers' clean-up: no temp file left behind)."""
     p = build_parser()
-    # SIGTERM like SIGINT: unwinds through the writers' clean-up (no temp file left behind)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
     return run(p, argv, lambda args: _body(args, p))
 
 

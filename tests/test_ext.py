@@ -33,7 +33,7 @@ def test_stale_build_is_reported(tmp_path):
     repo = _copy_tree(tmp_path)
     with open(repo / "csrc" / "fps.cpp", "a") as f:
         f.write("\n// edited after the build\n")
-    r = _run(repo, "import regnet")
+    r = _run(repo, "from regnet import RegNet")  # the kernels load on first use of the API
     assert r.returncode != 0
     assert "stale" in r.stderr and "pip install ." in r.stderr
 
@@ -44,7 +44,7 @@ def test_missing_build_is_reported(tmp_path):
         "import importlib.metadata as m\n"
         "def nf(name): raise m.PackageNotFoundError(name)\n"
         "m.distribution = nf\n"
-        "import regnet\n"
+        "from regnet import RegNet\n"
     )
     r = _run(repo, code)
     assert r.returncode != 0

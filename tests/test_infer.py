@@ -311,7 +311,7 @@ def _bad_input(case, tmp_path, weights):
     ("mm", "looks like millimetres"),
     ("noplane", "no table plane found"),
     ("badweights", "not a readable regnet checkpoint"),
-    ("noweights", "weights file not found"),
+    ("noweights", "--weights"),
     ("outdir", "does not exist"),
     ("outisdir", "is a folder"),
     ("renderdir", "--render"),

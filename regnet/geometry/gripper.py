@@ -55,6 +55,12 @@ BOX_NAMES: tuple[str, ...] = HAND_BOXES + (CLOSING_BOX,)
 #: Largest value accepted for any length; anything bigger is assumed to be mm.
 _MAX_METRES = 1.0
 
+MIN_GRASP_SIZES = {"width": 0.005, "depth": 0.005, "height": 0.002}
+"""The smallest opening, finger length and hand thickness (metres) with which a grasp can hold anything:
+below them the closing area holds too few points of any capture for a grasp to pass the view rule (at
+least 16 points between the fingers) and the generator finds no object thin enough to close on
+(:meth:`GripperConfig.grasp_problem`)."""
+
 
 def _box(lo: Sequence[float], hi: Sequence[float]) -> np.ndarray:
     """Build one ``(2, 3)`` float64 box ``[min, max]`` (metres)."""
@@ -118,6 +124,16 @@ class GripperConfig:
                     "gripper dimensions are in metres, not millimetres"
                 )
             object.__setattr__(self, f.name, value)
+
+    def grasp_problem(self) -> str | None:
+        """Why this gripper can yield no grasp (a dimension under :data:`MIN_GRASP_SIZES`), or None. A
+        valid config (``__post_init__``) may still be useless: commands refuse one with this reason."""
+        for name, least in MIN_GRASP_SIZES.items():
+            v = getattr(self, name)
+            if v < least:
+                return (f"{name} {v:.3g} m is under {least:g} m: a gripper that small can hold nothing (its "
+                        "closing area holds too few points for any grasp)")
+        return None
 
     # ------------------------------------------------------------------ io
     def to_dict(self) -> dict[str, float]:

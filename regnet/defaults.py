@@ -1,0 +1,19 @@
+"""Defaults the command lines state in ``--help`` before they import torch (standard library only).
+
+:mod:`regnet.detector` uses them and re-exports them; their home is here so that
+``regnet-infer --help`` and its argument errors need no torch import.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
+"""The shipped weights, loaded when no path is given."""
+
+DEFAULT_VIEWS = 4
+"""Network passes per crop (turned about the table normal between passes): with the shipped weights
+about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
+
+MAX_VIEWS = 64
+"""The most network passes per crop a command accepts (``--views``): each pass costs the network's time."""
