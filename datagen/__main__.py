@@ -27,6 +27,14 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
+MAX_SCENES = 100_000
+"""Upper bound of ``--scenes`` (the file names hold 5-digit scene indices)."""
+MAX_VIEWS = 64
+"""Upper bound of ``--views`` (views per scene)."""
+MAX_WORKERS = 256
+"""Upper bound of ``--workers``."""
+
+
 def parse_shard(text: str) -> tuple[int, int]:
     """Parse ``i/n`` (``0 <= i < n``); raises ``ValueError`` with a message."""
     parts = text.split("/")
@@ -42,27 +50,30 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m datagen``."""
     from .config import CAMERA_MIXTURE, CAMERAS, PLACEMENTS, SCENE_TYPES
 
-    from regnet.cli import ArgumentParser
+    from regnet.cli import ArgumentParser, int_in, number_in
 
     p = ArgumentParser(
         prog="python -m datagen",
         description="Generate a synthetic REGNet grasp dataset (scenes, noisy views, grasps, c_p labels).",
     )
     p.add_argument("--out", required=True, help="output folder (created; a second run resumes)")
-    p.add_argument("--scenes", required=True, type=int, help="number of scenes (scene indices 0..N-1)")
-    p.add_argument("--views", type=int, default=4, help="views per scene (default 4)")
+    p.add_argument("--scenes", required=True, type=int_in(1, MAX_SCENES),
+                   help=f"number of scenes, 1 to {MAX_SCENES:,} (scene indices 0..N-1)")
+    p.add_argument("--views", type=int_in(1, MAX_VIEWS), default=4, help=f"views per scene, 1 to {MAX_VIEWS} (default 4)")
     p.add_argument(
         "--objects",
         default="ycb",
         help="ycb (YCB training split), ycb-novel (held-out split), procedural (12 fixed shapes), random "
         "(200 seeded random boxes, cylinders and superquadrics), or a folder of .obj/.stl/.ply meshes in metres",
     )
-    p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (e.g. 0.001 for mm)")
+    p.add_argument("--scale", type=number_in(1e-6, 1e3), default=1.0,
+                   help="factor from mesh file units to metres, 1e-6 to 1000 (e.g. 0.001 for mm)")
     p.add_argument("--scene-type", default="mixed", choices=sorted(SCENE_TYPES), help="scene composition (default mixed, 5-20 objects)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--workers", type=int_in(1, MAX_WORKERS), default=1,
+                   help=f"worker processes, 1 to {MAX_WORKERS} (default 1)")
+    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0, help="base seed, 0 to 2**63 - 1 (default 0)")
     p.add_argument("--shard", default="0/1", help="i/n: generate only the scene indices congruent to i mod n")
-    p.add_argument("--gripper", default=None, help="JSON file with GripperConfig fields (metres)")
+    p.add_argument("--gripper", default=None, help="JSON file with GripperConfig fields (metres; at most 1 MiB)")
     p.add_argument("--cache", default=None, help="mesh/hull cache folder (default $REGNET_DATAGEN_CACHE or ~/.cache/regnet-datagen)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     g = p.add_argument_group("cameras and scenes (defaults: --preset)")
@@ -74,13 +85,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera model (mixed: " + ", ".join(f"{k} {v:g}" for k, v in CAMERA_MIXTURE.items()) + ")")
     g.add_argument("--camera-per", choices=("scene", "view"), help="with --camera mixed: draw the model per scene or per view")
     g.add_argument("--placement", choices=sorted(PLACEMENTS), help="view placement: kinect_v2 (0.6-0.95 m, 35-75 deg) or wide (0.35-1.2 m, 30-90 deg)")
-    g.add_argument("--bins", type=float, metavar="P", help="probability of a bin with walls around a scene's objects")
-    g.add_argument("--distractors", type=float, metavar="P", help="probability of robot-like distractor bodies beside the objects")
+    g.add_argument("--bins", type=number_in(0, 1), metavar="P", help="probability of a bin with walls around a scene's objects")
+    g.add_argument("--distractors", type=number_in(0, 1), metavar="P", help="probability of robot-like distractor bodies beside the objects")
     g.add_argument("--randomize-colors", action=argparse.BooleanOptionalAction, help="draw object, table, bin and distractor colours per scene")
     g.add_argument("--randomize-table", action=argparse.BooleanOptionalAction, help="draw the table size per scene (0.44-1.2 m sides)")
     g.add_argument("--cull-rays", action=argparse.BooleanOptionalAction, help="cast only the rays that can reach the workspace (faster, other random draws)")
-    g.add_argument("--max-ray-width", type=int, metavar="PX",
-                   help="cast cameras wider than PX at every 2nd (3rd, ...) pixel (same field of view; 0 = full resolution)")
+    g.add_argument("--max-ray-width", type=int_in(0, 100_000), metavar="PX",
+                   help="cast cameras wider than PX at every 2nd (3rd, ...) pixel (same field of view; 0 = full "
+                        "resolution; at most 100,000)")
     return p
 
 
@@ -175,17 +187,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from regnet.cli import run
 
     parser = build_parser()
-    return run(parser, argv, lambda args: _generate(args, parser))
+    return run(parser, argv, lambda args: _generate(args, parser),
+               interrupted="finished scenes are kept, run the same command again to resume")
 
 
 def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """The body of :func:`main` (``parser.error`` raises the one-line error)."""
-    if args.scenes < 1:
-        parser.error(f"--scenes must be at least 1, got {args.scenes}")
-    if args.views < 1:
-        parser.error(f"--views must be at least 1, got {args.views}")
-    if args.workers < 1:
-        parser.error(f"--workers must be at least 1, got {args.workers}")
     try:
         shard_i, shard_n = parse_shard(args.shard)
     except ValueError as e:
@@ -201,13 +208,18 @@ def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .pipeline import Job
     from .writer import clean_temp_files, scene_done, write_json
 
+    from regnet.cloud_io import InputError
+    from regnet.inputs import input_file, read_json
+
     gripper = GripperConfig()
     if args.gripper is not None:
+        data = read_json(args.gripper, "--gripper")
         try:
-            with open(args.gripper) as fh:
-                gripper = GripperConfig.from_dict(json.load(fh))
-        except (OSError, ValueError, TypeError) as e:
+            gripper = GripperConfig.from_dict(data)
+        except (ValueError, TypeError) as e:
             parser.error(f"--gripper {args.gripper}: {e}")
+        if gripper.grasp_problem():
+            parser.error(f"--gripper {args.gripper}: {gripper.grasp_problem()}")
 
     out = Path(args.out)
     try:
@@ -224,9 +236,10 @@ def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     manifest = json.loads(json.dumps(_manifest(cfg, gripper, objects, args.scenes)))  # tuples -> lists
     mpath = out / "manifest.json"
     if mpath.exists():
+        input_file(mpath, "--out")  # a FIFO or a folder named manifest.json: refused, never opened
         try:
             old = json.loads(mpath.read_text())
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
             old = None
         if isinstance(old, dict):
             diff = sorted(k for k in set(old) | set(manifest) if k != "scenes" and old.get(k) != manifest.get(k))
@@ -235,8 +248,6 @@ def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                     f"{mpath} was written with different settings ({', '.join(diff)}); use a new --out folder"
                 )
             manifest["scenes"] = max(int(old.get("scenes", 0)), args.scenes)
-    from regnet.cloud_io import InputError
-
     from .writer import WriteError
 
     bar = None
@@ -255,10 +266,9 @@ def _generate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except WriteError as e:
         clean_temp_files(out)  # the workers are gone: none of their temp files is being written
         raise InputError(f"--out {out}: {e}") from e
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # SIGINT or SIGTERM: regnet.cli.guard prints the line and returns 130 / 143
         clean_temp_files(out)
-        print(f"{parser.prog}: interrupted; finished scenes are kept, run the same command again to resume", file=sys.stderr)
-        return 130
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -53,6 +53,11 @@ MIN_COMPONENT_FACES = 20
 
 #: Largest accepted mesh extent; above it the file is assumed to be in mm.
 MAX_EXTENT_M = 1.0
+MIN_EXTENT_M = 0.005
+"""A mesh file's object must be at least this long (metres) along its longest side: smaller ones can be
+neither simulated (MuJoCo refuses their mass and inertia) nor held by a gripper."""
+MIN_THICKNESS_M = 0.0005
+"""... and at least this thick along its shortest side."""
 
 #: File types accepted in ``--objects DIR``.
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
@@ -184,11 +189,24 @@ def _check_metric(extent: np.ndarray, name: str, scale: float) -> None:
         )
     if size <= 0.0 or not np.isfinite(size):
         raise ObjectError(f"{name}: degenerate mesh (zero or non-finite extent)")
+    if size < MIN_EXTENT_M:
+        raise ObjectError(f"{name}: mesh extent {size:.3g} m (after --scale {scale:g}) is under {MIN_EXTENT_M} m: "
+                          "too small to simulate or grasp (meshes must be in metres; is --scale right?)")
+    thin = float(np.min(extent))
+    if thin < MIN_THICKNESS_M:
+        raise ObjectError(f"{name}: mesh is {thin:.3g} m thin along one axis (after --scale {scale:g}), under "
+                          f"{MIN_THICKNESS_M} m: too thin to simulate (its mass and inertia vanish)")
 
 
 def _load_file(path: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
+    from regnet.inputs import InputError, input_file
+
+    try:
+        input_file(path, "--objects")
+    except InputError as e:
+        raise ObjectError(str(e)) from None
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for bad files

@@ -157,20 +157,20 @@ def fail(prog: str, e: BaseException, verbose: bool = False) -> int:
 
 
 def run(p: argparse.ArgumentParser, argv: Sequence[str] | None, body: Callable[[argparse.Namespace], int],
-        errors: tuple[type[BaseException], ...] = ()) -> int:
+        errors: tuple[type[BaseException], ...] = (), interrupted: str = "") -> int:
     """Parses ``argv`` with ``p`` and returns ``body(args)``; bad input of the command line, an
     :class:`InputError`, a ``CheckpointError`` or one of ``errors`` becomes one stderr line and 2
     (SIGINT / SIGTERM: :func:`guard`)."""
     add_verbose(p)
-    return guard(p.prog, lambda a: int(body(p.parse_args(a))), argv, errors)
+    return guard(p.prog, lambda a: int(body(p.parse_args(a))), argv, errors, interrupted)
 
 
 def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | None,
-          errors: tuple[type[BaseException], ...] = ()) -> int:
+          errors: tuple[type[BaseException], ...] = (), interrupted: str = "") -> int:
     """``main(argv)`` (a command's whole main, which parses with an :class:`ArgumentParser`), with an
     :class:`InputError`, a ``CheckpointError`` or one of ``errors`` turned into one stderr line and 2;
     SIGINT (Ctrl-C) and SIGTERM end it with ``prog: interrupted`` and 130, ``prog: terminated`` and 143
-    (the signal's numbers plus 128), never a traceback."""
+    (the signal's numbers plus 128), never a traceback; ``interrupted`` is added to that line (what was kept)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     installed, old = _raise_on_sigterm()
     try:
@@ -184,7 +184,8 @@ def guard(prog: str, main: Callable[[list[str]], int], argv: Sequence[str] | Non
         if "--verbose" in argv:
             traceback.print_exception(e, file=sys.stderr)
         term = isinstance(e, Terminated)
-        print(f"{prog}: {'terminated' if term else 'interrupted'}", file=sys.stderr, flush=True)
+        print(f"{prog}: {'terminated' if term else 'interrupted'}{'; ' + interrupted if interrupted else ''}",
+              file=sys.stderr, flush=True)
         return 143 if term else 130
     finally:
         if installed:

@@ -13,12 +13,14 @@ from __future__ import annotations
 import glob
 import json
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from .cloud_io import InputError, array_headers, load_arrays
+from .cloud_io import MAX_EXTENT, InputError, array_headers, load_arrays
+from .inputs import read_json
 from .geometry.gripper import GripperConfig
 from .model.targets import SceneTargets
 
@@ -41,6 +43,53 @@ def dataset_gripper(root: str | os.PathLike) -> GripperConfig | None:
         raise InputError(f"{m}: its 'gripper' is not a valid GripperConfig ({e})") from None
 
 
+MANIFEST_MAX_BYTES = 16 << 20
+"""A generator's ``manifest.json`` holds at most this many bytes (16 MiB; the generator writes ~10 KiB)."""
+
+_VIEW_NAME = re.compile(r"scene_(\d+)_view_(\d+)\.npz$")
+
+
+def check_manifest(root: str | os.PathLike, files: list[str]) -> None:
+    """Checks the counts of ``root``'s manifest against the view files found in ``root`` itself
+    (``files``, as :func:`view_files` lists them): ``scenes`` and ``views`` counts >= 1, and the folder holds
+    every view of every scene it declares and no scene or view beyond them. No manifest: nothing to check.
+    Raises :class:`~regnet.cloud_io.InputError` naming the manifest and what disagrees."""
+    m = read_manifest(root)
+    if not m:
+        return
+    name = os.path.join(os.fspath(root), "manifest.json")
+    counts = {}
+    for key in ("scenes", "views"):
+        v = m.get(key)
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise InputError(f"{name}: its '{key}' is {json.dumps(v)[:40]}, not a count >= 1")
+        counts[key] = v
+    here = os.path.abspath(os.fspath(root))
+    seen: dict[int, set[int]] = {}
+    for f in files:
+        match = _VIEW_NAME.match(os.path.basename(f))
+        if match and os.path.dirname(os.path.abspath(f)) == here:
+            seen.setdefault(int(match[1]), set()).add(int(match[2]))
+    if "scenes" in counts:
+        n = counts["scenes"]
+        beyond = sorted(i for i in seen if i >= n)
+        if beyond:
+            raise InputError(f"{name}: declares {n:,} scenes (0..{n - 1}) but {root} holds scene {beyond[0]} "
+                             "(views of another run?)")
+        if len(seen) < n:
+            missing = next(i for i in range(n) if i not in seen)
+            raise InputError(f"{name}: declares {n:,} scenes but {root} holds views of {len(seen):,} (scene {missing} "
+                             "has none): an unfinished run? run the same regnet-datagen command again to finish it")
+    if "views" in counts:
+        v = counts["views"]
+        for i, ks in sorted(seen.items()):
+            if max(ks) >= v or len(ks) < v:
+                raise InputError(f"{name}: declares {v} views per scene but scene {i} in {root} has views "
+                                 f"{', '.join(map(str, sorted(ks)))}")
+
+
 def read_manifest(root: str | os.PathLike) -> dict:
     """The dataset's ``manifest.json`` as a dict (``{}`` when there is none); a damaged one raises
     :class:`~regnet.cloud_io.InputError` naming it."""
@@ -48,10 +97,9 @@ def read_manifest(root: str | os.PathLike) -> dict:
     if not os.path.exists(m):
         return {}
     try:
-        with open(m, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
-        raise InputError(f"{m}: not a readable generator manifest ({e})") from None
+        data = read_json(m, max_bytes=MANIFEST_MAX_BYTES, max_depth=64, what="generator manifest")
+    except InputError as e:
+        raise InputError(f"{str(e).replace('not valid JSON', 'not a readable generator manifest')}") from None
     if not isinstance(data, dict):
         raise InputError(f"{m}: not a generator manifest (a JSON {type(data).__name__}, not an object)")
     return data
@@ -100,6 +148,13 @@ def check_view_file(path: str | os.PathLike, need_scene: bool = False, camera: b
     for name in FINITE_ARRAYS:
         if not np.isfinite(arrays[name]).all():
             raise InputError(f"{path}: '{name}' holds NaN or inf")
+    span = float(np.ptp(arrays["points"], axis=0).max())
+    if span > MAX_EXTENT:
+        raise InputError(f"{path}: its points span {span:.3g} m, far more than a table-top scene: a view is in "
+                         "metres (millimetres?)")
+    conf = arrays["confidence"]
+    if conf.size and (conf.min() < 0 or conf.max() > 1):
+        raise InputError(f"{path}: 'confidence' lies outside [0, 1] (min {conf.min():.3g}, max {conf.max():.3g})")
     scene = arrays.get("scene_file")
     if scene is None or scene.dtype.kind != "U" or scene.ndim != 0:
         if need_scene:

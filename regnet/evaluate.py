@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 from collections import defaultdict
@@ -49,16 +48,17 @@ import numpy as np
 
 from .baselines import antipodal_scores
 from . import cli
-from .checkpoint import load_checkpoint
+from .checkpoint import check_checkpoint_file, load_checkpoint
 from .cli import check_writable, torch_device, write_text_atomic
 from .cloud_io import InputError, load_arrays
-from .data import check_view_file, check_view_files, read_manifest, view_files
+from .data import check_manifest, check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .model.config import REFINE_RANKS
 from .geometry.rules import fingertips_above_table, hand_free, view_valid
 from .postprocess import postprocess
 from .selection import SelectionConfig
+from .defaults import MAX_VIEWS
 from .detector import DEFAULT_VIEWS, GraspDetector
 
 
@@ -66,6 +66,8 @@ SUCCESS_ANTIPODAL = 0.5
 """A top-ranked grasp is a success when it is collision-free (against the meshes
 and the table; the scene cloud when the mesh check is off) and its antipodal
 score is at least this."""
+MAX_EVAL_VIEWS = 10_000_000
+"""Upper bound of ``--max-views``."""
 TOP_K = 5
 """The top-k metrics look at the first TOP_K grasps of every view (and the first)."""
 
@@ -199,16 +201,17 @@ def view_inputs(view: dict) -> tuple[np.ndarray, np.ndarray]:
 def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
     """The first ``max_views`` (0: every) view files of the generator folder ``data``, each checked with its
     scene file; :class:`InputError` naming ``--data`` or ``--max-views`` otherwise (before any work)."""
-    if max_views < 0:
-        raise InputError(f"--max-views {max_views}: must be >= 0 (0 = every view)")
+    if not 0 <= max_views <= MAX_EVAL_VIEWS:
+        raise InputError(f"--max-views {max_views}: must be from 0 to {MAX_EVAL_VIEWS:,} (0 = every view)")
     if not os.path.isdir(data):
         raise InputError(f"--data {data} is not a folder")
-    files = view_files(data)
-    if not files:
+    every = view_files(data)
+    if not every:
         raise InputError(f"no generator view files (*_view_*.npz) under --data {data}")
-    files = files[:max_views] if max_views else files
+    files = every[:max_views] if max_views else every
     read_manifest(data)
     check_view_files(files, need_scene=True)
+    check_manifest(data, every)
     return files
 
 
@@ -313,9 +316,11 @@ def _main(argv: list[str]) -> int:
                    help="checkpoints to evaluate on the same views, one row each; the first is the JSON's top level "
                         "(default: the shipped weights)")
     p.add_argument("--baseline", action="store_true", help="also evaluate the sample-and-evaluate baseline")
-    p.add_argument("--max-views", type=int, default=0, help="evaluate only the first N views (0 = all)")
+    p.add_argument("--max-views", type=int, default=0,
+                   help=f"evaluate only the first N views, 0 to {MAX_EVAL_VIEWS:,} (0 = all)")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the stricter fcl check against the meshes")
-    p.add_argument("--score-threshold", type=float, default=0.5, help="keep predictions scoring above it (paper: 0.5)")
+    p.add_argument("--score-threshold", type=cli.number_in(0, 1, hi_open=True), default=0.5,
+                   help="keep predictions scoring above it, in [0, 1) (paper: 0.5)")
     p.add_argument("--rank", choices=REFINE_RANKS,
                    help="order of the refined grasps (ModelConfig.refine_rank; default: each checkpoint's own)")
     p.add_argument("--no-selection", action="store_true",
@@ -323,17 +328,16 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--top-k-from", choices=("detector", "postprocess"), default="detector",
                    help="the top-k figures' grasps: regnet.infer's detector on each view's cloud (default), or the "
                         "single network pass of the paper's figures after regnet.postprocess")
-    p.add_argument("--views", type=int, default=DEFAULT_VIEWS,
-                   help=f"the detector's network passes per crop (infer --views, default {DEFAULT_VIEWS})")
+    p.add_argument("--views", type=cli.int_in(1, MAX_VIEWS), default=DEFAULT_VIEWS,
+                   help=f"the detector's network passes per crop, 1 to {MAX_VIEWS} (infer --views, default "
+                        f"{DEFAULT_VIEWS})")
     p.add_argument("--device", default="cpu", help="torch device of the networks: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
-    if args.views < 1:
-        p.error(f"--views {args.views}: must be >= 1")
-    if not math.isfinite(args.score_threshold):
-        p.error(f"--score-threshold {args.score_threshold}: must be a finite number")
     if args.json:
         check_writable(args.json, "--json")
+    for w in args.weights or ():
+        check_checkpoint_file(w, "--weights")
     files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
         from .infer import DEFAULT_WEIGHTS

@@ -41,10 +41,10 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from .checkpoint import CheckpointError, checkpoint_meta, read_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, check_checkpoint_file, checkpoint_meta, read_checkpoint, save_checkpoint
 from .cli import ArgumentParser, run, torch_device, write_text_atomic
 from .cloud_io import InputError
-from .data import ViewDataset, check_view_files, collate, dataset_gripper, view_files
+from .data import ViewDataset, check_manifest, check_view_files, collate, dataset_gripper, view_files
 from .geometry.gripper import GripperConfig
 from .model.config import VARIANTS, ModelConfig
 from .model.network import RegNet
@@ -65,6 +65,17 @@ def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[
 
 
 LR_SCHEDULES = ("step", "cosine")
+
+MAX_COUNT = 100_000
+"""Upper bound of ``--epochs``."""
+MAX_STEPS = 100_000_000
+"""Upper bound of ``--max-steps``, ``--save-every`` and ``--warmup-steps``."""
+MAX_BATCH = 4096
+"""Upper bound of ``--batch-size``."""
+MAX_WORKERS = 256
+"""Upper bound of ``--workers``."""
+MAX_POINTS = 1_000_000
+"""Upper bound of ``--points`` and ``--refine-samples``."""
 
 RESUMABLE = ("epochs", "max_steps", "save_every", "workers", "device", "quiet", "resume", "out")
 """TrainConfig fields that may differ when a run is resumed: a longer ``--epochs`` or another
@@ -90,23 +101,23 @@ class TrainConfig:
     preset: str = _flag("small", "model size (ModelConfig.preset)", choices=("small", "paper"))
     variant: str = _flag("w_rn", "Table III variant", choices=VARIANTS)
     points: int | None = _flag(None, "override the preset's input size N (at least its first set-abstraction "
-                                     "level's centroids: 2048 for small, 5120 for paper)")
+                                     "level's centroids: 2048 for small, 5120 for paper; at most 1,000,000)")
     assignment: str = _flag("min_loss", "ground truth of each centre (ModelConfig.target_assignment; 'nearest' = "
                                         "the paper's)", choices=("min_loss", "nearest"))
     crop_margin: float | None = _flag(None, "grow the RN's crop past the closing area by M metres, in [0, 0.1] "
                                             "(ModelConfig.refine_crop_margin)", metavar="M")
-    refine_samples: int | None = _flag(None, "override the preset's RN points per proposal (>= 1)")
-    epochs: int = _flag(20, "passes over the training views (>= 1)")
-    batch_size: int = _flag(4, "views per step (>= 1)")
+    refine_samples: int | None = _flag(None, "override the preset's RN points per proposal (1 to 1,000,000)")
+    epochs: int = _flag(20, "passes over the training views (1 to 100,000)")
+    batch_size: int = _flag(4, "views per step (1 to 4096)")
     lr: float = _flag(1e-3, "Adam's learning rate (finite, > 0)")
     lr_schedule: str = _flag("step", "'step': halved every 5 epochs (the paper); 'cosine': linear warm-up over "
                                      "--warmup-steps, then cosine decay to --lr-floor x --lr at the run's last step",
                              choices=LR_SCHEDULES)
-    warmup_steps: int = _flag(50, "steps of linear warm-up of the cosine schedule (>= 0)")
+    warmup_steps: int = _flag(50, "steps of linear warm-up of the cosine schedule (0 to 1e8)")
     lr_floor: float = _flag(0.01, "the cosine schedule's last learning rate, as a fraction of --lr, in [0, 1]")
     seed: int = _flag(0, "seed of the initial weights, the split, the data order and every sample (0 <= seed < 2^31)")
     val_fraction: float = _flag(0.0, "share of the scenes held out of training, in [0, 1) (counted in the meta)")
-    max_steps: int = _flag(0, "cap the steps per epoch (0 = all; for smoke tests)")
+    max_steps: int = _flag(0, "cap the steps per epoch (0 = all, at most 1e8; for smoke tests)")
     no_augment: bool = _flag(False, "no colour augmentation")
     resume: bool = _flag(False, "continue the run in --out from its last.pt, with the same settings (except "
                                 "those of regnet.train.RESUMABLE)")
@@ -116,7 +127,7 @@ class TrainConfig:
     device: str = _flag("cpu", "where the model, batches and targets live", choices=("cpu", "cuda"))
     bf16: bool = _flag(False, "bf16 autocast of the forward pass (weights, gradients and losses stay fp32)")
     workers: int = _flag(0, "DataLoader processes loading the next batches while the model computes "
-                            "(0 = in this process; the same batches either way)")
+                            "(0 = in this process, at most 256; the same batches either way)")
     quiet: bool = _flag(False, "no progress bar, no per-epoch lines")
 
     def __post_init__(self) -> None:
@@ -129,19 +140,23 @@ class TrainConfig:
             (self.assignment in ("min_loss", "nearest"), "assignment", "must be min_loss or nearest"),
             (self.lr_schedule in LR_SCHEDULES, "lr_schedule", f"must be one of {', '.join(LR_SCHEDULES)}"),
             (self.device in ("cpu", "cuda"), "device", "must be cpu or cuda"),
-            (self.epochs >= 1, "epochs", "must be >= 1"),
-            (self.batch_size >= 1, "batch_size", "must be >= 1"),
+            (1 <= self.epochs <= MAX_COUNT, "epochs", f"must be from 1 to {MAX_COUNT:,}"),
+            (1 <= self.batch_size <= MAX_BATCH, "batch_size", f"must be from 1 to {MAX_BATCH:,}"),
             (math.isfinite(self.lr) and self.lr > 0, "lr", "must be a finite number > 0"),
-            (self.warmup_steps >= 0, "warmup_steps", "must be >= 0"),
+            (0 <= self.warmup_steps <= MAX_STEPS, "warmup_steps", f"must be from 0 to {MAX_STEPS:,}"),
             (math.isfinite(self.lr_floor) and 0 <= self.lr_floor <= 1, "lr_floor", "must be in [0, 1]"),
             (0 <= self.seed < 2**31, "seed", "must be in [0, 2^31)"),
             (math.isfinite(self.val_fraction) and 0 <= self.val_fraction < 1, "val_fraction", "must be in [0, 1)"),
-            (self.max_steps >= 0, "max_steps", "must be >= 0 (0 = every step of an epoch)"),
-            (self.save_every >= 0, "save_every", "must be >= 0 (0 = only at the end of each epoch)"),
-            (self.workers >= 0, "workers", "must be >= 0"),
+            (0 <= self.max_steps <= MAX_STEPS, "max_steps", f"must be from 0 to {MAX_STEPS:,} (0 = every step of an "
+                                                             "epoch)"),
+            (0 <= self.save_every <= MAX_STEPS, "save_every", f"must be from 0 to {MAX_STEPS:,} (0 = only at the end "
+                                                              "of each epoch)"),
+            (0 <= self.workers <= MAX_WORKERS, "workers", f"must be from 0 to {MAX_WORKERS}"),
+            (self.points is None or self.points <= MAX_POINTS, "points", f"must be at most {MAX_POINTS:,}"),
             (self.crop_margin is None or (math.isfinite(self.crop_margin) and 0 <= self.crop_margin <= 0.1),
              "crop_margin", "must be in [0, 0.1] metres"),
-            (self.refine_samples is None or self.refine_samples >= 1, "refine_samples", "must be >= 1"),
+            (self.refine_samples is None or 1 <= self.refine_samples <= MAX_POINTS, "refine_samples",
+             f"must be from 1 to {MAX_POINTS:,}"),
         ]
         for ok, name, what in problems:
             if not ok:
@@ -260,6 +275,8 @@ def data_files(cfg: TrainConfig, progress: bool = False) -> tuple[list[str], Gri
         raise InputError("the --data folders were generated with different grippers "
                          f"({', '.join(str(g) for g in grippers)}); train on one gripper at a time")
     check_view_files(files, progress=progress)
+    for root in cfg.data:
+        check_manifest(root, files)
     return files, grippers[0]
 
 
@@ -308,6 +325,7 @@ def resume_from(last: Path, cfg: TrainConfig, model: RegNet, opt: torch.optim.Op
                              f"{epochs[-1].name} holds weights only: start again without --resume, or "
                              f"fine-tune with --init {epochs[-1]}")
         raise InputError(f"--resume: no run to continue in --out {last.parent} (no last.pt)")
+    check_checkpoint_file(last, "--resume")
     blob = read_checkpoint(last)
     if "extra_state" not in blob:
         raise InputError(f"--resume: {last} holds weights only, no optimiser state (a copy of an epoch_XXX.pt?): "
@@ -384,6 +402,8 @@ def train(cfg: TrainConfig) -> dict:
 
     Every setting, data file and the output folder are checked before the first step; problems raise
     :class:`InputError` or :class:`CheckpointError` with one line saying what is wrong."""
+    if cfg.init:
+        check_checkpoint_file(cfg.init, "--init")  # before the data checks: a FIFO or folder is named at once
     rank, world = _ddp()
     device = torch_device(cfg.device)
     out = Path(cfg.out)
@@ -502,12 +522,7 @@ def main(argv: list[str] | None = None) -> int:
         train(TrainConfig.from_args(args))
         return 0
 
-    try:
-        return run(p, argv, body)
-    except KeyboardInterrupt:
-        print(f"{p.prog}: interrupted; the checkpoints written so far are complete (continue with --resume)",
-              file=sys.stderr)
-        return 130
+    return run(p, argv, body, interrupted="the checkpoints written so far are complete (continue with --resume)")
 
 
 if __name__ == "__main__":

@@ -619,7 +619,7 @@ def test_more_bad_inputs_get_one_line_before_any_work(tmp_path: Path, capsys) ->
     for seed in ("-1", str(2**64)):
         _fails(["--out", str(out / seed), "--scenes", "1", "--objects", "procedural", "--seed", seed], capsys, "--seed")
         assert not (out / seed).exists()  # refused before the folder is made
-    _fails(["--out", str(out), "--scenes", "x"], capsys, "--scenes", "invalid int")
+    _fails(["--out", str(out), "--scenes", "x"], capsys, "--scenes", "must be an integer", "'x'")
     _fails(["--out", str(out), "--scenes", "1", "--bins", "1.5"], capsys, "--bins")
     _fails(["--out", str(out), "--scenes", "1", "--camera", "d999"], capsys, "--camera")
 

@@ -219,7 +219,7 @@ def test_evaluate_refuses_bad_files_and_arguments_before_evaluating(views, tmp_p
         words = ["--max-views -1"]
     elif case == "nan_threshold":
         argv += ["--score-threshold", "nan"]
-        words = ["--score-threshold nan"]
+        words = ["--score-threshold", "'nan'"]
     _one_line_exit_2(evaluate_main, argv, capsys, *words)
 
 
@@ -228,7 +228,7 @@ def test_verbose_adds_the_traceback_before_the_one_line(views, capsys):
 
     assert evaluate_main(["--data", str(views), "--max-views", "-1", "--verbose"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[0].startswith("Traceback") and err[-1] == "python -m regnet.evaluate: error: --max-views -1: must be >= 0 (0 = every view)"
+    assert err[0].startswith("Traceback") and err[-1] == "python -m regnet.evaluate: error: --max-views -1: must be from 0 to 10,000,000 (0 = every view)"
     assert evaluate_main(["--data", str(views), "--max-views", "-1"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1  # no usage block either
 
