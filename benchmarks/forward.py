@@ -13,7 +13,6 @@ speed. It also checks that bf16 keeps the grasps of fp32.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import time
@@ -56,14 +55,31 @@ def grasp_agreement(a, b, top: int = 50, dist: float = 0.01, angle_deg: float = 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.forward", description=__doc__.splitlines()[0])
+    """Exit 0, or 2 with one line on stderr for bad arguments (checked before any timing)."""
+    from regnet import cli
+
+    return cli.guard("python -m benchmarks.forward", _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    from regnet import cli
+
+    p = cli.ArgumentParser(prog="python -m benchmarks.forward", description=__doc__.splitlines()[0])
+    cli.add_verbose(p)
     p.add_argument("--preset", default="paper", choices=["paper", "small"])
     p.add_argument("--weights", help="checkpoint to time (default: random weights of the preset)")
-    p.add_argument("--runs", type=int, default=10)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--points", type=int, default=None, help="points per cloud (default: the preset's)")
+    p.add_argument("--runs", type=cli.int_in(1, 10_000), default=10, help="timed runs, 1 to 10,000")
+    p.add_argument("--threads", type=cli.int_in(1, 1024), default=2, help="torch threads, 1 to 1024")
+    p.add_argument("--points", type=cli.int_in(2048, 1_000_000), default=None,
+                   help="points per cloud, 2048 to 1,000,000 (default: the preset's)")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
+    if args.json:
+        cli.check_writable(args.json, "--json")
+    if getattr(args, "weights", None):
+        from regnet.checkpoint import check_checkpoint_file
+
+        check_checkpoint_file(args.weights, "--weights")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     if args.weights:
@@ -108,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['forward_bf16_ms']:.0f} ({res['floor_bf16_ms']:.0f}) | {res['matmul_fp32_gflops']:.0f} / "
           f"{res['matmul_bf16_gflops']:.0f} | {res['bf16_top50_agreement']:.2f} |")
     if args.json:
-        with open(args.json, "w") as f:
+        with open(args.json, "w") as f:  # checked by cli.check_writable before the work
             json.dump(res, f, indent=2)
     return 0
 

@@ -11,7 +11,6 @@ process; their semantics differ where noted (nearest-k instead of first-k).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -345,22 +344,39 @@ def environment(threads: int) -> dict[str, object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.kernels", description=__doc__.splitlines()[0])
+    """Exit 0, or 2 with one line on stderr for bad arguments (checked before any timing)."""
+    from regnet import cli
+
+    return cli.guard("python -m benchmarks.kernels", _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    from regnet import cli
+
+    p = cli.ArgumentParser(prog="python -m benchmarks.kernels", description=__doc__.splitlines()[0])
+    cli.add_verbose(p)
     p.add_argument("--json", metavar="PATH", help="also write the rows as JSON")
-    p.add_argument("--repeats", type=int, default=7, help="timed runs per case (median reported)")
-    p.add_argument("--threads", type=int, default=2, help="threads for regnet and the peers that take a count")
-    p.add_argument("--points", type=int, default=25600, help="points per scene (the paper uses 25,600)")
-    p.add_argument("--batch", type=int, nargs="+", default=[1, 6], help="batch sizes")
+    p.add_argument("--repeats", type=cli.int_in(1, 10_000), default=7,
+                   help="timed runs per case, 1 to 10,000 (median reported)")
+    p.add_argument("--threads", type=cli.int_in(1, 1024), default=2,
+                   help="threads for regnet and the peers that take a count, 1 to 1024")
+    p.add_argument("--points", type=cli.int_in(400, 1_000_000), default=25600,
+                   help="points per scene, 400 to 1,000,000 (the paper uses 25,600)")
+    p.add_argument("--batch", type=cli.int_in(1, 1024), nargs="+", default=[1, 6], help="batch sizes, 1 to 1024")
     p.add_argument("--no-brute", action="store_true", help="skip the brute-force torch rows (slow)")
     args = p.parse_args(argv)
-    if args.points < 400:
-        p.error("--points must be at least 400")
+    if args.json:
+        cli.check_writable(args.json, "--json")
+    if getattr(args, "weights", None):
+        from regnet.checkpoint import check_checkpoint_file
+
+        check_checkpoint_file(args.weights, "--weights")
     env = environment(args.threads)
     rows = run(args.repeats, args.threads, args.points, args.batch, not args.no_brute)
     print(f"CPU: {env['cpu']} ({env['cores']} cores), threads: {env['threads']}, torch {env['torch']}\n")
     print(markdown(rows))
     if args.json:
-        with open(args.json, "w") as f:
+        with open(args.json, "w") as f:  # checked by cli.check_writable before the work
             json.dump({"environment": env, "rows": [asdict(r) for r in rows]}, f, indent=2)
     return 0
 

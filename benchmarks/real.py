@@ -32,8 +32,10 @@ import time
 
 import numpy as np
 
-from regnet.cli import ArgumentParser, run
+from regnet.checkpoint import check_checkpoint_file
+from regnet.cli import ArgumentParser, check_writable, int_in, number_in, run, write_text_atomic
 from regnet.cloud_io import InputError, cloud_from_depth, read_cloud
+from regnet.inputs import input_file
 from regnet.detector import GraspDetector
 from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
 
@@ -55,6 +57,8 @@ def find_captures(paths: list[str]) -> list[dict]:
                 rgb = next(iter(glob.glob(os.path.join(p, f"color_{stem}.*"))), None)
                 out.append({"name": f"{os.path.basename(os.path.normpath(p))}/{stem}", "depth": d, "rgb": rgb})
             out += [{"name": os.path.basename(c), "cloud": c} for c in clouds]
+        elif os.path.exists(p) and not os.path.isdir(p) and not os.path.isfile(p):
+            input_file(p)  # a FIFO, a device or a socket: named as such
         elif os.path.isfile(p) and os.path.basename(p).startswith("depth_"):
             stem = os.path.basename(p)[len("depth_"):].rsplit(".", 1)[0]
             rgb = next(iter(glob.glob(os.path.join(os.path.dirname(p), f"color_{stem}.*"))), None)
@@ -115,7 +119,17 @@ def markdown(rows: list[dict]) -> str:
 
 
 def _body(args) -> int:
+    if args.json:
+        check_writable(args.json, "--json")
+    if args.weights:
+        check_checkpoint_file(args.weights, "--weights")
     caps = find_captures(args.inputs)
+    for c in caps:  # every file is a readable regular file before the first detection
+        for key in ("depth", "rgb", "cloud"):
+            if c.get(key):
+                input_file(c[key])
+    if any("depth" in c for c in caps) and args.intrinsics is None:
+        raise InputError("depth frames need --intrinsics FX FY CX CY")
     det = GraspDetector.from_pretrained(args.weights)
     rows = []
     for c in caps:
@@ -123,18 +137,17 @@ def _body(args) -> int:
         print(f"{c['name']}: {rows[-1]['grasps']} grasps, {rows[-1]['seconds']} s", file=sys.stderr)
     print(markdown(rows))
     if args.json:
-        tmp = f"{args.json}.tmp"
-        with open(tmp, "w") as f:
-            json.dump({"rows": rows, "weights": args.weights or "shipped"}, f, indent=1)
-        os.replace(tmp, args.json)
+        write_text_atomic(args.json, json.dumps({"rows": rows, "weights": args.weights or "shipped"}, indent=1),
+                          "--json")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     p = ArgumentParser(prog="python -m benchmarks.real", description="regnet.infer on real captures.")
     p.add_argument("inputs", nargs="+", help="folders of depth_*/color_* frames, or cloud files")
-    p.add_argument("--intrinsics", nargs=4, type=float, metavar=("FX", "FY", "CX", "CY"))
-    p.add_argument("--depth-scale", type=float, default=1000.0)
+    p.add_argument("--intrinsics", nargs=4, type=number_in(-1e6, 1e6), metavar=("FX", "FY", "CX", "CY"))
+    p.add_argument("--depth-scale", type=number_in(1e-3, 1e6), default=1000.0,
+                   help="depth units per metre, 0.001 to 1e6 (default 1000)")
     p.add_argument("--no-table", action="store_true", help="cloud files are segmented objects without a table")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--command", action="store_true", help="also time the whole infer command per capture")

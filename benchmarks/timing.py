@@ -22,7 +22,6 @@ as with trained weights and an empty result never flatters the figure.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import os
@@ -34,7 +33,10 @@ import numpy as np
 import torch
 
 from regnet import GripperConfig, ModelConfig, RegNet, load_checkpoint
+from regnet import cli
 from regnet.baselines import sample_and_evaluate
+from regnet.checkpoint import check_checkpoint_file
+from regnet.cloud_io import InputError, load_arrays
 from regnet.geometry.grasp_set import GraspSet
 from regnet.geometry.rules import view_valid
 from regnet.model.config import VARIANTS
@@ -69,14 +71,18 @@ class Row:
 def load_clouds(data: str | None, n_points: int, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Clouds from the generator's view files in ``data`` (sorted), or a built-in scene."""
     if data:
+        from regnet.data import check_view_file
+        from regnet.evaluate import view_inputs
+
+        if not os.path.isdir(data):
+            raise InputError(f"--data {data} is not a folder")
         files = sorted(glob.glob(os.path.join(data, "**", "*_view_*.npz"), recursive=True))
         if not files:
-            raise SystemExit(f"benchmarks.timing: no *_view_*.npz files under --data {data}")
+            raise InputError(f"no *_view_*.npz files under --data {data}")
         out = []
         for f in files[:count]:
-            with np.load(f, allow_pickle=False) as d:
-                c = d["colors"]
-                out.append((d["points"].astype(np.float32), (c / 255.0 if c.dtype == np.uint8 else c).astype(np.float32)))
+            check_view_file(f)  # complete, with points and colours (a FIFO or device is refused, not read)
+            out.append(view_inputs(load_arrays(f, ("points", "colors"))))
         return out
     rng = np.random.default_rng(0)
     xyz = tabletop_cloud(max(n_points, 4 * n_points // 3), 10, 0)  # more points than N: sampling is real work
@@ -156,12 +162,23 @@ def markdown(rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
+PROG = "python -m benchmarks.timing"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.timing", description=__doc__.splitlines()[0])
+    """Exit 0, or 2 with one line on stderr for bad arguments or files (checked before any timing)."""
+    return cli.guard(PROG, _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    p = cli.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    cli.add_verbose(p)
     p.add_argument("--data", help="a generator output folder (its view files are used); default: a built-in scene")
-    p.add_argument("--runs", type=int, default=10, help="timed runs per row after one warm-up (median reported)")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--points", type=int, default=None, help="points per cloud N (default: the preset's)")
+    p.add_argument("--runs", type=cli.int_in(1, 10_000), default=10,
+                   help="timed runs per row after one warm-up, 1 to 10,000 (median reported)")
+    p.add_argument("--threads", type=cli.int_in(1, 1024), default=2, help="torch threads, 1 to 1024 (default 2)")
+    p.add_argument("--points", type=cli.int_in(2048, 1_000_000), default=None,
+                   help="points per cloud N, 2048 to 1,000,000 (default: the preset's)")
     p.add_argument("--preset", default="paper", choices=["paper", "small"])
     p.add_argument("--weights", help="checkpoint of the w/ RN model (default: none, random weights)")
     g = p.add_mutually_exclusive_group()
@@ -169,13 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--fp32", action="store_true", help="time fp32 only")
     p.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     args = p.parse_args(argv)
-    if args.runs < 1:
-        p.error("--runs must be >= 1")
+    if args.json:
+        cli.check_writable(args.json, "--json")
+    if args.weights:
+        check_checkpoint_file(args.weights, "--weights")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     overrides = {"num_points": args.points} if args.points else {}
-    if args.points and args.points < 2048:
-        p.error("--points must be at least 2048")
     if args.points and args.preset == "paper":  # keep the paper's sampling ratios at other sizes
         n = args.points
         base = ModelConfig.preset("paper")
@@ -202,8 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(markdown(rows))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump([asdict(r) for r in rows], f, indent=2)
+        cli.write_text_atomic(args.json, json.dumps([asdict(r) for r in rows], indent=2), "--json")
     return 0
 
 

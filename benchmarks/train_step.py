@@ -29,12 +29,10 @@ by default.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import os
 import statistics
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
@@ -133,20 +131,33 @@ def sample_data(folder: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.train_step", description=__doc__.splitlines()[0])
+    """Exit 0, or 2 with one line on stderr for bad arguments (checked before any timing)."""
+    from regnet import cli
+
+    return cli.guard("python -m benchmarks.train_step", _main, argv)
+
+
+def _main(argv: list[str]) -> int:
+    from regnet import cli
+
+    p = cli.ArgumentParser(prog="python -m benchmarks.train_step", description=__doc__.splitlines()[0])
+    cli.add_verbose(p)
     p.add_argument("--data", help="generator output folder (default: one procedural scene, generated)")
     p.add_argument("--weights", help="checkpoint to train from (default: the shipped weights)")
-    p.add_argument("--batch", type=int, default=4, help="views per step")
-    p.add_argument("--rounds", type=int, default=6, help="timed steps per variant (after one warm-up step)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (default 1: on a shared machine 2 threads oversubscribe and time noise)")
+    p.add_argument("--batch", type=cli.int_in(1, 1024), default=4, help="views per step, 1 to 1024")
+    p.add_argument("--rounds", type=cli.int_in(1, 10_000), default=6,
+                   help="timed steps per variant, 1 to 10,000 (after one warm-up step)")
+    p.add_argument("--threads", type=cli.int_in(1, 1024), default=1,
+                   help="torch threads, 1 to 1024 (default 1: on a shared machine 2 threads oversubscribe and time noise)")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--json", metavar="PATH", default=str(DEFAULT_OUT))
     args = p.parse_args(argv)
-    for name in ("batch", "rounds", "threads"):
-        if getattr(args, name) < 1:
-            print(f"benchmarks.train_step: --{name} must be >= 1, got {getattr(args, name)}", file=sys.stderr)
-            return 2
+    if args.json:
+        cli.check_writable(args.json, "--json")
+    if getattr(args, "weights", None):
+        from regnet.checkpoint import check_checkpoint_file
+
+        check_checkpoint_file(args.weights, "--weights")
     torch.set_num_threads(args.threads)
     if args.weights is None:
         from regnet.infer import DEFAULT_WEIGHTS

@@ -70,20 +70,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: list[str]) -> int:
     from regnet import cli
     from regnet.cloud_io import InputError, load_arrays
+    from regnet.inputs import input_file
     from regnet.data import check_view_file, dataset_gripper
     from regnet.geometry import GripperConfig
 
     p = cli.ArgumentParser(prog="python -m datagen.show", description="Draw a datagen view file (c_p colours, grasp outlines) to a PNG, headless.")
     p.add_argument("file", help="a scene_XXXXX_view_K.npz file")
-    p.add_argument("--png", required=True, help="output PNG path")
-    p.add_argument("--grasps", type=int, default=30, help="number of grasps to outline (default 30)")
+    p.add_argument("--png", required=True, help="output PNG path (ends in .png)")
+    p.add_argument("--grasps", type=cli.int_in(0, 10_000), default=30,
+                   help="number of grasps to outline, 0 to 10,000 (default 30)")
     cli.add_verbose(p)
     args = p.parse_args(argv)
-    if args.grasps < 0:
-        p.error(f"--grasps {args.grasps}: must be >= 0")
     path = Path(args.file)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    input_file(path)
+    if not args.png.lower().endswith(".png"):
+        raise InputError(f"--png {args.png}: must end in .png (the picture is written as PNG)")
     cli.check_writable(args.png, "--png")
     check_view_file(path, camera=True)  # complete, with the arrays and shapes drawn below
     view = load_arrays(path)

@@ -239,7 +239,7 @@ def test_show_refuses_a_truncated_view_and_negative_grasps(views, tmp_path, caps
     view = sorted(views.glob("*_view_*.npz"))[0]
     bad = _truncate(Path(shutil.copy(view, tmp_path / "v_view_0.npz")))
     _one_line_exit_2(show_main, [str(bad), "--png", str(tmp_path / "a.png")], capsys, bad.name, "truncated")
-    _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "a.png"), "--grasps", "-5"], capsys, "--grasps -5")
+    _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "a.png"), "--grasps", "-5"], capsys, "--grasps", "'-5'")
     _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "no" / "a.png")], capsys, "--png")
     assert not (tmp_path / "a.png").exists()
 
