@@ -151,8 +151,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-nms", dest="nms", action="store_false", help="skip non-maximum suppression")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")
     p.add_argument("--render", help="write a PNG picture of the cloud and grippers")
-    p.add_argument("--render-views", nargs="+", choices=("oblique", "top", "side"), default=["oblique"],
-                   help="the --render picture's views, tiled left to right (default oblique)")
+    p.add_argument("--render-views", nargs="+", choices=("oblique", "top", "side"),
+                   help="the --render picture's views, tiled left to right (default oblique; with --render only)")
     p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast")
     p.add_argument("--seed", type=_seed, default=0, help="seed of RANSAC and the network's sampling, 0 to 2**63 - 1")
@@ -199,6 +199,9 @@ def check_args(args) -> dict | None:
             raise InputError("--object and --pixel / --box both choose objects: give one of them")
         if args.pixel and args.box:
             raise InputError("--pixel and --box both choose objects: give one of them")
+    if args.render_views is not None and not args.render:
+        raise InputError("--render-views needs --render (it chooses the views of the --render picture)")
+    args.render_views = args.render_views or ["oblique"]
     args.scale = 1.0 if args.scale is None else args.scale
     args.depth_scale = 1000.0 if args.depth_scale is None else args.depth_scale
     if args.box is not None:
@@ -256,7 +259,7 @@ def load_input(args, need_colors: bool = True) -> tuple:
     ``--rgb``'s size and skips decoding it."""
     import numpy as np
 
-    from .cloud_io import check_cloud_extent, depth_to_cloud, image_size, pixel_colors, read_cloud, read_depth, read_image
+    from .cloud_io import check_cloud_extent, depth_to_cloud, image_size, read_cloud, read_depth
 
     if args.depth is None:
         pts, cols = read_cloud(args.cloud, args.scale)
@@ -280,7 +283,7 @@ def load_input(args, need_colors: bool = True) -> tuple:
             raise InputError(f"--rgb {args.rgb}: size {size[1]} x {size[0]} differs from the depth image's "
                              f"{depth.shape[1]} x {depth.shape[0]}")
         if need_colors or size is None:  # decoding a 1280 x 720 PNG (open3d's import) costs ~0.5 s
-            cols = pixel_colors(read_image(args.rgb, "--rgb"), depth.shape, args.rgb)[flat]
+            cols = rgb_colors(args.rgb, depth.shape, flat)
     inst = None
     if args.segmentation:
         seg = _image_for_depth(args.segmentation, "--segmentation", depth.shape)
@@ -288,6 +291,13 @@ def load_input(args, need_colors: bool = True) -> tuple:
             raise InputError(f"--segmentation {args.segmentation}: instance ids must be integers, got {seg.dtype}")
         inst = seg.reshape(-1)[flat].astype(np.int64)
     return pts, cols, inst, flat, depth.shape
+
+
+def rgb_colors(path: str, shape: tuple[int, int], flat):
+    """``--rgb``'s colours in [0, 1] of the depth pixels ``flat`` (an image of the depth image's ``shape``)."""
+    from .cloud_io import pixel_colors, read_image
+
+    return pixel_colors(read_image(path, "--rgb"), shape, path)[flat]
 
 
 def _selected_objects(args, det, flat, shape) -> list[int] | None:
@@ -336,11 +346,14 @@ def _body(args, p: ArgumentParser) -> int:
             raise InputError(f"--gripper {args.gripper}: {problem}")
     T = read_extrinsics(args.extrinsics) if args.extrinsics else None
     T_cam = read_extrinsics(args.camera_pose, "--camera-pose") if args.camera_pose else None
+    # the input before the network: a bad file is refused without the ~1 s load (--rgb is decoded below
+    # only where the model or a picture needs its colours)
+    pts, cols, inst, flat, shape = load_input(args, need_colors=bool(args.render or args.export))
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                         selection=None if args.no_selection else SelectionConfig())
-    need_colors = det.model.config.use_rgb or bool(args.render or args.export)
-    pts, cols, inst, flat, shape = load_input(args, need_colors)
+    if det.model.config.use_rgb and args.rgb and cols is None:
+        cols = rgb_colors(args.rgb, shape, flat)
     if gripper is not None:
         if gripper != det.model.gripper and not args.quiet:
             print(f"warning: --gripper differs from the checkpoint's gripper {det.model.gripper.to_dict()}; "

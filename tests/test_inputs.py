@@ -264,8 +264,12 @@ def test_infer_count_and_range_messages_name_the_argument_and_its_bound(argv, wo
     ("regnet.train", ["--data", "d", "--out", "o", "--workers", "100000"], "--workers 100000: must be from 0 to 256"),
     ("datagen.show", ["f.npz", "--png", "a.png", "--grasps", "100000000"], "argument --grasps: must be an integer "
                                                                            "from 0 to 10,000"),
+    ("benchmarks.real", ["x", "--json", "missing/dir/r.json"], "--json missing/dir/r.json: the folder missing/dir "
+                                                               "does not exist"),
+    ("benchmarks.timing", ["--json", "."], "--json .: is a folder"),
+    ("benchmarks.forward", ["--threads", "0"], "argument --threads"),
 ])
-def test_other_commands_bound_their_counts(module, argv, words, capsys):
+def test_other_commands_check_their_arguments_up_front(module, argv, words, capsys):
     import importlib
 
     _one_line(importlib.import_module(module).main, argv, capsys, words)
@@ -286,10 +290,14 @@ def test_other_commands_bound_their_counts(module, argv, words, capsys):
     (["--depth", "{d}", "--intrinsics", 0, 500, 25, 20], "fx and fy must be positive"),
     (["--depth", "{d}", "--intrinsics", 500, 500, 25, 20, "--object", 1, "--pixel", 3, 3], "give one of them"),
     (["{c}", "--device", "tpu"], "--device tpu"),
+    (["{c}", "--render-views", "top"], "--render-views needs --render"),
+    (["{w}"], "expected an N x 3 or N x 6 array"),
+    (["--depth", "{d}", "--intrinsics", 500, 500, 25, 20, "--rgb", "{w}"], "--rgb"),
     (["{c}", "--output", "{t}/g.txt"], "--output"),
 ])
 def test_infer_refuses_before_the_network(inputs, argv, words, capsys, no_network):
-    sub = {"{d}": str(inputs / "depth.npy"), "{c}": str(inputs / "cloud.npy")}
+    np.save(inputs / "wide.npy", np.zeros((10, 4)))  # a cloud file whose contents are wrong: read before the network
+    sub = {"{d}": str(inputs / "depth.npy"), "{c}": str(inputs / "cloud.npy"), "{w}": str(inputs / "wide.npy")}
     argv = [sub.get(a, a.replace("{t}", str(inputs)) if isinstance(a, str) else a) for a in argv]
     assert words in _infer(argv, capsys)
 
@@ -433,6 +441,15 @@ def test_evaluate_and_train_refuse_views_and_manifests_that_cannot_be_right(view
         (data / "manifest.json").write_text(json.dumps(m))
     _one_line(evaluate_main, ["--data", data, "--no-mesh-check"], capsys, words)
     _one_line(train_main, ["--data", data, "--out", tmp_path / "r", "--quiet"], capsys, words)
+
+
+def test_resume_names_a_last_pt_that_is_not_a_file(views, tmp_path, capsys):
+    from regnet.train import main as train_main
+
+    run = tmp_path / "r"
+    run.mkdir()
+    os.mkfifo(run / "last.pt")
+    _one_line(train_main, ["--data", views, "--out", run, "--resume", "--quiet"], capsys, "--resume", "named pipe")
 
 
 def test_show_writes_png_only_under_a_png_name(views, tmp_path, capsys):
