@@ -32,7 +32,8 @@ import time
 import numpy as np
 
 from regnet.checkpoint import load_checkpoint
-from regnet.cli import ArgumentParser, check_writable, run, write_text_atomic
+from regnet.cli import ArgumentParser, check_writable, int_in, run, write_text_atomic
+from regnet.defaults import MAX_VIEWS
 from regnet.cloud_io import InputError
 from regnet.detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, GraspDetector
 from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory, view_inputs, views_to_evaluate
@@ -112,8 +113,6 @@ def _floats(p: ArgumentParser, flag: str, values: list[float]) -> list[float]:
 def _body(args, p: ArgumentParser) -> int:
     rules = rule_grid(_floats(p, "--min-antipodal", args.min_antipodal), _floats(p, "--max-hidden", args.max_hidden),
                       _floats(p, "--antipodal-weight", args.antipodal_weight))
-    if args.views < 1:
-        p.error(f"--views {args.views}: must be >= 1")
     if args.json:
         check_writable(args.json, "--json")
     files = views_to_evaluate(args.data, args.max_views)
@@ -149,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="SelectionConfig.max_hidden values (1 = no seen-free check; default 0 0.05 1)")
     p.add_argument("--antipodal-weight", nargs="+", type=float, default=[0.0, 0.25, 0.5, 0.75], metavar="W",
                    help="SelectionConfig.antipodal_weight values (default 0 0.25 0.5 0.75)")
-    p.add_argument("--views", type=int, default=DEFAULT_VIEWS,
-                   help=f"the detector's network passes per crop (infer --views, default {DEFAULT_VIEWS})")
+    p.add_argument("--views", type=int_in(1, MAX_VIEWS), default=DEFAULT_VIEWS,
+                   help=f"the detector's network passes per crop, 1 to {MAX_VIEWS} (infer --views, default "
+                        f"{DEFAULT_VIEWS})")
     p.add_argument("--no-mesh-check", action="store_true", help="success against the scene cloud, not the meshes")
     p.add_argument("--quiet", action="store_true", help="no per-view progress on stderr")
     p.add_argument("--json", metavar="PATH", help="write every figure here")

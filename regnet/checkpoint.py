@@ -101,7 +101,7 @@ def checkpoint_meta(blob: dict[str, Any], path: str | os.PathLike = "the checkpo
     """The JSON metadata of a checkpoint dict (``{}`` when it has none)."""
     try:
         meta = json.loads(blob.get("meta", "{}"))
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError) as e:  # a 'meta' nested thousands deep: no traceback
         raise CheckpointError(f"{path}: its 'meta' is not valid JSON ({e})") from None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{path}: its 'meta' is a {type(meta).__name__}, not a JSON object")
@@ -119,7 +119,7 @@ def load_checkpoint(path: str | os.PathLike, expect_config: ModelConfig | None =
     try:
         cfg = ModelConfig.from_json(blob["model_config"])
         gripper = GripperConfig.from_dict(json.loads(blob["gripper"]))
-    except (ValueError, TypeError, KeyError, AttributeError) as e:  # JSONDecodeError is a ValueError
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:  # JSONDecodeError: a ValueError
         raise CheckpointError(f"{path} holds an invalid configuration: {e}") from None
     if expect_config is not None and cfg != expect_config:
         raise CheckpointError(f"{path} was trained with a different ModelConfig (variant {cfg.variant}, "

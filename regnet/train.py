@@ -362,7 +362,10 @@ def init_weights(model: RegNet, init: str) -> tuple[list[str], list[str]]:
     left at their initial values and those widened for colour (an xyz-only checkpoint into an rgb model,
     :func:`init_from`). Refuses a checkpoint that fits under half of the backbone."""
     blob = read_checkpoint(init)
-    ck_rgb = bool(json.loads(blob["model_config"]).get("use_rgb", True))
+    try:
+        ck_rgb = bool(json.loads(blob["model_config"]).get("use_rgb", True))
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
+        raise CheckpointError(f"--init {init} holds an invalid configuration: {e}") from None
     extra = model.config.in_channels if (model.config.use_rgb and not ck_rgb) else 0
     loaded, fresh, widened = init_from(model, blob["state_dict"], extra_inputs=extra)
     n_bb = sum(k.startswith("backbone.") for k in model.state_dict())

@@ -479,3 +479,23 @@ def test_a_signal_ends_a_command_with_one_line(tmp_path, sig, code, word):
     assert p.returncode == code, err
     assert err.strip() == f"python -m regnet.infer: {word}", err
     assert not list(tmp_path.glob("*.tmp*")) and not (tmp_path / "g.json").exists()
+
+
+# --------------------------------------------------------------------------- the API's readers
+
+
+def test_graspset_load_and_a_checkpoint_with_a_deep_meta(tmp_path):
+    import torch
+
+    from regnet import ModelConfig, RegNet, load_checkpoint, save_checkpoint
+    from regnet.checkpoint import CheckpointError
+    from regnet.geometry.grasp_set import GraspSet
+
+    with pytest.raises(InputError, match=re.escape(KINDS["fifo"])):
+        GraspSet.load(_bad(tmp_path, "fifo", "g.npz"))
+    path = save_checkpoint(tmp_path / "m.pt", RegNet(ModelConfig.preset("small", num_points=2048)))
+    blob = torch.load(path, weights_only=True)
+    blob["meta"] = "[" * 100_000 + "]" * 100_000
+    torch.save(blob, path)
+    with pytest.raises(CheckpointError, match="'meta' is not valid JSON"):
+        load_checkpoint(path)
