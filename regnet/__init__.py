@@ -29,7 +29,14 @@ _LAZY = {
 }
 
 
+_SUBMODULES = ("geometry", "model", "checkpoint")
+"""Subpackages ``import regnet`` used to import eagerly: ``regnet.geometry`` etc. still work after it."""
+
+
 def __getattr__(name: str):
+    if name in _SUBMODULES:
+        importlib.import_module("regnet.ops")
+        return importlib.import_module(f"regnet.{name}")
     if name not in _LAZY:
         raise AttributeError(f"module 'regnet' has no attribute {name!r}")
     module, attr = _LAZY[name]
