@@ -23,7 +23,7 @@ import os
 import sys
 
 from .cli import ArgumentParser, check_writable, int_in, number_in, run, write_atomic, write_text_atomic
-from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS
+from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS  # noqa: F401 - DEFAULT_WEIGHTS: re-exported
 from .inputs import InputError, input_file, read_json
 
 # numpy, torch and the detector are imported when the arguments and the input files have passed their checks
