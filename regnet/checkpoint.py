@@ -18,15 +18,12 @@ from typing import Any
 import torch
 
 from .geometry.gripper import GripperConfig
+from .inputs import CheckpointError, InputError, input_file
 from .model.config import ModelConfig
 from .model.network import RegNet
 
 FORMAT = "regnet-checkpoint"
 VERSION = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file that is missing, unreadable or does not match."""
 
 
 def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any] | None = None,
@@ -59,11 +56,22 @@ def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any]
     return path
 
 
+def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> None:
+    """Refuses, without torch and before any load, a checkpoint path that is not a readable regular file
+    (:func:`regnet.inputs.input_file`: missing, a folder, a FIFO, a device); :class:`CheckpointError`
+    naming ``flag`` (``--weights``, ``--resume``, ``--init``) when given."""
+    try:
+        input_file(path, flag, what="checkpoint")
+    except InputError as e:
+        if flag is None and str(e).endswith(": no such file"):
+            raise CheckpointError(f"weights file not found: {os.fspath(path)}") from None
+        raise CheckpointError(f"{'' if flag else 'weights file '}{e}") from None
+
+
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """The raw checkpoint dict, validated; raises :class:`CheckpointError` with what is wrong."""
+    check_checkpoint_file(path)
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"weights file not found: {path}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure here means an unreadable file
@@ -93,7 +101,7 @@ def checkpoint_meta(blob: dict[str, Any], path: str | os.PathLike = "the checkpo
     """The JSON metadata of a checkpoint dict (``{}`` when it has none)."""
     try:
         meta = json.loads(blob.get("meta", "{}"))
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError) as e:  # a 'meta' nested thousands deep: no traceback
         raise CheckpointError(f"{path}: its 'meta' is not valid JSON ({e})") from None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{path}: its 'meta' is a {type(meta).__name__}, not a JSON object")
@@ -111,7 +119,7 @@ def load_checkpoint(path: str | os.PathLike, expect_config: ModelConfig | None =
     try:
         cfg = ModelConfig.from_json(blob["model_config"])
         gripper = GripperConfig.from_dict(json.loads(blob["gripper"]))
-    except (ValueError, TypeError, KeyError, AttributeError) as e:  # JSONDecodeError is a ValueError
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:  # JSONDecodeError: a ValueError
         raise CheckpointError(f"{path} holds an invalid configuration: {e}") from None
     if expect_config is not None and cfg != expect_config:
         raise CheckpointError(f"{path} was trained with a different ModelConfig (variant {cfg.variant}, "

@@ -219,7 +219,7 @@ def test_evaluate_refuses_bad_files_and_arguments_before_evaluating(views, tmp_p
         words = ["--max-views -1"]
     elif case == "nan_threshold":
         argv += ["--score-threshold", "nan"]
-        words = ["--score-threshold nan"]
+        words = ["--score-threshold", "'nan'"]
     _one_line_exit_2(evaluate_main, argv, capsys, *words)
 
 
@@ -228,7 +228,7 @@ def test_verbose_adds_the_traceback_before_the_one_line(views, capsys):
 
     assert evaluate_main(["--data", str(views), "--max-views", "-1", "--verbose"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[0].startswith("Traceback") and err[-1] == "python -m regnet.evaluate: error: --max-views -1: must be >= 0 (0 = every view)"
+    assert err[0].startswith("Traceback") and err[-1] == "python -m regnet.evaluate: error: --max-views -1: must be from 0 to 10,000,000 (0 = every view)"
     assert evaluate_main(["--data", str(views), "--max-views", "-1"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1  # no usage block either
 
@@ -239,7 +239,7 @@ def test_show_refuses_a_truncated_view_and_negative_grasps(views, tmp_path, caps
     view = sorted(views.glob("*_view_*.npz"))[0]
     bad = _truncate(Path(shutil.copy(view, tmp_path / "v_view_0.npz")))
     _one_line_exit_2(show_main, [str(bad), "--png", str(tmp_path / "a.png")], capsys, bad.name, "truncated")
-    _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "a.png"), "--grasps", "-5"], capsys, "--grasps -5")
+    _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "a.png"), "--grasps", "-5"], capsys, "--grasps", "'-5'")
     _one_line_exit_2(show_main, [str(view), "--png", str(tmp_path / "no" / "a.png")], capsys, "--png")
     assert not (tmp_path / "a.png").exists()
 
