@@ -131,6 +131,8 @@ class Attempt:
     """Finger opening after the close, metres."""
     T_world_grasp: list
     """The executed grasp, 4 x 4 nested lists."""
+    target: str | None = None
+    """The object the grasp closed on (:attr:`~datagen.sim.world.GraspOutcome.target`)."""
 
 
 @dataclass
@@ -407,7 +409,8 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         out: GraspOutcome = world.execute(T_wg)
         t_phys = time.perf_counter() - t0
         att = Attempt(out.success, out.reason, [assets[i].name for i in out.lifted], [assets[i].name for i in out.knocked_off],
-                      good, n, round(t_detect, 3), round(t_phys, 3), round(out.width, 5), T_wg.tolist())
+                      good, n, round(t_detect, 3), round(t_phys, 3), round(out.width, 5), T_wg.tolist(),
+                      None if out.target is None else assets[out.target].name)
         attempts.append(att)
         if on_attempt is not None:
             on_attempt(len(attempts) - 1, img, T_wc, T_wg, att, None)
@@ -421,6 +424,25 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
 def _mean_std(v: list[float]) -> tuple[float, float]:
     a = np.asarray(v, float)
     return (float(a.mean()), float(a.std())) if len(a) else (0.0, 0.0)
+
+
+def _per_object(rounds: list[RoundResult]) -> dict[str, dict[str, int]]:
+    """Object name -> rounds it was placed in, attempts on it, successes, times knocked off the table."""
+    out: dict[str, dict[str, int]] = {}
+
+    def row(name: str) -> dict[str, int]:
+        return out.setdefault(name, {"placed": 0, "attempts": 0, "successes": 0, "knocked_off": 0})
+
+    for r in rounds:
+        for n in r.objects:
+            row(n)["placed"] += 1
+        for a in r.attempts:
+            if a.target is not None:
+                row(a.target)["attempts"] += 1
+                row(a.target)["successes"] += int(a.success)
+            for n in a.knocked_off:
+                row(n)["knocked_off"] += 1
+    return dict(sorted(out.items()))
 
 
 def summarize(rounds: list[RoundResult]) -> dict:
@@ -457,6 +479,7 @@ def summarize(rounds: list[RoundResult]) -> dict:
             "not_good_but_held": int((~geo & held).sum()),
             "neither": int((~geo & ~held).sum()),
         },
+        "per_object": _per_object(rounds),
         "seconds_per_attempt": round(float(np.mean([a.seconds_detect + a.seconds_physics for a in att])), 3) if att else 0.0,
         "seconds_detect_per_attempt": round(float(np.mean([a.seconds_detect for a in att])), 3) if att else 0.0,
     }

@@ -64,6 +64,10 @@ class GraspOutcome:
     """Simulated seconds of the attempt and the settling."""
     creep: float = 0.0
     """How far the lifted objects moved relative to the hand during the hold, metres (slip)."""
+    target: int | None = None
+    """The object the grasp closed on: the one touching the most fingers after the close (the lifted one on
+    success), else the object whose centre is nearest the closing-area centre; None for a pre-grasp collision
+    with no object near."""
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -263,6 +267,19 @@ class SimWorld:
                                "depth": round(depth, 4), "hand": self.data.xpos[self.hand_body].round(4).tolist(),
                                "target": self.data.mocap_pos[self._mocap].round(4).tolist()})
 
+    def _target(self, T_world_grasp: np.ndarray) -> int | None:
+        """The object the grasp is on (:attr:`GraspOutcome.target`), from the current contacts and poses."""
+        touch, _ = self._touching()
+        fingers = {i: len(s & set(self.finger_body)) for i, s in touch.items() if self.active[i]}
+        if fingers and max(fingers.values()) > 0:
+            return max(fingers, key=lambda i: (fingers[i], -i))
+        act = np.flatnonzero(self.active)
+        if not len(act):
+            return None
+        c = T_world_grasp[:3, 3] + T_world_grasp[:3, 0] * self.gripper.closing_center_offset
+        dist = np.linalg.norm(self.data.xpos[self.obj_body[act]] - c, axis=1)
+        return int(act[np.argmin(dist)]) if dist.min() < 0.15 else None
+
     def _in_hand(self) -> np.ndarray:
         """``(K, 3)`` every object's centre in the hand's frame, metres."""
         d = self.data
@@ -338,7 +355,8 @@ class SimWorld:
         if self._hand_contacts():
             self._place_hand(self._park_pose(), 0.0)
             mujoco.mj_forward(self.model, self.data)
-            return GraspOutcome(False, "pre-grasp collision", width=g.width, sim_time=self.time - t0)
+            return GraspOutcome(False, "pre-grasp collision", width=g.width, sim_time=self.time - t0,
+                                target=self._target(T))
         self._record("pre-grasp")
         self._move(pre[:3, 3], T[:3, 3], cfg.approach_speed, stop_on_contact=True)
         self._record("approached")
@@ -356,6 +374,7 @@ class SimWorld:
         self._record("closed")
         held, depth = self._held()
         width = self.width()
+        target = self._target(T)
         reason = None
         if not held or width < cfg.min_width:
             reason = "empty close"
@@ -382,4 +401,5 @@ class SimWorld:
         mujoco.mj_forward(self.model, self.data)
         self.settle()
         off = self.drop_fallen()
-        return GraspOutcome(bool(lifted), reason, lifted, width, depth, off, self.time - t0, creep)
+        return GraspOutcome(bool(lifted), reason, lifted, width, depth, off, self.time - t0, creep,
+                            lifted[0] if lifted else target)
