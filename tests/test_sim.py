@@ -140,24 +140,17 @@ def test_mass_from_the_ycb_table_or_density():
     assert m.mass_source == "YCB" and abs(m.mass - 0.118 * 0.125) < 1e-9
 
 
-def test_round_is_reproducible_and_summarised():
+def test_round_is_summarised():
     objs = make_object_set("procedural")
-    cfg = ClutterConfig(protocol="vgn-packed", seed=3)
-    method = make_method("random", seed=1)
-    r1 = run_round(0, objs, method, G, cfg)
-    r2 = run_round(0, objs, method, G, cfg)
-    d1, d2 = r1.to_dict(), r2.to_dict()
-    for d in (d1, d2):
-        d.pop("seconds")
-        for att in d["attempts"]:
-            att.pop("seconds_detect"), att.pop("seconds_physics")
-    assert d1 == d2
+    r1 = run_round(0, objs, make_method("random", seed=1), G, ClutterConfig(protocol="vgn-packed", seed=3))
     assert 3 <= len(r1.objects) <= 5 and r1.attempts  # a packed placement that keeps colliding is left out
     assert r1.end in ("clear", "nothing detected", "failures in a row")
+    assert all(a.target in r1.objects for a in r1.attempts if a.reason != "pre-grasp collision")
     s = summarize([r1])
     assert s["attempts"] == len(r1.attempts) and s["successes"] == r1.successes
     assert s["completion_rate"] == pytest.approx(100.0 * sum(len(a.lifted) for a in r1.attempts) / len(r1.objects), abs=0.01)
     assert sum(s["failures"].values()) == len(r1.attempts) - r1.successes
+    assert sum(v["successes"] for v in s["per_object"].values()) == r1.successes
 
 
 def _cli(*args):
@@ -167,27 +160,34 @@ def _cli(*args):
 
 
 def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
+    """An interrupted run (1 round, then resumed to 2) gives exactly the rounds of an uninterrupted one: the
+    round's seed stream, the scene, the physics and the method's answers are the same."""
     common = ["--protocol", "vgn", "--scene", "packed", "--objects", "procedural", "--method", "random", "--no-progress"]
     a, b = tmp_path / "a", tmp_path / "b"
-    assert _cli("--out", str(a), "--rounds", "2", *common) == 0
-    assert "| random | vgn-packed | 2 |" in capsys.readouterr().out
-    assert _cli("--out", str(a), "--rounds", "1", *common) == 0  # fewer rounds: reads them back, runs none
-    first = (a / "rounds.jsonl").read_text().splitlines()
-    assert len(first) == 2
+    assert _cli("--out", str(a), "--rounds", "1", *common) == 0
+    assert "| random | vgn-packed | 1 |" in capsys.readouterr().out
+    assert _cli("--out", str(a), "--rounds", "2", *common) == 0  # resumes: runs round 1 only
     assert _cli("--out", str(b), "--rounds", "2", *common, "--render", str(tmp_path / "pics")) == 0
     other = [x if x != "random" else "baseline" for x in common]
     assert _cli("--out", str(b), "--rounds", "2", *other) == 2
     assert "other settings" in capsys.readouterr().err  # a folder holds one run
+
+    def rounds(folder):
+        out = []
+        for line in (folder / "rounds.jsonl").read_text().splitlines():
+            r = json.loads(line)
+            r.pop("seconds")
+            for t in r["attempts"]:
+                t.pop("seconds_detect"), t.pop("seconds_physics")
+            out.append(r)
+        return out
+
+    ra, rb = rounds(a), rounds(b)
+    assert [r["index"] for r in ra] == [0, 1] and ra == rb
     sa, sb = json.loads((a / "summary.json").read_text()), json.loads((b / "summary.json").read_text())
-    assert sa["rounds"] == 1 and sb["rounds"] == 2
-    drop = ("seconds_per_attempt", "seconds_detect_per_attempt", "seconds_per_attempt_total")
-    la = [json.loads(x) for x in first]
-    lb = [json.loads(x) for x in (b / "rounds.jsonl").read_text().splitlines()]
-    for x, y in zip(la, lb):
-        assert [t["success"] for t in x["attempts"]] == [t["success"] for t in y["attempts"]]
-        assert x["objects"] == y["objects"] and x["end"] == y["end"]
-    assert len(list((tmp_path / "pics").glob("round_*_attempt_*.png"))) >= sum(len(x["attempts"]) for x in lb)
-    assert {k: v for k, v in sb.items() if k not in drop}["attempts"] == sum(len(x["attempts"]) for x in lb)
+    timing = ("seconds_per_attempt", "seconds_detect_per_attempt", "seconds_per_attempt_total")
+    assert {k: v for k, v in sa.items() if k not in timing} == {k: v for k, v in sb.items() if k not in timing}
+    assert len(list((tmp_path / "pics").glob("round_*_attempt_*.png"))) >= sum(len(r["attempts"]) for r in rb)
 
 
 @pytest.mark.parametrize("args, needle", [
