@@ -150,7 +150,7 @@ class SimWorld:
 
         g, c = self.gripper, self.cfg
         box = mujoco.mjtGeom.mjGEOM_BOX
-        target = wb.add_body(name="hand_target", mocap=True, pos=_PARK.tolist())
+        wb.add_body(name="hand_target", mocap=True, pos=_PARK.tolist())
         hand = wb.add_body(name="hand", pos=_PARK.tolist(), gravcomp=1.0)
         hand.add_freejoint()
         outer = 0.5 * g.width + g.finger_thickness
@@ -176,7 +176,6 @@ class SimWorld:
         spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="hand_target",
                           name2="hand", data=[0.0] * 3 + [0.0] * 3 + [1.0, 0.0, 0.0, 0.0] + [1.0, 0.0],
                           solref=list(c.weld_solref))
-        del target
 
     # ------------------------------------------------------------------ state
     def object_poses(self) -> np.ndarray:
@@ -195,6 +194,8 @@ class SimWorld:
 
     def remove(self, idx) -> None:
         """Takes objects out of the scene: no contacts, no gravity, parked far from the table."""
+        import mujoco
+
         m, d = self.model, self.data
         for i in np.atleast_1d(idx).astype(int):
             self.active[i] = False
@@ -206,8 +207,6 @@ class SimWorld:
             a = self._obj_qpos[i]
             d.qpos[a:a + 7] = [20.0 + 0.5 * i, 20.0, 1.0, 1.0, 0.0, 0.0, 0.0]
             d.qvel[self._obj_dof[i]:self._obj_dof[i] + 6] = 0.0
-        import mujoco
-
         mujoco.mj_forward(m, d)
 
     def _park_pose(self) -> np.ndarray:
@@ -341,6 +340,8 @@ class SimWorld:
     # ------------------------------------------------------------------ one grasp
     def execute(self, T_world_grasp: np.ndarray) -> GraspOutcome:
         """Executes one grasp (module docstring) and settles the scene afterwards."""
+        import mujoco
+
         cfg, g = self.cfg, self.gripper
         t0 = self.time
         T = np.asarray(T_world_grasp, np.float64)
@@ -348,8 +349,6 @@ class SimWorld:
         start_z = self.data.xpos[self.obj_body, 2].copy()
         pre = T.copy()
         pre[:3, 3] = T[:3, 3] - cfg.approach_distance * approach
-        import mujoco
-
         self._place_hand(pre, 0.0)
         mujoco.mj_forward(self.model, self.data)
         if self._hand_contacts():
