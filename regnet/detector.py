@@ -45,6 +45,7 @@ from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
 from .geometry.rules import gripper_counts, hand_free, view_valid
 from .model.network import RegNet
+from .precision import Precision, choose_precision
 from .selection import SelectionConfig, SelectionFeatures, rank, selection_features
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "regnet_small.pt"
@@ -58,6 +59,9 @@ FALLBACK_THRESHOLD = 0.2
 DEFAULT_VIEWS = 4
 """Network passes per crop (turned about the table normal between passes): with the shipped weights
 about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
+
+DEFAULT_BATCH = 32
+"""Network passes (crops x views) batched into one forward pass of the network."""
 
 
 class Detections(NamedTuple):
@@ -194,12 +198,17 @@ class GraspDetector:
         fallback_threshold: an object none of whose grasps scores above the call's ``score_threshold`` keeps
             its grasps scoring above this lower bound instead (their scores show it), so every object found
             gets grasps where the network has any; None: no fallback.
+        precision: ``auto`` (bf16 where the model's device runs it natively, else fp32), ``fp32`` or ``bf16``
+            (:func:`regnet.precision.choose_precision`); what was chosen and why is in every call's stages.
+        batch: network passes (crops x views) per batched forward pass of the network (>= 1); the grasps
+            are the same for any value, up to the rounding of batched matrix products.
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
                  per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
                  views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig(),
-                 fallback_threshold: float | None = FALLBACK_THRESHOLD):
+                 fallback_threshold: float | None = FALLBACK_THRESHOLD, precision: str = "auto",
+                 batch: int = DEFAULT_BATCH):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
@@ -208,6 +217,14 @@ class GraspDetector:
         self.views = int(views)
         self.selection = selection
         self.fallback_threshold = fallback_threshold
+        self.precision: Precision = choose_precision(precision, self._device(), "precision")
+        if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+            raise InputError(f"batch must be a positive integer, got {batch!r}")
+        self.batch = int(batch)
+
+    def _device(self) -> torch.device:
+        p = next(self.model.parameters(), None)
+        return p.device if p is not None else torch.device("cpu")
 
     @classmethod
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", **kw) -> "GraspDetector":
@@ -222,7 +239,7 @@ class GraspDetector:
 
     # ------------------------------------------------------------------ one call
     def __call__(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,
-                 nms: bool = True, seed: int = 0, bf16: bool = False, no_table: bool = False,
+                 nms: bool = True, seed: int = 0, precision: str | None = None, no_table: bool = False,
                  instance: np.ndarray | None = None, objects: tuple[int, ...] | None = None,
                  num_centers: int | None = None, T_input_camera=None) -> Detections:
         """Grasps for one capture.
@@ -235,7 +252,7 @@ class GraspDetector:
             top_k: grasps per crop kept by score before the view rule.
             nms: per-object non-maximum suppression.
             seed: seed of RANSAC and the network's sampling, 0 <= seed < 2**63.
-            bf16: bf16 autocast of the network.
+            precision: ``auto``, ``fp32`` or ``bf16`` for this call (None: the detector's ``precision``).
             no_table: one segmented object, no visible table (input frame z up; see prepare_capture).
             instance: ``(N,)`` user instance ids per point (0 = background): objects are these instances.
             objects: only grasps on these object ids (of :attr:`PreparedCapture.labels`).
@@ -247,12 +264,12 @@ class GraspDetector:
         Raises:
             InputError: bad arguments or a capture without a usable table / workspace.
         """
-        c = self.candidates(points, colors, T_world_input, score_threshold, top_k, seed, bf16, no_table, instance,
+        c = self.candidates(points, colors, T_world_input, score_threshold, top_k, seed, precision, no_table, instance,
                             objects, num_centers, T_input_camera)
         return self.finish(c, self.selection, nms)
 
     def candidates(self, points, colors=None, T_world_input=None, score_threshold: float = 0.5, top_k: int = 1000,
-                   seed: int = 0, bf16: bool = False, no_table: bool = False, instance: np.ndarray | None = None,
+                   seed: int = 0, precision: str | None = None, no_table: bool = False, instance: np.ndarray | None = None,
                    objects: tuple[int, ...] | None = None, num_centers: int | None = None,
                    T_input_camera=None) -> Candidates:
         """Steps 1-4 of the pipeline (arguments as :meth:`__call__`): the grasps that selection and NMS
@@ -269,6 +286,7 @@ class GraspDetector:
             raise InputError(f"num_centers must be a positive integer, got {num_centers!r}")
         if not isinstance(top_k, (int, np.integer)) or top_k < 1:
             raise InputError(f"top_k must be a positive integer, got {top_k!r}")
+        prec = self.precision if precision is None else choose_precision(precision, self._device(), "precision")
         T_given = None if T_world_input is None else check_pose(T_world_input)
         T_cam = None if T_input_camera is None else check_pose(T_input_camera, "T_input_camera")
         finite = check_cloud(pts)
@@ -289,7 +307,7 @@ class GraspDetector:
         thr = float(score_threshold)
         fb = self.fallback_threshold
         fb = fb if fb is not None and fb < thr else None
-        world_grasps = self._network(cap, thr if fb is None else fb, int(top_k), int(seed), bf16, num_centers, st,
+        world_grasps = self._network(cap, thr if fb is None else fb, int(top_k), int(seed), prec, num_centers, st,
                                      virtual_table=no_table)
         table_z = None if no_table else 0.0
         ok = view_valid(cap.points, world_grasps, self.gripper, table_z)
@@ -361,18 +379,18 @@ class GraspDetector:
             bad = {r.tobytes() for r in kept.array[~ok]}
             g = g[np.array([r.tobytes() not in bad for r in g.array], dtype=bool)]
 
-    def _network(self, cap: PreparedCapture, thr: float, top_k: int, seed: int, bf16: bool,
+    def _network(self, cap: PreparedCapture, thr: float, top_k: int, seed: int, precision: Precision,
                  num_centers: int | None, st: dict, virtual_table: bool = False) -> GraspSet:
-        """The network on every crop (moved to the origin), grasps in the world frame, best ``top_k`` per crop.
+        """The network on every crop (moved to the origin) and view, ``self.batch`` passes per batched
+        forward pass; grasps in the world frame, best ``top_k`` per pass. Pass ``j`` of crop ``i`` is seeded
+        ``seed + i * views + j`` (as when each pass was its own call: the same grasps).
 
         ``virtual_table``: the network was trained on objects standing on a table; a segmented object
         (``no_table``) gets a grid of table points at z = 0 around it, in the network's input only
         (the view rule then skips the table rule: there is no observed table to collide with)."""
         model = self.model
         use_rgb = model.config.use_rgb
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else torch.autocast("cpu", enabled=False)
-        out, per_crop = [], []
-        t = time.perf_counter()
+        clouds, colors, seeds, poses = [], [], [], []
         for i, crop in enumerate(cap.crops):
             xyz = cap.points[crop.index].copy()
             xyz[:, :2] -= crop.center_xy
@@ -387,16 +405,27 @@ class GraspDetector:
             for j in range(self.views):
                 a = 2 * np.pi * j / self.views  # the crop turned about the table normal: another azimuth
                 R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-                with ctx:
-                    gs, stages = model.detect_with_stages(xyz @ R.T, rgb, num_centers=num_centers,
-                                                          seed=seed + i * self.views + j, score_threshold=thr)
                 T = np.eye(4)
                 T[:3, :3] = R.T
                 T[:2, 3] = crop.center_xy
+                clouds.append(xyz @ R.T)
+                colors.append(rgb)
+                seeds.append(seed + i * self.views + j)
+                poses.append(T)
+        out, per_crop = [], []
+        t = time.perf_counter()
+        for b in range(0, len(clouds), self.batch):
+            sl = slice(b, b + self.batch)
+            with precision.autocast():
+                dets = model.detect_batch(clouds[sl], colors[sl] if use_rgb else None, num_centers, seeds[sl], thr)
+            for (gs, stages), T in zip(dets, poses[sl]):
                 out.append(gs.top_k(top_k).transform(T))
                 per_crop.append({k: v for k, v in stages.items() if k != "input_points"})
         st["network"] = per_crop
+        st["network_passes"] = len(clouds)
+        st["network_batches"] = -(-len(clouds) // self.batch)
         st["seconds_network"] = round(time.perf_counter() - t, 3)
+        st["precision"] = precision.to_dict()
         if use_rgb and cap.colors is None:
             st["colors"] = "none given: neutral grey used"
         return GraspSet.concatenate(out) if out else GraspSet.empty(self.gripper)

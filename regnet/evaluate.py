@@ -51,6 +51,7 @@ from .baselines import antipodal_scores
 from . import cli
 from .checkpoint import load_checkpoint
 from .cli import check_writable, torch_device, write_text_atomic
+from .precision import PRECISIONS, choose_precision
 from .cloud_io import InputError, load_arrays
 from .data import check_view_file, check_view_files, read_manifest, view_files
 from .geometry.grasp_set import GraspSet
@@ -326,6 +327,9 @@ def _main(argv: list[str]) -> int:
     p.add_argument("--views", type=int, default=DEFAULT_VIEWS,
                    help=f"the detector's network passes per crop (infer --views, default {DEFAULT_VIEWS})")
     p.add_argument("--device", default="cpu", help="torch device of the networks: cpu, cuda, cuda:N (default cpu)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the networks' precision: auto (default: bf16 only where the device runs it natively, else "
+                        "fp32), fp32 or bf16; the choice is in the JSON")
     p.add_argument("--json", metavar="PATH")
     args = p.parse_args(argv)
     if args.views < 1:
@@ -340,6 +344,7 @@ def _main(argv: list[str]) -> int:
 
         args.weights = [str(DEFAULT_WEIGHTS)]  # the shipped weights
     device = torch_device(args.device)
+    precision = choose_precision(args.precision, device)
     models = [(w, load_checkpoint(w)[0].to(device)) for w in args.weights]  # a CheckpointError: one line, exit 2
     model = models[0][1]
     coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
@@ -349,9 +354,14 @@ def _main(argv: list[str]) -> int:
         if args.rank:
             m.config = dataclasses.replace(m.config, refine_rank=args.rank)
         name = f"REGNet ({m.config.variant})" + (f" {w}" if len(models) > 1 else "")
-        det = GraspDetector(m, views=args.views, selection=selection) if args.top_k_from == "detector" else None
-        results[name] = run(files, lambda pts, col, m=m: m.detect(pts, col, score_threshold=args.score_threshold),
-                            m.gripper, coll, selection, det, args.score_threshold)
+        det = (GraspDetector(m, views=args.views, selection=selection, precision=precision)
+               if args.top_k_from == "detector" else None)
+
+        def predict(pts, col, m=m):
+            with precision.autocast():
+                return m.detect(pts, col, score_threshold=args.score_threshold)
+
+        results[name] = run(files, predict, m.gripper, coll, selection, det, args.score_threshold)
     if args.baseline:
         from .baselines import sample_and_evaluate
 
@@ -363,6 +373,7 @@ def _main(argv: list[str]) -> int:
         write_text_atomic(args.json, json.dumps({"collision_free_ratio": first["collision_free_ratio"],
                                                  "antipodal_score": first["antipodal_score"],
                                                  "selection": selection is not None, "top_k_from": args.top_k_from,
+                                                 "precision": precision.to_dict(),
                                                  "methods": results},
                                                 indent=2), "--json")
     return 0

@@ -34,6 +34,7 @@ from .capture import CaptureConfig
 from .detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, Detections, GraspDetector, keep_objects  # noqa: F401
 from .geometry.grasp_set import GraspSet
 from .geometry.gripper import GripperConfig
+from .precision import PRECISIONS
 from .selection import SelectionConfig
 
 _OUTPUT_EXTS = {"--output": (".json", ".npz", ".npy"), "--render": (".png",), "--export": (".ply", ".glb", ".html")}
@@ -153,7 +154,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--render-views", nargs="+", choices=("oblique", "top", "side"), default=["oblique"],
                    help="the --render picture's views, tiled left to right (default oblique)")
     p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the network's precision: auto (default: bf16 only where the CPU or GPU runs it natively, "
+                        "else fp32; the choice and why are in the stages), fp32 or bf16")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--show", type=int, default=10, help="grasps listed on stdout")
     p.add_argument("--verbose", action="store_true", help="what each stage kept, timings; tracebacks on errors")
@@ -248,7 +251,8 @@ def _body(args, p: ArgumentParser) -> int:
         raise InputError("--camera-pose is for cloud files: --depth's cloud is in the camera's frame")
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
-                                        selection=None if args.no_selection else SelectionConfig())
+                                        selection=None if args.no_selection else SelectionConfig(),
+                                        precision=args.precision)
     need_colors = det.model.config.use_rgb or bool(args.render or args.export)
     pts, cols, inst, flat, shape = load_input(args, need_colors)
     if args.gripper:
@@ -261,7 +265,7 @@ def _body(args, p: ArgumentParser) -> int:
                   "collision checks use yours", file=sys.stderr)
         det.gripper = g
     res = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
-              seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
+              seed=args.seed, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
     objects = _selected_objects(args, res, flat, shape)
     if objects is not None:
         res = res._replace(grasps=keep_objects(res.grasps, objects, res.capture.num_objects, "--object"))

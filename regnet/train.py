@@ -49,6 +49,7 @@ from .geometry.gripper import GripperConfig
 from .model.config import VARIANTS, ModelConfig
 from .model.network import RegNet
 from .model.targets import SceneTargets
+from .precision import PRECISIONS, choose_precision
 from .raster import curve_image, write_curve_png  # noqa: F401  (curve_image: the loss plot, re-exported)
 
 LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
@@ -114,7 +115,10 @@ class TrainConfig:
     save_every: int = _flag(0, "also save the weights every STEPS steps of an epoch (epoch_XXX_step_YYYYY.pt)",
                             metavar="STEPS")
     device: str = _flag("cpu", "where the model, batches and targets live", choices=("cpu", "cuda"))
-    bf16: bool = _flag(False, "bf16 autocast of the forward pass (weights, gradients and losses stay fp32)")
+    precision: str = _flag("auto", "the forward pass's precision: auto (bf16 autocast only where the device runs bf16 "
+                                   "natively, else fp32; regnet.precision), fp32 or bf16 (weights, gradients and "
+                                   "losses stay fp32); the choice and why are in every checkpoint's meta",
+                           choices=PRECISIONS)
     workers: int = _flag(0, "DataLoader processes loading the next batches while the model computes "
                             "(0 = in this process; the same batches either way)")
     quiet: bool = _flag(False, "no progress bar, no per-epoch lines")
@@ -129,6 +133,7 @@ class TrainConfig:
             (self.assignment in ("min_loss", "nearest"), "assignment", "must be min_loss or nearest"),
             (self.lr_schedule in LR_SCHEDULES, "lr_schedule", f"must be one of {', '.join(LR_SCHEDULES)}"),
             (self.device in ("cpu", "cuda"), "device", "must be cpu or cuda"),
+            (self.precision in PRECISIONS, "precision", f"must be one of {', '.join(PRECISIONS)}"),
             (self.epochs >= 1, "epochs", "must be >= 1"),
             (self.batch_size >= 1, "batch_size", "must be >= 1"),
             (math.isfinite(self.lr) and self.lr > 0, "lr", "must be a finite number > 0"),
@@ -173,9 +178,13 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
-        """Inverse of :meth:`to_dict` (keys this version does not know are ignored)."""
+        """Inverse of :meth:`to_dict` (keys this version does not know are ignored; an older run's
+        ``bf16`` switch reads as ``precision`` bf16 or fp32)."""
         names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        kw = {k: v for k, v in d.items() if k in names}
+        if "bf16" in d and "precision" not in d:
+            kw["precision"] = "bf16" if d["bf16"] else "fp32"
+        return cls(**kw)
 
     @classmethod
     def parser(cls) -> ArgumentParser:
@@ -386,6 +395,7 @@ def train(cfg: TrainConfig) -> dict:
     :class:`InputError` or :class:`CheckpointError` with one line saying what is wrong."""
     rank, world = _ddp()
     device = torch_device(cfg.device)
+    precision = choose_precision(cfg.precision, device)
     out = Path(cfg.out)
     files, gripper = data_files(cfg, progress=rank == 0 and not cfg.quiet)
     train_files, val_files = split_files(files, cfg.val_fraction, cfg.seed)
@@ -411,8 +421,10 @@ def train(cfg: TrainConfig) -> dict:
     ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     ds = ViewDataset(cfg.data[0], mcfg.num_points, gripper, augment=not cfg.no_augment, seed=cfg.seed, files=train_files)
     meta_base = {"data": [os.path.abspath(d) for d in cfg.data], "val_files": len(val_files),
-                 "train_files": len(train_files), "train_config": cfg.to_dict()}
+                 "train_files": len(train_files), "train_config": cfg.to_dict(), "precision": precision.to_dict()}
     steps_per_epoch = len(epoch_batches(len(ds), cfg, 0, rank, world))
+    if rank == 0 and not cfg.quiet:
+        print(f"regnet.train: precision {precision.name} ({precision.reason})", flush=True)
     for epoch in range(start_epoch, cfg.epochs):
         ds.epoch = epoch
         batches = epoch_batches(len(ds), cfg, epoch, rank, world)
@@ -427,7 +439,7 @@ def train(cfg: TrainConfig) -> dict:
             for g in opt.param_groups:
                 g["lr"] = lr
             xyz, rgb = xyz.to(device), rgb.to(device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            with precision.autocast():
                 res = ddp_model(xyz, rgb if mcfg.use_rgb else None, _targets_to(targets, device), generator=gen)
             loss = res.losses["total"].float()
             opt.zero_grad(set_to_none=True)
@@ -441,7 +453,8 @@ def train(cfg: TrainConfig) -> dict:
                 # weights only (no optimiser state): for metric-versus-training curves, not for --resume
                 _save(out / f"epoch_{epoch:03d}_step_{step:05d}.pt", model,
                       {"epoch": epoch, "step": step, "views_seen": step * cfg.batch_size * world,
-                       "seconds": round(time.time() - t0, 2), "train_config": cfg.to_dict()})
+                       "seconds": round(time.time() - t0, 2), "train_config": cfg.to_dict(),
+                       "precision": precision.to_dict()})
         rec = {"epoch": epoch, "steps": len(batches), "seconds": round(time.time() - t0, 2), "lr": lr,
                **{k: v / max(1, len(batches)) for k, v in sums.items()}}
         if world > 1:

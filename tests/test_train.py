@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from regnet import load_checkpoint
+from regnet.precision import choose_precision
 from regnet.train import main as train_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +37,7 @@ def test_training_lowers_the_loss_and_writes_checkpoints(data, tmp_path):
     assert (run / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     model, meta = load_checkpoint(run / "epoch_005.pt")
     assert model.config.num_points == 2048 and len(meta["history"]) == 6
+    assert meta["precision"] == choose_precision("auto").to_dict()  # the default: this machine's choice, recorded
 
 
 def test_resume_continues_a_killed_run_exactly(data, tmp_path, monkeypatch):
@@ -210,9 +212,21 @@ def test_train_config_is_the_command_line_and_round_trips():
 
 def test_bf16_training_lowers_the_loss(data, tmp_path):
     run = tmp_path / "bf16"
-    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "4", "--lr", "3e-3", "--bf16", *COMMON]) == 0
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "4", "--lr", "3e-3", "--precision", "bf16", *COMMON]) == 0
     h = _history(run)
     assert h[-1]["total"] < 0.85 * h[0]["total"], [r["total"] for r in h]
+    _, meta = load_checkpoint(run / "last.pt")
+    assert meta["precision"]["precision"] == "bf16" and meta["precision"]["requested"] == "bf16"
+
+
+def test_train_config_reads_an_older_runs_bf16_switch():
+    from regnet.train import TrainConfig
+
+    d = TrainConfig(data=("a",), out="o").to_dict()
+    assert d.pop("precision") == "auto"
+    assert TrainConfig.from_dict({**d, "bf16": True}).precision == "bf16"
+    assert TrainConfig.from_dict({**d, "bf16": False}).precision == "fp32"
+    assert TrainConfig.from_dict(d).precision == "auto"
 
 
 def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path, capsys):

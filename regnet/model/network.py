@@ -214,14 +214,19 @@ class RegNet(nn.Module):
     def propose(self, xyz: Tensor, feats: Tensor, positive: Tensor, k: int, generator: torch.Generator):
         """Stage 2 for ``k`` centres per cloud: ``(cidx (B, k), p_a (B, k, 3),
         region (B*k, D), logits (B, k, M) or None, res (B, k, M, 8), Stage (B, k))``."""
-        B = xyz.shape[0]
         cidx = self.select_centers(xyz.detach(), positive, k, generator)
+        return (cidx, *self.proposals_at(xyz, feats, cidx))
+
+    def proposals_at(self, xyz: Tensor, feats: Tensor, cidx: Tensor):
+        """Stage 2 at the centres ``cidx (B, k)``: ``(p_a (B, k, 3), region (B*k, D), logits (B, k, M) or None,
+        res (B, k, M, 8), Stage (B, k))``; every centre's proposal depends on its own region only."""
+        B, k = cidx.shape
         p_a = gather_points(xyz.float(), cidx)
         region = self.region_features(xyz, feats, p_a, cidx).reshape(B * k, -1)
         logits, res = self.grn(region)
         logits = logits.view(B, k, -1).float() if logits is not None else None
         res = res.view(B, k, -1, 8).float()
-        return cidx, p_a, region, logits, res, self.decode_stage2(logits, res, p_a)
+        return p_a, region, logits, res, self.decode_stage2(logits, res, p_a)
 
     def refine(self, feats: Tensor, stage2: Stage, region: Tensor, local: Tensor, idx: Tensor,
                sel: Tensor) -> tuple[Tensor, Tensor, Stage, tuple[Tensor, Tensor, Tensor, Tensor]]:
@@ -372,7 +377,6 @@ class RegNet(nn.Module):
         """Grasps for one cloud: the grasps of :meth:`detect_with_stages` (same arguments)."""
         return self.detect_with_stages(points, colors, num_centers, seed, score_threshold).grasps
 
-    @torch.no_grad()
     def detect_with_stages(self, points, colors=None, num_centers: int | None = None, seed: int = 0,
                            score_threshold: float | None = None) -> "Detection":
         """Grasps for one cloud (the paper's inference path) and what each stage kept.
@@ -395,43 +399,92 @@ class RegNet(nn.Module):
             "positives", "proposals", "refined", "kept"}`` (plus ``"reason"`` when
             no grasp is left).
         """
+        return self.detect_batch([points], None if colors is None else [colors], num_centers, [seed],
+                                 score_threshold)[0]
+
+    @torch.no_grad()
+    def detect_batch(self, clouds, colors=None, num_centers: int | None = None, seeds=None,
+                     score_threshold: float | None = None) -> list["Detection"]:
+        """:meth:`detect_with_stages` of several clouds in one batched network pass: cloud ``i`` (any
+        number of points) is sampled to ``config.num_points`` with ``seeds[i]`` (default ``i``) and its
+        centres drawn with a generator of that seed, exactly as one call per cloud, so the grasps are
+        those of ``[detect_with_stages(c, seed=s) for c, s in ...]`` up to the rounding of batched matrix
+        products. ``colors``: a list like ``clouds`` (None: no colours)."""
         cfg = self.config
-        xyz, rgb = prepare_cloud(points, colors, cfg.num_points, cfg.use_rgb, seed)
+        n = len(clouds)
+        seeds = list(range(n)) if seeds is None else [int(s) for s in seeds]
+        cols = [None] * n if colors is None else list(colors)
+        if len(seeds) != n or len(cols) != n:
+            raise ValueError(f"{n} clouds need as many seeds and colours, got {len(seeds)} and {len(cols)}")
+        if n == 0:
+            return []
+        prepared = [prepare_cloud(p, c, cfg.num_points, cfg.use_rgb, s) for p, c, s in zip(clouds, cols, seeds)]
         device = next(self.parameters()).device  # sampled on the CPU, computed where the model lives
-        xyz, rgb = xyz.to(device), (rgb.to(device) if rgb is not None else None)
+        xyz = torch.cat([x for x, _ in prepared]).to(device)
+        rgb = torch.cat([r for _, r in prepared]).to(device) if cfg.use_rgb else None
+        thr = cfg.score_threshold if score_threshold is None else score_threshold
         was_training = self.training
         self.eval()
         try:
-            return self._detect(xyz, rgb, num_centers, seed, cfg.score_threshold if score_threshold is None else score_threshold)
+            return self._detect(xyz, rgb, num_centers, seeds, thr)
         finally:
             self.train(was_training)
 
-    def _detect(self, xyz: Tensor, rgb: Tensor | None, num_centers, seed, thr) -> "Detection":
+    def _detect(self, xyz: Tensor, rgb: Tensor | None, num_centers, seeds: list[int], thr) -> list["Detection"]:
+        """The inference stages on a batch: clouds whose centre count k (at most their positives) is
+        smaller than the batch's largest are padded with repeats of their first centre, whose proposals
+        are dropped (every proposal depends on its own centre's region only)."""
         cfg = self.config
-        gen = torch.Generator().manual_seed(seed)
+        B = xyz.shape[0]
         feats, logit = self.encode(xyz, rgb)
-        conf = torch.sigmoid(logit)
-        positive = conf > cfg.score_threshold
-        n_pos = int(positive.sum())
-        stages = {"input_points": int(xyz.shape[1]), "positives": n_pos, "proposals": 0, "refined": 0, "kept": 0}
-        if n_pos == 0:
-            stages["reason"] = "no point scored above c_th"
-            return Detection(GraspSet.empty(self.gripper), stages)
-        k = min(num_centers or cfg.num_centers_test, n_pos)  # never more centres than positives
-        _, _, region, _, _, stage = self.propose(xyz, feats, positive, k, gen)
-        stages["proposals"] = k
-        c, r, t, s = (x.reshape(k, *x.shape[2:]) for x in (stage.closing_centers, stage.r, stage.theta, stage.score))
-        keep = s > thr
-        if self.rn is not None:
-            local, idx, count, _ = self.crop(xyz, stage)
-            sel = (count > cfg.refine_min_points).reshape(-1)
-            stages["refined"] = int(sel.sum())
-            if not bool(sel.any()):
-                stages["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
-                return Detection(GraspSet.empty(self.gripper), stages)
-            rl, _, refined, _ = self.refine(feats, stage, region, local, idx, sel)
-            c, r, t = refined.closing_centers, refined.r, refined.theta
-            s, keep = rank_refined(refined.score, rl, cfg.refine_rank, thr)
+        positive = torch.sigmoid(logit) > cfg.score_threshold
+        n_pos = [int(v) for v in positive.sum(dim=1)]
+        stages = [{"input_points": int(xyz.shape[1]), "positives": p, "proposals": 0, "refined": 0, "kept": 0}
+                  for p in n_pos]
+        out: list[Detection | None] = [None] * B
+        ks = [min(num_centers or cfg.num_centers_test, p) for p in n_pos]  # never more centres than positives
+        for b in range(B):
+            if not ks[b]:
+                stages[b]["reason"] = "no point scored above c_th"
+                out[b] = Detection(GraspSet.empty(self.gripper), stages[b])
+        live = [b for b in range(B) if ks[b]]
+        if not live:
+            return out
+        K = max(ks[b] for b in live)
+        cidx = torch.empty(len(live), K, dtype=torch.int64)
+        for i, b in enumerate(live):
+            c = self.select_centers(xyz[b : b + 1].detach(), positive[b : b + 1], ks[b],
+                                    torch.Generator().manual_seed(seeds[b]))[0].cpu()
+            cidx[i, : ks[b]], cidx[i, ks[b] :] = c, c[0]
+            stages[b]["proposals"] = ks[b]
+        if len(live) < B:
+            at = torch.tensor(live, device=xyz.device)
+            xyz, feats = xyz.index_select(0, at), feats.index_select(0, at)
+        _, region, _, _, stage = self.proposals_at(xyz, feats, cidx.to(xyz.device))
+        valid = torch.arange(K)[None] < torch.tensor([ks[b] for b in live])[:, None]  # (live, K) not padding
+        if self.rn is None:
+            for i, b in enumerate(live):
+                c, r, t, s = (x[i, : ks[b]] for x in (stage.closing_centers, stage.r, stage.theta, stage.score))
+                out[b] = self._kept(c, r, t, s, s > thr, stages[b], thr)
+            return out
+        local, idx, count, _ = self.crop(xyz, stage)
+        sel = (count.cpu() > cfg.refine_min_points) & valid
+        owner = torch.nonzero(sel.reshape(-1)).squeeze(1) // K
+        if bool(sel.any()):
+            rl, _, refined, _ = self.refine(feats, stage, region, local, idx, sel.reshape(-1).to(xyz.device))
+        for i, b in enumerate(live):
+            stages[b]["refined"] = int(sel[i].sum())
+            if not stages[b]["refined"]:
+                stages[b]["reason"] = f"no proposal has more than {cfg.refine_min_points} points in its closing area"
+                out[b] = Detection(GraspSet.empty(self.gripper), stages[b])
+                continue
+            m = (owner == i).to(rl.device)
+            s, keep = rank_refined(refined.score[m], rl[m], cfg.refine_rank, thr)
+            out[b] = self._kept(refined.closing_centers[m], refined.r[m], refined.theta[m], s, keep, stages[b], thr)
+        return out
+
+    def _kept(self, c: Tensor, r: Tensor, t: Tensor, s: Tensor, keep: Tensor, stages: dict, thr) -> "Detection":
+        """One cloud's :class:`Detection`: the grasps ``keep`` selects, their count in ``stages``."""
         stages["kept"] = int(keep.sum())
         if stages["kept"] == 0:
             stages["reason"] = f"no grasp scored above {thr}"
