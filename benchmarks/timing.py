@@ -1,7 +1,11 @@
 """The paper's timing table (Table I: forward-passing, processing, total time) on this CPU.
 
 Run ``python -m benchmarks.timing [--data DIR] [--runs 10] [--threads 2] [--points 25600]
-[--preset paper] [--weights W] [--bf16 | --fp32] [--json PATH]``.
+[--preset paper] [--weights W] [--precision auto|fp32|bf16|both] [--json PATH]``.
+
+It names the CPU and prints both matmul floors of the w/ RN forward pass on it
+(:mod:`benchmarks.forward`); the rows are timed in the precision ``--precision
+auto`` picks on this machine (bf16 only where it is native), or as asked.
 
 The split follows the authors' timing code (REGNet-V2's; V1 has none):
 
@@ -40,9 +44,10 @@ from regnet.geometry.rules import view_valid
 from regnet.model.config import VARIANTS
 from regnet.model.network import prepare_cloud
 from regnet.postprocess import postprocess
+from regnet.precision import PRECISIONS, choose_precision
 from regnet.testing import tabletop_cloud
 
-from .kernels import environment
+from .forward import floors, forward_gflop, machine_rates, rates_line, timed_precisions
 
 TIMED_VARIANTS = ("w_rn", "wo_rn", "direct_single")
 """The :data:`regnet.model.config.VARIANTS` timed (rows labelled by their ``label``)."""
@@ -64,6 +69,8 @@ class Row:
     total_ms: float
     grasps: int
     note: str = ""
+    floor_ms: float | None = None
+    """The forward pass's FLOPs at the faster precision's measured matmul rate (w/ RN row only)."""
 
 
 def load_clouds(data: str | None, n_points: int, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -87,10 +94,10 @@ def median(xs: list[float]) -> float:
     return statistics.median(xs) if xs else float("nan")
 
 
-def time_network(name: str, model: RegNet, clouds, runs: int, bf16: bool, trained: bool, top_k: int = 1000) -> Row:
+def time_network(name: str, model: RegNet, clouds, runs: int, precision: str, trained: bool, top_k: int = 1000) -> Row:
     cfg = model.config
     fw, pr, kept = [], [], []
-    ctx = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if bf16 else torch.no_grad
+    ctx = choose_precision(precision).autocast
     for r in range(runs + 1):  # the first run is a warm-up
         pts, col = clouds[r % len(clouds)]
         t0 = time.perf_counter()
@@ -121,7 +128,7 @@ def time_network(name: str, model: RegNet, clouds, runs: int, bf16: bool, traine
             kept.append(len(gs))
     f, p = 1000 * median(fw), 1000 * median(pr)
     note = "" if trained else "random weights (no trained weights for this preset): top-1000 path forced, NMS over all 1000"
-    return Row(name, "bf16" if bf16 else "fp32", cfg.num_points, f, p, f + p, int(np.median(kept)), note)
+    return Row(name, precision, cfg.num_points, f, p, f + p, int(np.median(kept)), note)
 
 
 def time_baseline(clouds, runs: int, n_points: int, gripper: GripperConfig) -> Row:
@@ -144,14 +151,15 @@ def time_baseline(clouds, runs: int, n_points: int, gripper: GripperConfig) -> R
 
 
 def markdown(rows: list[Row]) -> str:
-    lines = ["| method | precision | points | forward-passing ms | processing ms | total ms | grasps | paper (GPU) fwd / proc / total ms |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| method | precision | points | forward-passing ms | forward floor ms (x) | processing ms | total ms | grasps | "
+             "paper (GPU) fwd / proc / total ms |", "|---|---|---|---|---|---|---|---|---|"]
     ref = {"REGNet (w/ RN)": "REGNet (w/ RN)", "direct-single (S4G-like)": "S4G (direct-single)",
            "sample-and-evaluate (GPD family)": "GPD (sample-and-evaluate)"}
     for r in rows:
         pp = PAPER.get(ref.get(r.method, ""), None)
         paper = f"{pp[0]:.2f} / {pp[1]:.2f} / {pp[2]:.2f}" if pp else "-"
-        lines.append(f"| {r.method} | {r.precision} | {r.points} | {r.forward_ms:.1f} | {r.processing_ms:.1f} | "
+        floor = f"{r.floor_ms:.0f} ({r.forward_ms / r.floor_ms:.1f}x)" if r.floor_ms else "-"
+        lines.append(f"| {r.method} | {r.precision} | {r.points} | {r.forward_ms:.1f} | {floor} | {r.processing_ms:.1f} | "
                      f"{r.total_ms:.1f} | {r.grasps} | {paper} |")
     return "\n".join(lines)
 
@@ -164,9 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--points", type=int, default=None, help="points per cloud N (default: the preset's)")
     p.add_argument("--preset", default="paper", choices=["paper", "small"])
     p.add_argument("--weights", help="checkpoint of the w/ RN model (default: none, random weights)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--bf16", action="store_true", help="time bf16 autocast only")
-    g.add_argument("--fp32", action="store_true", help="time fp32 only")
+    p.add_argument("--precision", choices=(*PRECISIONS, "both"), default="auto",
+                   help="rows timed in: auto (default: bf16 where this CPU runs it natively, else fp32), fp32, "
+                        "bf16, or both")
+    p.add_argument("--matmul-budget", type=float, default=2.0, metavar="S",
+                   help="seconds for each of the two matmul rates (the floors; default 2)")
     p.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     args = p.parse_args(argv)
     if args.runs < 1:
@@ -181,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         base = ModelConfig.preset("paper")
         overrides["sa"] = tuple(type(s)(max(1, s.npoint * n // 25600), s.radius, s.nsample, s.mlp) for s in base.sa)
         overrides["num_centers_test"] = min(1024, overrides["sa"][-1].npoint * 4)
-    precisions = [True] if args.bf16 else [False] if args.fp32 else [False, True]
+    precisions = timed_precisions(args.precision)
     models: list[tuple[str, RegNet, bool]] = []
     for variant in TIMED_VARIANTS:
         name = VARIANTS[variant].label
@@ -192,18 +202,29 @@ def main(argv: list[str] | None = None) -> int:
             models.append((name, RegNet(ModelConfig.preset(args.preset, variant=variant, **overrides)).eval(), False))
     n_points = models[0][1].config.num_points
     clouds = load_clouds(args.data, n_points, max(1, args.runs))
-    print(f"CPU: {environment(args.threads)['cpu']} ({os.cpu_count()} cores), threads: {args.threads}, torch {torch.__version__}, "
-          f"preset {args.preset}, N = {n_points}")
+    rates = machine_rates(args.matmul_budget)
+    name0, m0, _ = models[0]
+    xyz0 = torch.from_numpy(clouds[0][0][:n_points])[None].float()
+    gflop = forward_gflop(m0, xyz0, torch.full_like(xyz0, 0.5) if m0.config.use_rgb else None)
+    fl = floors(gflop, rates)
+    print(rates_line(rates, args.threads) + f"; preset {args.preset}, N = {n_points}")
+    print(f"{name0} forward floors ({gflop:.1f} GFLOP): fp32 {fl['floor_fp32_ms']:.0f} ms, "
+          f"bf16 {fl['floor_bf16_ms']:.0f} ms")
     if not any(t for _, _, t in models):
         print("note: no trained weights for this preset: the networks run with random weights; post-processing is "
               "forced through the full top-1,000 path so the figures are those of a trained model's workload")
-    rows = [time_network(name, m, clouds, args.runs, bf, trained) for name, m, trained in models for bf in precisions]
+    rows = [time_network(name, m, clouds, args.runs, pr, trained) for name, m, trained in models for pr in precisions]
+    for r in rows:
+        if r.method == name0:
+            r.floor_ms = fl["floor_ms"]
     rows.append(time_baseline(clouds, args.runs, n_points, models[0][1].gripper))
     print()
     print(markdown(rows))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump([asdict(r) for r in rows], f, indent=2)
+            json.dump([{**asdict(r), "cpu": rates["cpu"], "matmul_fp32_gflops": rates["matmul_fp32_gflops"],
+                        "matmul_bf16_gflops": rates["matmul_bf16_gflops"], "gflop_w_rn": gflop} for r in rows],
+                      f, indent=2)
     return 0
 
 

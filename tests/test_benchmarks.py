@@ -4,21 +4,28 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from benchmarks import forward, kernels, timing
+from regnet.precision import choose_precision, cpu_name
 
 
-def test_timing_prints_every_row(tmp_path, capsys):
+def test_timing_prints_every_row_in_this_machines_precision_and_both_floors(tmp_path, capsys):
     out = tmp_path / "t.json"
-    assert timing.main(["--runs", "1", "--points", "2048", "--json", str(out)]) == 0
+    assert timing.main(["--runs", "1", "--points", "2048", "--matmul-budget", "0.2", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     rows = json.loads(out.read_text())
     methods = [(r["method"], r["precision"]) for r in rows]
-    expect = [(m, p) for m in ("REGNet (w/ RN)", "w/o RN", "direct-single (S4G-like)") for p in ("fp32", "bf16")]
+    chosen = choose_precision("auto").name  # fp32 where bf16 is emulated: the test never pays for it
+    expect = [(m, chosen) for m in ("REGNet (w/ RN)", "w/o RN", "direct-single (S4G-like)")]
     assert methods == expect + [("sample-and-evaluate (GPD family)", "fp32")]
     for r in rows:
-        assert r["points"] == 2048
+        assert r["points"] == 2048 and r["cpu"] == cpu_name()
         assert r["total_ms"] == r["forward_ms"] + r["processing_ms"] and r["processing_ms"] > 0
         assert f"| {r['method']} | {r['precision']} | 2048 |" in text
+    assert rows[0]["floor_ms"] == pytest.approx(1000 * rows[0]["gflop_w_rn"] / max(rows[0]["matmul_fp32_gflops"],
+                                                                                 rows[0]["matmul_bf16_gflops"]))
+    assert f"CPU: {cpu_name()}" in text and "forward floors" in text and " fp32 " in text and " bf16 " in text
     assert "no trained weights" in text  # said, since this run has none
 
 
@@ -33,12 +40,35 @@ def test_kernel_benchmark_small(tmp_path, capsys):
     assert "| furthest_point_sample |" in capsys.readouterr().out
 
 
-def test_forward_benchmark_small(tmp_path):
+def test_forward_benchmark_times_this_machines_precision_against_both_floors(tmp_path, capsys):
     out = tmp_path / "f.json"
-    assert forward.main(["--preset", "small", "--points", "2048", "--runs", "1", "--json", str(out)]) == 0
+    assert forward.main(["--preset", "small", "--points", "2048", "--runs", "1", "--matmul-budget", "0.2",
+                         "--json", str(out)]) == 0
     r = json.loads(out.read_text())
-    assert r["gflop"] > 0 and r["forward_fp32_ms"] > 0 and r["forward_bf16_ms"] > 0
-    assert 0.0 <= r["bf16_top50_agreement"] <= 1.0
+    chosen = choose_precision("auto").name
+    other = {"fp32": "bf16", "bf16": "fp32"}[chosen]
+    assert r["timed"] == [chosen] and r[f"forward_{chosen}_ms"] > 0
+    assert f"forward_{other}_ms" not in r  # an emulated bf16 forward is not paid for where auto says fp32
+    assert r["gflop"] > 0 and r["cpu"] == cpu_name() and r["auto"]["precision"] == chosen
+    for p in ("fp32", "bf16"):  # both floors, always, from rates measured in this run
+        assert r[f"floor_{p}_ms"] == pytest.approx(1000 * r["gflop"] / r[f"matmul_{p}_gflops"])
+        assert 256 <= r[f"matmul_{p}_size"] <= 2048
+    assert r["floor_ms"] == min(r["floor_fp32_ms"], r["floor_bf16_ms"])
+    assert f"CPU: {cpu_name()}" in capsys.readouterr().out
+
+
+def test_matmul_rate_keeps_to_its_budget_where_a_precision_is_slow():
+    import time
+
+    import torch
+
+    t = time.perf_counter()
+    rate, size = forward.matmul_gflops(torch.bfloat16, n=2048, budget_s=0.2)
+    spent = time.perf_counter() - t
+    assert rate > 0 and size in (256, 512, 1024, 2048)
+    # the timed products stop once the budget is spent (at least 3): at most the probes plus the budget plus
+    # three products of the chosen size, never the 2048^3 products timed 11 times of before
+    assert spent < 0.2 + 12 * 2 * size**3 / (rate * 1e9) + 0.5
 
 
 def test_selection_study_reproduces_the_detector_and_ranks_by_each_rule(procedural_views, tmp_path, capsys):
