@@ -53,11 +53,16 @@ def grasp_table(gs: GraspSet, top: int) -> str:
 
 def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict) -> dict:
     """The JSON document of ``--output x.json``: grasps grouped by object, best first."""
+    from .frame import ros_pose
+
     objects: dict[str, list] = {}
+    position, quaternion = ros_pose(gs.poses)
     for i in range(len(gs)):
         objects.setdefault(str(int(gs.object_ids[i])), []).append(
-            {"pose": gs.poses[i].tolist(), "width": float(gs.widths[i]), "score": float(gs.scores[i])})
-    return {"frame": "input (T_input_grasp, origin at the finger base)", "objects": objects,
+            {"pose": gs.poses[i].tolist(), "position": position[i].tolist(), "quaternion_xyzw": quaternion[i].tolist(),
+             "width": float(gs.widths[i]), "score": float(gs.scores[i])})
+    return {"frame": "input (T_input_grasp, origin at the finger base; position + quaternion_xyzw: the same pose "
+                     "as a ROS geometry_msgs/Pose)", "objects": objects,
             "num_grasps": len(gs), "gripper": gripper.to_dict(), "stages": stages}
 
 

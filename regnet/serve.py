@@ -1,0 +1,297 @@
+"""``python -m regnet.serve`` (``regnet-serve``): the detector as a long-lived service on the robot's computer.
+
+A command such as ``regnet-infer`` pays for importing torch and loading the weights (about 3 s on a 2-core
+CPU) on every capture; the service pays once, warms the network up on a built-in scene, and answers
+requests over HTTP (FastAPI on uvicorn: HTTP and JSON reach it from any language and robot stack, ROS nodes
+included, with no broker to run; zenoh or ZeroMQ would tie clients to one transport):
+
+* ``POST /detect``: the body is an ``.npz`` archive (``numpy.savez``; no pickles) of one capture, either
+  ``depth`` (H, W: integer units of ``1 / depth_scale`` metres, or float metres) with ``intrinsics``
+  (fx, fy, cx, cy pixels) and optionally ``rgb`` (H, W, 3), ``mask`` (H, W) and ``segmentation`` (H, W
+  instance ids), or ``points`` (N, 3) metres with optionally ``colors`` (N, 3) and ``camera_pose`` (4, 4);
+  optionally ``extrinsics`` (4, 4 camera or cloud -> world, z up, table at z = 0). Query parameters:
+  ``score_threshold``, ``seed``, ``top_k``, ``nms`` (true/false), ``no_table`` (true/false),
+  ``depth_scale``. The answer is the JSON of ``regnet-infer --output grasps.json`` (grasps grouped by
+  object, best first, each with its 4 x 4 pose, position + quaternion (x, y, z, w), width and score; the
+  stages), with ``stages.seconds_request`` the server's time for the request.
+* ``GET /health``: the weights, the precision and why, the device, the load and warm-up seconds.
+
+Bad requests get a 4xx status and ``{"error": "one line naming the field or parameter"}``. Requests are
+served concurrently (``--concurrency`` detector calls at a time, default 2; the detector holds no per-call
+state), each answered exactly as it would be alone. :class:`regnet.serve_client.Client` is a small client.
+
+Run ``regnet-serve [--host 127.0.0.1] [--port 8023] [--weights W] [--precision auto] [--views 4] ...``;
+``--port 0`` takes a free port. It prints one line, ``regnet-serve: listening on http://HOST:PORT ...``,
+once it answers.
+"""
+
+import io
+import json
+import math
+import socket
+import sys
+import threading
+import time
+import zipfile
+
+import numpy as np
+
+from .cli import ArgumentParser, run
+from .cloud_io import InputError
+
+MAX_BODY = 512 * 1024 * 1024
+"""The largest request body, bytes (a 1280 x 720 uint16 depth with its rgb is about 4.6 MB)."""
+
+ARRAYS = ("depth", "intrinsics", "rgb", "mask", "segmentation", "points", "colors", "camera_pose", "extrinsics")
+"""The arrays a request's ``.npz`` may hold."""
+
+
+def _flag(text: str, name: str) -> bool:
+    v = text.strip().lower()
+    if v in ("1", "true", "yes"):
+        return True
+    if v in ("0", "false", "no"):
+        return False
+    raise InputError(f"{name}={text}: must be true or false")
+
+
+def _number(text: str, name: str, cast, ok, what: str):
+    try:
+        v = cast(text)
+    except ValueError:
+        raise InputError(f"{name}={text}: must be {'an integer' if cast is int else 'a number'}") from None
+    if not ok(v):
+        raise InputError(f"{name}={text}: must be {what}")
+    return v
+
+
+PARAMS = {
+    "score_threshold": lambda t, n: _number(t, n, float, lambda v: 0.0 <= v < 1.0, "in [0, 1)"),
+    "seed": lambda t, n: _number(t, n, int, lambda v: 0 <= v < 2**63, "in [0, 2**63)"),
+    "top_k": lambda t, n: _number(t, n, int, lambda v: v >= 1, ">= 1"),
+    "depth_scale": lambda t, n: _number(t, n, float, lambda v: math.isfinite(v) and v > 0, "a positive number"),
+    "nms": _flag,
+    "no_table": _flag,
+}
+"""The query parameters of ``POST /detect`` and their parsers (a bad value: InputError naming it)."""
+
+
+def parse_params(query) -> dict:
+    """The ``/detect`` settings from the query parameters (a mapping of name -> text)."""
+    out = {"score_threshold": 0.5, "seed": 0, "top_k": 1000, "depth_scale": 1000.0, "nms": True, "no_table": False}
+    for k, v in query.items():
+        if k not in PARAMS:
+            raise InputError(f"unknown query parameter {k!r}; known: {', '.join(PARAMS)}")
+        out[k] = PARAMS[k](v, k)
+    return out
+
+
+def read_request(body: bytes) -> dict[str, np.ndarray]:
+    """The arrays of a request body (an ``.npz`` archive without pickles); InputError naming the problem."""
+    if not body:
+        raise InputError("the request body is empty: send an .npz archive of the capture (numpy.savez)")
+    if not body.startswith(b"PK"):
+        raise InputError("the request body is not an .npz archive (numpy.savez)")
+    try:
+        with np.load(io.BytesIO(body), allow_pickle=False) as z:
+            names = list(z.files)
+            unknown = [n for n in names if n not in ARRAYS]
+            if unknown:
+                raise InputError(f"unknown array {unknown[0]!r} in the request; known: {', '.join(ARRAYS)}")
+            return {n: z[n] for n in names}
+    except InputError:
+        raise
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputError(f"the request body is not a readable .npz archive ({msg})") from None
+
+
+class Service:
+    """The detector behind the HTTP routes: one :class:`~regnet.detector.GraspDetector`, at most
+    ``concurrency`` calls at a time."""
+
+    def __init__(self, detector, weights: str, concurrency: int = 2):
+        self.detector = detector
+        self.weights = weights
+        self.slots = threading.BoundedSemaphore(concurrency)
+        self.info: dict = {}
+
+    def detect(self, body: bytes, query) -> dict:
+        """The ``regnet-infer --output`` JSON for one request; InputError for a bad one."""
+        from .detector import check_pose
+        from .frame import capture_from_arrays
+        from .infer import grasps_json
+
+        t0 = time.perf_counter()
+        params = parse_params(query)
+        arrays = read_request(body)
+        cap = capture_from_arrays(arrays.get("depth"), arrays.get("intrinsics"), params["depth_scale"],
+                                  arrays.get("rgb"), arrays.get("mask"), arrays.get("segmentation"),
+                                  arrays.get("points"), arrays.get("colors"))
+        T = check_pose(arrays["extrinsics"], "extrinsics") if "extrinsics" in arrays else None
+        T_cam = None
+        if "camera_pose" in arrays:
+            if "depth" in arrays:
+                raise InputError("camera_pose is for clouds: a depth image's cloud is in the camera's frame")
+            T_cam = check_pose(arrays["camera_pose"], "camera_pose")
+        with self.slots:
+            res = self.detector(cap.points, cap.colors, T_world_input=T, score_threshold=params["score_threshold"],
+                                top_k=params["top_k"], nms=params["nms"], seed=params["seed"],
+                                no_table=params["no_table"], instance=cap.instance, T_input_camera=T_cam)
+        st = dict(res.stages)
+        st["seconds_request"] = round(time.perf_counter() - t0, 3)
+        return grasps_json(res.grasps, self.detector.gripper, st)
+
+
+def create_app(service: Service):
+    """The FastAPI application of ``service``: ``POST /detect``, ``GET /health``; every error a 4xx (or
+    500) with ``{"error": one line}``."""
+    from fastapi import FastAPI, Request
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse, Response
+    from starlette.concurrency import run_in_threadpool
+    from starlette.exceptions import HTTPException
+
+    from .checkpoint import CheckpointError
+    from .cli import one_line
+
+    app = FastAPI(title="regnet-serve", docs_url=None, redoc_url=None, openapi_url=None)
+
+    def error(status: int, message: str) -> JSONResponse:
+        return JSONResponse({"error": one_line(Exception(message))}, status_code=status)
+
+    @app.exception_handler(HTTPException)
+    async def http_error(request, exc):  # 404 unknown path, 405 wrong method: one line too
+        what = {404: f"no such path {request.url.path}: use POST /detect or GET /health",
+                405: f"{request.method} is not allowed on {request.url.path}"}.get(exc.status_code, str(exc.detail))
+        return error(exc.status_code, what)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request, exc):
+        errs = exc.errors()
+        first = errs[0] if errs else {}
+        where = ".".join(str(x) for x in first.get("loc", ()))
+        return error(422, f"{where}: {first.get('msg', 'invalid request')}")
+
+    @app.get("/health")
+    def health():
+        return service.info
+
+    @app.post("/detect")
+    async def detect(request: Request):
+        size = request.headers.get("content-length")
+        if size is not None and size.isdigit() and int(size) > MAX_BODY:
+            return error(413, f"the request body is {int(size)} bytes; at most {MAX_BODY}")
+        body = await request.body()
+        if len(body) > MAX_BODY:
+            return error(413, f"the request body is {len(body)} bytes; at most {MAX_BODY}")
+        try:
+            doc = await run_in_threadpool(service.detect, body, dict(request.query_params))
+        except (InputError, CheckpointError) as e:
+            return error(400, str(e))
+        except Exception as e:  # noqa: BLE001  (a bug: still one line, and the server keeps serving)
+            return error(500, f"internal error: {type(e).__name__}: {one_line(e)}")
+        return Response(json.dumps(doc), media_type="application/json")
+
+    return app
+
+
+def build_parser() -> ArgumentParser:
+    from .detector import DEFAULT_BATCH, DEFAULT_VIEWS
+    from .precision import PRECISIONS
+
+    p = ArgumentParser(prog="regnet-serve", description="REGNet grasp detection as a long-lived HTTP service.")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this computer only)")
+    p.add_argument("--port", type=int, default=8023, help="TCP port (default 8023; 0: a free port, printed)")
+    p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the network's precision: auto (default: bf16 only where it is native), fp32 or bf16")
+    p.add_argument("--views", type=int, default=DEFAULT_VIEWS, help=f"network passes per crop (default {DEFAULT_VIEWS})")
+    p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
+                   help=f"network passes per batched forward pass (default {DEFAULT_BATCH})")
+    p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
+    p.add_argument("--no-selection", action="store_true", help="the network's order (regnet-infer --no-selection)")
+    p.add_argument("--concurrency", type=int, default=2, help="detector calls served at once (default 2)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
+    return p
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise InputError(f"--host {host}: unknown address ({e.strerror})") from None
+    family, _, _, _, addr = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(addr)
+    except OSError as e:
+        sock.close()
+        raise InputError(f"--port {port}: cannot listen on {host}:{port} ({e.strerror or e})") from None
+    sock.listen(128)
+    return sock
+
+
+def _warmup(detector) -> float:
+    """One call on a built-in scene (the first call pays for torch's and the kernels' first-use costs)."""
+    from .testing import known_grasp_scene
+
+    t = time.perf_counter()
+    s = known_grasp_scene(8000, 0)
+    detector(s["points"], s["colors"], T_world_input=np.eye(4))
+    return round(time.perf_counter() - t, 3)
+
+
+def _body(args) -> int:
+    for flag, v, lo in (("--views", args.views, 1), ("--batch", args.batch, 1), ("--concurrency", args.concurrency, 1),
+                        ("--per-object", args.per_object, 0), ("--port", args.port, 0)):
+        if v < lo:
+            raise InputError(f"{flag} {v}: must be >= {lo}")
+    if args.port > 65535:
+        raise InputError(f"--port {args.port}: must be <= 65535")
+    if args.threads is not None and args.threads < 1:
+        raise InputError(f"--threads {args.threads}: must be >= 1")
+    for mod in ("fastapi", "uvicorn"):
+        try:
+            __import__(mod)
+        except ImportError:
+            raise InputError(f"regnet-serve needs {mod}: pip install \"regnet[serve]\"") from None
+    sock = _bind(args.host, args.port)  # before the load: a taken port fails fast
+    import torch
+    import uvicorn
+
+    from .detector import DEFAULT_WEIGHTS, GraspDetector
+    from .selection import SelectionConfig
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    t = time.perf_counter()
+    det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
+                                        views=args.views, batch=args.batch, precision=args.precision,
+                                        selection=None if args.no_selection else SelectionConfig())
+    load = round(time.perf_counter() - t, 3)
+    warm = None if args.no_warmup else _warmup(det)
+    weights = str(args.weights or DEFAULT_WEIGHTS)
+    service = Service(det, weights, args.concurrency)
+    service.info = {"status": "ok", "weights": weights, "device": str(det._device()), "views": det.views,
+                    "batch": det.batch, "precision": det.precision.to_dict(), "seconds_load": load,
+                    "seconds_warmup": warm, "torch_threads": torch.get_num_threads()}
+    host, port = sock.getsockname()[:2]
+    server = uvicorn.Server(uvicorn.Config(create_app(service), log_level="warning", access_log=False))
+    shown = f"[{host}]" if ":" in host else host
+    print(f"regnet-serve: listening on http://{shown}:{port} (weights {weights}, precision "
+          f"{det.precision.name}, load {load} s, warm-up {warm} s)", flush=True)
+    server.run(sockets=[sock])
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    return run(p, argv, _body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

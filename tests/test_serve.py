@@ -1,0 +1,200 @@
+"""regnet-serve: the real server started as a process, talked to over its loopback socket."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import subprocess
+import sys
+import threading
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("fastapi")
+pytest.importorskip("uvicorn")
+
+from regnet import ModelConfig, RegNet  # noqa: E402
+from regnet.checkpoint import save_checkpoint  # noqa: E402
+from regnet.precision import choose_precision  # noqa: E402
+from regnet.serve_client import Client, ServerError  # noqa: E402
+from regnet.testing import known_grasp_scene  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+K = (300.0, 300.0, 159.5, 119.5)  # fx fy cx cy of the 320 x 240 test camera
+START_TIMEOUT = 180
+
+
+def camera_pose() -> np.ndarray:
+    """T_world_camera: 0.55 m above the table, looking down at 60 degrees."""
+    a = np.deg2rad(60)
+    z = np.array([0.0, np.cos(a), -np.sin(a)])
+    x = np.array([1.0, 0.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = [0.0, -0.3, 0.5]
+    return T
+
+
+def camera_cloud(n: int, seed: int) -> np.ndarray:
+    s = known_grasp_scene(n, seed)
+    T = np.linalg.inv(camera_pose())
+    return s["points"] @ T[:3, :3].T + T[:3, 3]
+
+
+def depth_image(seed: int = 0) -> np.ndarray:
+    """A uint16 (mm) 320 x 240 depth image of a known scene: the nearest point per pixel."""
+    pc = camera_cloud(60000, seed)
+    u = np.round(K[0] * pc[:, 0] / pc[:, 2] + K[2]).astype(int)
+    v = np.round(K[1] * pc[:, 1] / pc[:, 2] + K[3]).astype(int)
+    ok = (pc[:, 2] > 0) & (u >= 0) & (u < 320) & (v >= 0) & (v < 240)
+    d = np.full(240 * 320, np.inf)
+    np.minimum.at(d, v[ok] * 320 + u[ok], pc[ok, 2])
+    d[~np.isfinite(d)] = 0
+    return np.round(d * 1000).astype(np.uint16).reshape(240, 320)
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path_factory.mktemp("w") / "m.pt", RegNet(ModelConfig.preset("small", num_points=2048)).eval())
+
+
+@pytest.fixture(scope="module")
+def server(weights):
+    """The real server on a free loopback port: ``(url, process)``."""
+    proc = subprocess.Popen([sys.executable, "-m", "regnet.serve", "--host", "127.0.0.1", "--port", "0", "--weights",
+                             str(weights), "--views", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    first: list[str] = []
+    reader = threading.Thread(target=lambda: first.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(START_TIMEOUT)
+    m = re.search(r"listening on (http://127\.0\.0\.1:\d+)", first[0] if first else "")
+    if m is None:
+        proc.kill()
+        pytest.fail(f"regnet-serve did not start: {first} {proc.stderr.read() if proc.poll() is not None else ''}")
+    try:
+        yield m.group(1), proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
+def _without_seconds(doc: dict) -> dict:
+    st = {k: v for k, v in doc["stages"].items() if not k.startswith("seconds")}
+    return {**doc, "stages": st}
+
+
+def test_health_names_the_weights_and_this_machines_precision(server, weights):
+    h = Client(server[0], timeout=60).health()
+    assert h["status"] == "ok" and h["weights"] == str(weights) and h["views"] == 1
+    assert h["precision"] == choose_precision("auto").to_dict()
+    assert h["seconds_warmup"] is not None  # the network was warmed up before the first request
+
+
+def test_depth_request_answers_the_json_of_regnet_infer_output(server, weights, tmp_path):
+    from regnet.infer import main as infer_main
+
+    depth = depth_image(0)
+    np.save(tmp_path / "d.npy", depth)
+    out = tmp_path / "g.json"
+    assert infer_main(["--depth", str(tmp_path / "d.npy"), "--intrinsics", *map(str, K), "--weights", str(weights),
+                       "--views", "1", "--score-threshold", "0", "--seed", "3", "--output", str(out), "--quiet"]) == 0
+    want = json.loads(out.read_text())
+    got = Client(server[0], timeout=120).detect(depth=depth, intrinsics=K, score_threshold=0.0, seed=3)
+    assert want["num_grasps"] > 0 and got["num_grasps"] == want["num_grasps"]
+    assert got["stages"]["seconds_request"] >= got["stages"]["seconds"]
+    a, b = _without_seconds(got), _without_seconds(want)
+    assert a.keys() == b.keys() and a["stages"] == b["stages"] and a["objects"].keys() == b["objects"].keys()
+    for k in a["objects"]:
+        for ga, gb in zip(a["objects"][k], b["objects"][k], strict=True):
+            np.testing.assert_allclose(ga["pose"], gb["pose"], atol=1e-6)
+            np.testing.assert_allclose(ga["quaternion_xyzw"], gb["quaternion_xyzw"], atol=1e-6)
+            assert ga["score"] == pytest.approx(gb["score"], abs=1e-6)
+
+
+def test_concurrent_requests_get_the_answers_they_get_alone(server):
+    c = Client(server[0], timeout=300)
+    clouds = [camera_cloud(6000, seed) for seed in range(3)]
+    alone = [c.detect(points=p, score_threshold=0.0, seed=i) for i, p in enumerate(clouds)]
+    assert len({json.dumps(d["objects"]) for d in alone}) == 3  # three different answers
+    got: list = [None] * 3
+
+    def work(i):
+        got[i] = c.detect(points=clouds[i], score_threshold=0.0, seed=i)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    for a, b in zip(alone, got):
+        assert b is not None and _without_seconds(a) == _without_seconds(b)
+
+
+def _post(url: str, body: bytes, query: str = "", method: str = "POST") -> tuple[int, str]:
+    req = urllib.request.Request(url + query, data=body if method == "POST" else None, method=method)
+    try:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return r.status, r.read().decode()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read().decode()
+
+
+def _npz(**arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+D = np.full((24, 32), 600, np.uint16)
+BAD = [
+    ("/detect", b"", "", "POST", 400, "body is empty"),
+    ("/detect", b"depth,600\n", "", "POST", 400, "not an .npz archive"),
+    ("/detect", b"PK\x03\x04 torn", "", "POST", 400, "not a readable .npz"),
+    ("/detect", _npz(depth=D, image=D), "", "POST", 400, "unknown array 'image'"),
+    ("/detect", _npz(depth=D), "", "POST", 400, "depth needs intrinsics"),
+    ("/detect", _npz(depth=D, intrinsics=np.ones(3)), "", "POST", 400, "intrinsics must be 4 numbers"),
+    ("/detect", _npz(depth=D, intrinsics=np.array(K), rgb=np.zeros((10, 10, 3), np.uint8)), "", "POST", 400,
+     "rgb: size 10 x 10 differs"),
+    ("/detect", _npz(points=np.zeros((5, 2))), "", "POST", 400, "points must have shape (N, 3)"),
+    ("/detect", _npz(depth=D, intrinsics=np.array(K)), "?score_threshold=1.5", "POST", 400, "score_threshold=1.5"),
+    ("/detect", _npz(depth=D, intrinsics=np.array(K)), "?seed=x", "POST", 400, "seed=x: must be an integer"),
+    ("/detect", _npz(depth=D, intrinsics=np.array(K)), "?speed=2", "POST", 400, "unknown query parameter 'speed'"),
+    ("/detect", _npz(depth=np.zeros((4, 4), np.uint16), intrinsics=np.array(K)), "", "POST", 400, "no pixel has a depth"),
+    ("/detect", b"", "", "GET", 405, "GET is not allowed on /detect"),
+    ("/grasps", b"", "", "GET", 404, "no such path /grasps"),
+]
+
+
+@pytest.mark.parametrize("path, body, query, method, status, words", BAD, ids=[b[-1] for b in BAD])
+def test_bad_requests_get_a_4xx_and_one_line(server, path, body, query, method, status, words):
+    code, text = _post(server[0] + path, body, query, method)
+    doc = json.loads(text)
+    assert code == status and list(doc) == ["error"], (code, text)
+    assert words in doc["error"] and "\n" not in doc["error"]
+    assert server[1].poll() is None  # still serving
+
+
+def test_client_raises_the_servers_one_line(server):
+    with pytest.raises(ServerError, match="depth needs intrinsics") as e:
+        Client(server[0], timeout=60).detect(depth=D)
+    assert e.value.status == 400
+
+
+def test_serve_refuses_bad_arguments_in_one_line(weights):
+    for argv, words in ((["--port", "70000"], "--port 70000"), (["--views", "0"], "--views 0"),
+                        (["--precision", "half"], "--precision")):
+        r = subprocess.run([sys.executable, "-m", "regnet.serve", "--weights", str(weights), *argv], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
