@@ -162,6 +162,12 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="the network's precision: auto (default: bf16 only where the CPU or GPU runs it natively, "
                         "else fp32; the choice and why are in the stages), fp32 or bf16")
+    p.add_argument("--bag", help="a ROS 1 .bag or ROS 2 bag (folder, .db3, .mcap) instead of a cloud or --depth: every "
+                                 "selected frame is run (regnet.bag; pip install \"regnet[bag]\")")
+    p.add_argument("--topic", nargs="+", metavar="TOPIC",
+                   help="the bag's topics: a depth Image and its CameraInfo (and a colour Image), or a PointCloud2")
+    p.add_argument("--every", type=_positive_int("--every"), default=1, help="with --bag: every N-th frame (default 1)")
+    p.add_argument("--stamp", help="with --bag: only the frame with this header stamp (seconds, or nanoseconds)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--show", type=int, default=10, help="grasps listed on stdout")
     p.add_argument("--verbose", action="store_true", help="what each stage kept, timings; tracebacks on errors")
@@ -243,7 +249,22 @@ def _selected_objects(args, det: Detections, flat: np.ndarray | None, shape) -> 
     return ids
 
 
+def _detector(args) -> GraspDetector:
+    """The detector of the command line's flags."""
+    return GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
+                                         views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
+                                         selection=None if args.no_selection else SelectionConfig(),
+                                         precision=args.precision)
+
+
 def _body(args, p: ArgumentParser) -> int:
+    if args.bag:
+        from .bag import infer_bag
+
+        return infer_bag(args, lambda: _detector(args))
+    for flag, given in (("--topic", args.topic), ("--stamp", args.stamp)):
+        if given is not None:
+            raise InputError(f"{flag} needs --bag")
     for flag in ("--output", "--render", "--export"):
         path = getattr(args, flag[2:])
         if path:
@@ -254,10 +275,7 @@ def _body(args, p: ArgumentParser) -> int:
     T_cam = read_extrinsics(args.camera_pose, "--camera-pose") if args.camera_pose else None
     if T_cam is not None and args.depth:
         raise InputError("--camera-pose is for cloud files: --depth's cloud is in the camera's frame")
-    det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
-                                        views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
-                                        selection=None if args.no_selection else SelectionConfig(),
-                                        precision=args.precision)
+    det = _detector(args)
     need_colors = det.model.config.use_rgb or bool(args.render or args.export)
     pts, cols, inst, flat, shape = load_input(args, need_colors)
     if args.gripper:

@@ -261,3 +261,36 @@ def known_grasp_scene(n: int = 4096, seed: int = 0, n_boxes: int = 3):
         "grasp_closing_centers": centers_a.astype(np.float32),
         "grasp_scores": np.full(len(poses), 0.9, np.float32),
     }
+
+
+DEPTH_INTRINSICS = (300.0, 300.0, 159.5, 119.5)
+"""fx, fy, cx, cy (pixels) of :func:`depth_capture`'s 320 x 240 camera."""
+
+
+def depth_camera_pose() -> np.ndarray:
+    """T_world_camera of :func:`depth_capture`: 0.5 m above the table, looking down at 60 degrees."""
+    a = np.deg2rad(60)
+    z = np.array([0.0, np.cos(a), -np.sin(a)])
+    x = np.array([1.0, 0.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = [0.0, -0.3, 0.5]
+    return T
+
+
+def depth_capture(seed: int = 0, n: int = 60000) -> np.ndarray:
+    """A ``(240, 320)`` uint16 depth image (millimetres, 0 = no reading) of :func:`known_grasp_scene`
+    ``(n, seed)`` seen by the camera of :func:`depth_camera_pose` with :data:`DEPTH_INTRINSICS`: the
+    nearest point per pixel."""
+    s = known_grasp_scene(n, seed)
+    T = np.linalg.inv(depth_camera_pose())
+    pc = s["points"] @ T[:3, :3].T + T[:3, 3]
+    fx, fy, cx, cy = DEPTH_INTRINSICS
+    z = np.where(pc[:, 2] > 1e-6, pc[:, 2], np.nan)
+    u = np.round(fx * pc[:, 0] / z + cx)
+    v = np.round(fy * pc[:, 1] / z + cy)
+    ok = np.isfinite(z) & (u >= 0) & (u < 320) & (v >= 0) & (v < 240)
+    d = np.full(240 * 320, np.inf)
+    np.minimum.at(d, (v[ok] * 320 + u[ok]).astype(np.int64), pc[ok, 2])
+    d[~np.isfinite(d)] = 0
+    return np.round(d * 1000).astype(np.uint16).reshape(240, 320)

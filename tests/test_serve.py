@@ -23,40 +23,16 @@ from regnet import ModelConfig, RegNet  # noqa: E402
 from regnet.checkpoint import save_checkpoint  # noqa: E402
 from regnet.precision import choose_precision  # noqa: E402
 from regnet.serve_client import Client, ServerError  # noqa: E402
-from regnet.testing import known_grasp_scene  # noqa: E402
+from regnet.testing import DEPTH_INTRINSICS as K, depth_camera_pose, depth_capture, known_grasp_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-K = (300.0, 300.0, 159.5, 119.5)  # fx fy cx cy of the 320 x 240 test camera
 START_TIMEOUT = 180
-
-
-def camera_pose() -> np.ndarray:
-    """T_world_camera: 0.55 m above the table, looking down at 60 degrees."""
-    a = np.deg2rad(60)
-    z = np.array([0.0, np.cos(a), -np.sin(a)])
-    x = np.array([1.0, 0.0, 0.0])
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
-    T[:3, 3] = [0.0, -0.3, 0.5]
-    return T
 
 
 def camera_cloud(n: int, seed: int) -> np.ndarray:
     s = known_grasp_scene(n, seed)
-    T = np.linalg.inv(camera_pose())
+    T = np.linalg.inv(depth_camera_pose())
     return s["points"] @ T[:3, :3].T + T[:3, 3]
-
-
-def depth_image(seed: int = 0) -> np.ndarray:
-    """A uint16 (mm) 320 x 240 depth image of a known scene: the nearest point per pixel."""
-    pc = camera_cloud(60000, seed)
-    u = np.round(K[0] * pc[:, 0] / pc[:, 2] + K[2]).astype(int)
-    v = np.round(K[1] * pc[:, 1] / pc[:, 2] + K[3]).astype(int)
-    ok = (pc[:, 2] > 0) & (u >= 0) & (u < 320) & (v >= 0) & (v < 240)
-    d = np.full(240 * 320, np.inf)
-    np.minimum.at(d, v[ok] * 320 + u[ok], pc[ok, 2])
-    d[~np.isfinite(d)] = 0
-    return np.round(d * 1000).astype(np.uint16).reshape(240, 320)
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +81,7 @@ def test_health_names_the_weights_and_this_machines_precision(server, weights):
 def test_depth_request_answers_the_json_of_regnet_infer_output(server, weights, tmp_path):
     from regnet.infer import main as infer_main
 
-    depth = depth_image(0)
+    depth = depth_capture(0)
     np.save(tmp_path / "d.npy", depth)
     out = tmp_path / "g.json"
     assert infer_main(["--depth", str(tmp_path / "d.npy"), "--intrinsics", *map(str, K), "--weights", str(weights),

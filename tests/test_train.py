@@ -210,13 +210,39 @@ def test_train_config_is_the_command_line_and_round_trips():
     assert "Adam's learning rate" in p.format_help()  # help text from the field
 
 
-def test_bf16_training_lowers_the_loss(data, tmp_path):
+def test_precision_bf16_trains_under_bf16_autocast_and_records_it(data, tmp_path, monkeypatch):
+    # one step, on every CPU: where bf16 is emulated (AVX2-only) a step costs ~6x an fp32 one
+    from regnet.model.network import RegNet
+
+    seen = []
+    forward = RegNet.forward
+
+    def spy(self, *a, **kw):
+        seen.append((torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu")))
+        return forward(self, *a, **kw)
+
+    monkeypatch.setattr(RegNet, "forward", spy)
     run = tmp_path / "bf16"
-    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "4", "--lr", "3e-3", "--precision", "bf16", *COMMON]) == 0
-    h = _history(run)
-    assert h[-1]["total"] < 0.85 * h[0]["total"], [r["total"] for r in h]
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "1", "--max-steps", "1", "--precision",
+                       "bf16", *COMMON]) == 0
+    assert seen == [(True, torch.bfloat16)]
     _, meta = load_checkpoint(run / "last.pt")
     assert meta["precision"]["precision"] == "bf16" and meta["precision"]["requested"] == "bf16"
+    assert torch.isfinite(torch.tensor(_history(run)[0]["total"]))
+    seen.clear()
+    assert train_main(["--data", str(data), "--out", str(tmp_path / "fp32"), "--epochs", "1", "--max-steps", "1",
+                       "--precision", "fp32", *COMMON]) == 0
+    assert [enabled for enabled, _ in seen] == [False]
+
+
+@pytest.mark.skipif(not choose_precision("auto").bf16,
+                    reason="bf16 is emulated on this CPU (no AMX-BF16 / AVX512-BF16): 4 epochs would cost ~6x fp32")
+def test_bf16_training_lowers_the_loss(data, tmp_path):
+    run = tmp_path / "bf16"
+    assert train_main(["--data", str(data), "--out", str(run), "--epochs", "4", "--lr", "3e-3", "--precision", "bf16",
+                       *COMMON]) == 0
+    h = _history(run)
+    assert h[-1]["total"] < 0.85 * h[0]["total"], [r["total"] for r in h]
 
 
 def test_train_config_reads_an_older_runs_bf16_switch():
