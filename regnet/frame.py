@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .cloud_io import InputError, depth_to_cloud, pixel_colors
+from .cloud_io import InputError, depth_to_cloud
 
 
 class Capture(NamedTuple):
@@ -108,7 +108,8 @@ def capture_from_arrays(depth=None, intrinsics=None, depth_scale: float = 1000.0
         _same_size(c, "rgb", d.shape)
         if c.shape[2] < 3:
             raise InputError(f"rgb: expected a colour image with 3 channels, got shape {c.shape}")
-        cols = pixel_colors(c, d.shape, "rgb")[flat]
+        scale = 65535.0 if c.dtype == np.uint16 else 255.0 if c.dtype.kind in "ui" else 1.0
+        cols = c.reshape(-1, c.shape[2])[flat, :3] / scale  # pixel_colors' scaling, on the pixels with depth only
     inst = None
     if segmentation is not None:
         s = _array(segmentation, "segmentation", (2,))

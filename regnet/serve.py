@@ -235,13 +235,15 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def _warmup(detector) -> float:
-    """One call on a built-in scene (the first call pays for torch's and the kernels' first-use costs)."""
-    from .testing import known_grasp_scene
+def _warmup(service: "Service") -> float:
+    """One request of a built-in 320 x 240 depth capture through the whole path (the first call pays for
+    torch's and the kernels' first-use costs, and for the imports of the request and JSON code)."""
+    from .serve_client import encode_capture
+    from .testing import DEPTH_INTRINSICS, depth_capture
 
     t = time.perf_counter()
-    s = known_grasp_scene(8000, 0)
-    detector(s["points"], s["colors"], T_world_input=np.eye(4))
+    service.detect(encode_capture(depth=depth_capture(0), intrinsics=np.array(DEPTH_INTRINSICS),
+                                  rgb=np.full((240, 320, 3), 128, np.uint8)), {})
     return round(time.perf_counter() - t, 3)
 
 
@@ -273,9 +275,9 @@ def _body(args) -> int:
                                         views=args.views, batch=args.batch, precision=args.precision,
                                         selection=None if args.no_selection else SelectionConfig())
     load = round(time.perf_counter() - t, 3)
-    warm = None if args.no_warmup else _warmup(det)
     weights = str(args.weights or DEFAULT_WEIGHTS)
     service = Service(det, weights, args.concurrency)
+    warm = None if args.no_warmup else _warmup(service)
     service.info = {"status": "ok", "weights": weights, "device": str(det._device()), "views": det.views,
                     "batch": det.batch, "precision": det.precision.to_dict(), "seconds_load": load,
                     "seconds_warmup": warm, "torch_threads": torch.get_num_threads()}
