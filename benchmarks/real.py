@@ -36,6 +36,7 @@ from regnet.cli import ArgumentParser, run
 from regnet.cloud_io import InputError, cloud_from_depth, read_cloud
 from regnet.detector import GraspDetector
 from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
+from regnet.precision import PRECISIONS, cpu_name
 
 CLOUD_EXTS = (".ply", ".pcd", ".xyz", ".npy", ".npz")
 
@@ -95,7 +96,7 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
         hand = gripper_counts(full, gs, det.gripper, HAND_BOXES)
         row["hand_collisions"] = int((sum(hand.values()) > 0).sum())
     if args.command:
-        cmd = [sys.executable, "-m", "regnet.infer", "--quiet"]
+        cmd = [sys.executable, "-m", "regnet.infer", "--quiet", "--precision", args.precision]
         cmd += (["--depth", cap["depth"], "--intrinsics", *map(str, args.intrinsics), "--depth-scale",
                  str(args.depth_scale)] + (["--rgb", cap["rgb"]] if cap["rgb"] else [])
                 if "depth" in cap else [cap["cloud"]] + (["--no-table"] if no_table else []))
@@ -116,7 +117,8 @@ def markdown(rows: list[dict]) -> str:
 
 def _body(args) -> int:
     caps = find_captures(args.inputs)
-    det = GraspDetector.from_pretrained(args.weights)
+    det = GraspDetector.from_pretrained(args.weights, precision=args.precision)
+    print(f"CPU: {cpu_name()}; precision {det.precision.name} ({det.precision.reason})", file=sys.stderr)
     rows = []
     for c in caps:
         rows.append(measure(det, c, args))
@@ -125,7 +127,8 @@ def _body(args) -> int:
     if args.json:
         tmp = f"{args.json}.tmp"
         with open(tmp, "w") as f:
-            json.dump({"rows": rows, "weights": args.weights or "shipped"}, f, indent=1)
+            json.dump({"rows": rows, "weights": args.weights or "shipped", "cpu": cpu_name(),
+                       "precision": det.precision.to_dict()}, f, indent=1)
         os.replace(tmp, args.json)
     return 0
 
@@ -138,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-table", action="store_true", help="cloud files are segmented objects without a table")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--command", action="store_true", help="also time the whole infer command per capture")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the network's precision: auto (default: bf16 only where it is native), fp32 or bf16")
     p.add_argument("--json", help="write the rows here")
     return run(p, argv, _body)
 

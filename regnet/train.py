@@ -203,6 +203,8 @@ class TrainConfig:
                 if f.default is not None:
                     kw["help"] += " (default: %(default)s)"
             p.add_argument(_flag_name(f.name), type=args[0] if args else kind, **kw)
+        # the recorded commands of earlier runs (the model card's) used --bf16: it stays as --precision bf16
+        p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help=argparse.SUPPRESS)
         return p
 
     @classmethod

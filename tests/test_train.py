@@ -253,6 +253,9 @@ def test_train_config_reads_an_older_runs_bf16_switch():
     assert TrainConfig.from_dict({**d, "bf16": True}).precision == "bf16"
     assert TrainConfig.from_dict({**d, "bf16": False}).precision == "fp32"
     assert TrainConfig.from_dict(d).precision == "auto"
+    p = TrainConfig.parser()  # and an older run's recorded command line
+    assert TrainConfig.from_args(p.parse_args(["--data", "a", "--out", "o", "--bf16"])).precision == "bf16"
+    assert "--bf16" not in p.format_help()
 
 
 def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path, capsys):
