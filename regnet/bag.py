@@ -250,9 +250,12 @@ def infer_bag(args, make_detector) -> int:
         out = Path(args.output)
         if out.exists() and not out.is_dir():
             raise InputError(f"--output {out}: with --bag, --output names a folder (one JSON per frame)")
-        out.mkdir(exist_ok=True) if out.parent.is_dir() else None
-        if not out.is_dir():
+        if not out.parent.is_dir():
             raise InputError(f"--output {out}: the folder {out.parent} does not exist")
+        try:
+            out.mkdir(exist_ok=True)
+        except OSError as e:
+            raise InputError(f"--output {out}: cannot make the folder ({e.strerror or e})") from None
         check_writable(out / "probe.json", "--output")
     stamp = parse_stamp(args.stamp) if args.stamp is not None else None
     det = make_detector()
