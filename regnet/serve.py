@@ -200,7 +200,7 @@ def build_parser() -> ArgumentParser:
     from .detector import DEFAULT_BATCH, DEFAULT_VIEWS
     from .precision import PRECISIONS
 
-    p = ArgumentParser(prog="regnet-serve", description="REGNet grasp detection as a long-lived HTTP service.")
+    p = ArgumentParser(prog="python -m regnet.serve", description="REGNet grasp detection as a long-lived HTTP service.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this computer only)")
     p.add_argument("--port", type=int, default=8023, help="TCP port (default 8023; 0: a free port, printed)")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")

@@ -66,7 +66,8 @@ def test_infer_runs_where_the_system_has_no_libusb(tmp_path):
 
 
 @pytest.mark.parametrize("script, module", [("regnet-infer", "regnet.infer"), ("regnet-train", "regnet.train"),
-                                            ("regnet-evaluate", "regnet.evaluate"), ("regnet-datagen", "datagen")])
+                                            ("regnet-evaluate", "regnet.evaluate"), ("regnet-datagen", "datagen"),
+                                            ("regnet-serve", "regnet.serve")])
 def test_console_scripts_are_installed(script, module):
     exe = shutil.which(script) or str(Path(sys.executable).parent / script)
     if not os.path.exists(exe):
