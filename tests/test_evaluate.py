@@ -113,6 +113,9 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     assert evaluate_main(["--data", str(data), "--weights", str(ck), "--baseline", "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert 0.0 <= r["collision_free_ratio"] <= 1.0 and 0.0 <= r["antipodal_score"] <= 1.0
+    from regnet.precision import choose_precision
+
+    assert r["precision"] == choose_precision("auto").to_dict()  # the default: this CPU's choice, and why
     base = r["methods"]["sample-and-evaluate"]
     assert base["views"] == 2 and base["view_valid"] > 0  # the baseline finds view-valid grasps on these objects
     assert 0.0 <= base["mesh_collision_free_ratio"] <= 1.0  # the fcl metric ran on the procedural meshes
