@@ -38,6 +38,7 @@ from regnet.cloud_io import InputError, cloud_from_depth, read_cloud
 from regnet.inputs import input_file
 from regnet.detector import GraspDetector
 from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
+from regnet.precision import PRECISIONS, cpu_name
 
 CLOUD_EXTS = (".ply", ".pcd", ".xyz", ".npy", ".npz")
 
@@ -99,7 +100,7 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
         hand = gripper_counts(full, gs, det.gripper, HAND_BOXES)
         row["hand_collisions"] = int((sum(hand.values()) > 0).sum())
     if args.command:
-        cmd = [sys.executable, "-m", "regnet.infer", "--quiet"]
+        cmd = [sys.executable, "-m", "regnet.infer", "--quiet", "--precision", args.precision]
         cmd += (["--depth", cap["depth"], "--intrinsics", *map(str, args.intrinsics), "--depth-scale",
                  str(args.depth_scale)] + (["--rgb", cap["rgb"]] if cap["rgb"] else [])
                 if "depth" in cap else [cap["cloud"]] + (["--no-table"] if no_table else []))
@@ -130,15 +131,16 @@ def _body(args) -> int:
                 input_file(c[key])
     if any("depth" in c for c in caps) and args.intrinsics is None:
         raise InputError("depth frames need --intrinsics FX FY CX CY")
-    det = GraspDetector.from_pretrained(args.weights)
+    det = GraspDetector.from_pretrained(args.weights, precision=args.precision)
+    print(f"CPU: {cpu_name()}; precision {det.precision.name} ({det.precision.reason})", file=sys.stderr)
     rows = []
     for c in caps:
         rows.append(measure(det, c, args))
         print(f"{c['name']}: {rows[-1]['grasps']} grasps, {rows[-1]['seconds']} s", file=sys.stderr)
     print(markdown(rows))
     if args.json:
-        write_text_atomic(args.json, json.dumps({"rows": rows, "weights": args.weights or "shipped"}, indent=1),
-                          "--json")
+        write_text_atomic(args.json, json.dumps({"rows": rows, "weights": args.weights or "shipped", "cpu": cpu_name(),
+                                                 "precision": det.precision.to_dict()}, indent=1), "--json")
     return 0
 
 
@@ -151,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-table", action="store_true", help="cloud files are segmented objects without a table")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--command", action="store_true", help="also time the whole infer command per capture")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the network's precision: auto (default: bf16 only where it is native), fp32 or bf16")
     p.add_argument("--json", help="write the rows here")
     return run(p, argv, _body)
 

@@ -17,3 +17,6 @@ about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct gr
 
 MAX_VIEWS = 64
 """The most network passes per crop a command accepts (``--views``): each pass costs the network's time."""
+
+PRECISIONS = ("auto", "fp32", "bf16")
+"""The network precisions a command accepts (``--precision``; the rule is :func:`regnet.precision.choose_precision`)."""

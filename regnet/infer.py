@@ -23,7 +23,7 @@ import os
 import sys
 
 from .cli import ArgumentParser, check_writable, int_in, number_in, run, write_atomic, write_text_atomic
-from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS  # noqa: F401 - DEFAULT_WEIGHTS: re-exported
+from .defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS, PRECISIONS  # noqa: F401 - DEFAULT_WEIGHTS: re-exported
 from .inputs import InputError, input_file, read_json
 
 # numpy, torch and the detector are imported when the arguments and the input files have passed their checks
@@ -64,11 +64,16 @@ def grasp_table(gs: GraspSet, top: int) -> str:
 
 def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict) -> dict:
     """The JSON document of ``--output x.json``: grasps grouped by object, best first."""
+    from .frame import ros_pose
+
     objects: dict[str, list] = {}
+    position, quaternion = ros_pose(gs.poses)
     for i in range(len(gs)):
         objects.setdefault(str(int(gs.object_ids[i])), []).append(
-            {"pose": gs.poses[i].tolist(), "width": float(gs.widths[i]), "score": float(gs.scores[i])})
-    return {"frame": "input (T_input_grasp, origin at the finger base)", "objects": objects,
+            {"pose": gs.poses[i].tolist(), "position": position[i].tolist(), "quaternion_xyzw": quaternion[i].tolist(),
+             "width": float(gs.widths[i]), "score": float(gs.scores[i])})
+    return {"frame": "input (T_input_grasp, origin at the finger base; position + quaternion_xyzw: the same pose "
+                     "as a ROS geometry_msgs/Pose)", "objects": objects,
             "num_grasps": len(gs), "gripper": gripper.to_dict(), "stages": stages}
 
 
@@ -154,7 +159,16 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--render-views", nargs="+", choices=("oblique", "top", "side"),
                    help="the --render picture's views, tiled left to right (default oblique; with --render only)")
     p.add_argument("--export", help="write the cloud with gripper meshes (.ply, .glb or interactive .html)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the network's precision: auto (default: bf16 only where the CPU or GPU runs it natively, "
+                        "else fp32; the choice and why are in the stages), fp32 or bf16")
+    p.add_argument("--bag", help="a ROS 1 .bag or ROS 2 bag (folder, .db3, .mcap) instead of a cloud or --depth: every "
+                                 "selected frame is run (regnet.bag; pip install \"regnet[bag]\")")
+    p.add_argument("--topic", nargs="+", metavar="TOPIC",
+                   help="the bag's topics: a depth Image and its CameraInfo (and a colour Image), or a PointCloud2")
+    p.add_argument("--every", type=int_in(1, MAX_TOP_K), default=None,
+                   help="with --bag: every N-th frame (1 to 100,000; default 1)")
+    p.add_argument("--stamp", help="with --bag: only the frame with this header stamp (seconds, or nanoseconds)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of RANSAC and the network's sampling, 0 to 2**63 - 1")
     p.add_argument("--show", type=int_in(0, MAX_TOP_K), default=10, help="grasps listed on stdout (0 to 100,000)")
     p.add_argument("--verbose", action="store_true", help="what each stage kept, timings; tracebacks on errors")
@@ -327,13 +341,32 @@ def _selected_objects(args, det, flat, shape) -> list[int] | None:
     return ids
 
 
-def _body(args, p: ArgumentParser) -> int:
-    gripper_json = check_args(args)  # everything known without numpy's decoding or torch, before any import
+def _detector(args) -> "GraspDetector":
+    """The detector of the command line's flags (torch is imported here, after every check)."""
     from .capture import CaptureConfig
-    from .cloud_io import read_extrinsics
-    from .detector import GraspDetector, keep_objects
-    from .geometry.gripper import GripperConfig
+    from .detector import GraspDetector
     from .selection import SelectionConfig
+
+    return GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
+                                         views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
+                                         selection=None if args.no_selection else SelectionConfig(),
+                                         precision=args.precision)
+
+
+def _body(args, p: ArgumentParser) -> int:
+    if args.bag:
+        from .bag import infer_bag
+
+        args.depth_scale = 1000.0 if args.depth_scale is None else args.depth_scale
+        args.every = 1 if args.every is None else args.every
+        return infer_bag(args, lambda: _detector(args))
+    for flag, given in (("--topic", args.topic), ("--stamp", args.stamp), ("--every", args.every)):
+        if given is not None:
+            raise InputError(f"{flag} needs --bag")
+    gripper_json = check_args(args)  # everything known without numpy's decoding or torch, before any import
+    from .cloud_io import read_extrinsics
+    from .detector import keep_objects
+    from .geometry.gripper import GripperConfig
 
     gripper = None
     if gripper_json is not None:
@@ -349,9 +382,7 @@ def _body(args, p: ArgumentParser) -> int:
     # the input before the network: a bad file is refused without the ~1 s load (--rgb is decoded below
     # only where the model or a picture needs its colours)
     pts, cols, inst, flat, shape = load_input(args, need_colors=bool(args.render or args.export))
-    det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
-                                        views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
-                                        selection=None if args.no_selection else SelectionConfig())
+    det = _detector(args)
     if det.model.config.use_rgb and args.rgb and cols is None:
         cols = rgb_colors(args.rgb, shape, flat)
     if gripper is not None:
@@ -360,7 +391,7 @@ def _body(args, p: ArgumentParser) -> int:
                   "collision checks use yours", file=sys.stderr)
         det.gripper = gripper
     res = det(pts, cols, T_world_input=T, score_threshold=args.score_threshold, top_k=args.top_k, nms=args.nms,
-              seed=args.seed, bf16=args.bf16, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
+              seed=args.seed, no_table=args.no_table, instance=inst, T_input_camera=T_cam)
     objects = _selected_objects(args, res, flat, shape)
     if objects is not None:
         res = res._replace(grasps=keep_objects(res.grasps, objects, res.capture.num_objects, "--object"))
