@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from .geometry.gripper import GripperConfig
-from .inputs import CheckpointError, InputError, input_file
+from .inputs import CheckpointError, InputError, check_checkpoint_file, input_file  # noqa: F401 - re-exported
 from .model.config import ModelConfig
 from .model.network import RegNet
 
@@ -54,18 +54,6 @@ def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any]
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
-
-
-def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> None:
-    """Refuses, without torch and before any load, a checkpoint path that is not a readable regular file
-    (:func:`regnet.inputs.input_file`: missing, a folder, a FIFO, a device); :class:`CheckpointError`
-    naming ``flag`` (``--weights``, ``--resume``, ``--init``) when given."""
-    try:
-        input_file(path, flag, what="checkpoint")
-    except InputError as e:
-        if flag is None and str(e).endswith(": no such file"):
-            raise CheckpointError(f"weights file not found: {os.fspath(path)}") from None
-        raise CheckpointError(f"{'' if flag else 'weights file '}{e}") from None
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

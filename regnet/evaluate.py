@@ -36,32 +36,39 @@ of the evaluated model at the top level.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
-import sys
 from collections import defaultdict
 from dataclasses import dataclass, fields
 
-import numpy as np
-
-from .baselines import antipodal_scores
 from . import cli
-from .checkpoint import check_checkpoint_file, load_checkpoint
 from .cli import check_writable, torch_device, write_text_atomic
-from .precision import PRECISIONS, choose_precision
-from .cloud_io import InputError, load_arrays
-from .data import check_manifest, check_view_file, check_view_files, read_manifest, view_files
-from .geometry.grasp_set import GraspSet
-from .geometry.gripper import GripperConfig
+from .defaults import DEFAULT_VIEWS, MAX_VIEWS, PRECISIONS
+from .inputs import InputError, check_checkpoint_file
 from .model.config import REFINE_RANKS
-from .geometry.rules import fingertips_above_table, hand_free, view_valid
-from .postprocess import postprocess
-from .selection import SelectionConfig
-from .defaults import MAX_VIEWS
-from .detector import DEFAULT_VIEWS, GraspDetector
 
+# numpy, torch and the network are imported where they are used, after the command line's checks:
+# a wrong command answers without them (~0.2 s instead of ~3 s). The names this module offered stay importable.
+_LAZY = {"np": ("numpy", None), "antipodal_scores": ("regnet.baselines", "antipodal_scores"),
+         "load_checkpoint": ("regnet.checkpoint", "load_checkpoint"),
+         "choose_precision": ("regnet.precision", "choose_precision"), "load_arrays": ("regnet.cloud_io", "load_arrays"),
+         **{n: ("regnet.data", n) for n in ("check_manifest", "check_view_file", "check_view_files", "read_manifest",
+                                            "view_files")},
+         "GraspSet": ("regnet.geometry.grasp_set", "GraspSet"), "GripperConfig": ("regnet.geometry.gripper", "GripperConfig"),
+         **{n: ("regnet.geometry.rules", n) for n in ("fingertips_above_table", "hand_free", "view_valid")},
+         "postprocess": ("regnet.postprocess", "postprocess"), "SelectionConfig": ("regnet.selection", "SelectionConfig"),
+         "GraspDetector": ("regnet.detector", "GraspDetector")}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        module, attr = _LAZY[name]
+        value = importlib.import_module(module)
+        return value if attr is None else getattr(value, attr)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 SUCCESS_ANTIPODAL = 0.5
 """A top-ranked grasp is a success when it is collision-free (against the meshes
@@ -132,6 +139,9 @@ def scene_type_of(scene: dict) -> str:
 def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.ndarray, scene_normals: np.ndarray,
                     gripper: GripperConfig, table_z: float = 0.0, min_closing_points: int = 16, collider=None) -> Tally:
     """The metrics' counts for one view's predictions."""
+    from .baselines import antipodal_scores
+    from .geometry.rules import hand_free, view_valid
+
     t = Tally(predicted=len(grasps))
     if len(grasps) == 0:
         return t
@@ -151,6 +161,8 @@ def evaluate_grasps(grasps: GraspSet, view_points: np.ndarray, scene_points: np.
 
 def mesh_free(collider, grasps: GraspSet) -> np.ndarray:
     """``(n,)`` bool: the palm and fingers of each grasp miss the meshes and the table (``collider.collides``)."""
+    import numpy as np
+
     origins, R = grasps.poses[:, :3, 3], grasps.rotations
     return np.array([not collider.collides(origins[i], R[i]) for i in range(len(grasps))], dtype=bool)
 
@@ -167,6 +179,9 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
     mesh-collision-free (else scene-collision-free) with antipodal score >=
     :data:`SUCCESS_ANTIPODAL`.
     """
+    from .baselines import antipodal_scores
+    from .geometry.rules import fingertips_above_table, hand_free
+
     t = Tally(views=1, top_mesh_checked=int(collider is not None))
     top = ranked[:k]
     if len(top) == 0:
@@ -186,6 +201,9 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
 
 def load_view(path: str) -> tuple[dict, dict]:
     """``(view arrays, scene arrays)`` of a view file checked by :func:`check_view_file` (InputError if bad)."""
+    from .cloud_io import load_arrays
+    from .data import check_view_file
+
     check_view_file(path, need_scene=True)
     view = load_arrays(path)
     return view, load_arrays(os.path.join(os.path.dirname(path), str(view["scene_file"])))
@@ -194,18 +212,28 @@ def load_view(path: str) -> tuple[dict, dict]:
 def view_inputs(view: dict) -> tuple[np.ndarray, np.ndarray]:
     """A view's cloud as the network and the detector take it: ``(N, 3)`` float32 points and ``(N, 3)``
     float32 colours in [0, 1] (the files store uint8)."""
+    import numpy as np
+
     col = view["colors"]
     col = (col / 255.0 if col.dtype == np.uint8 else col).astype(np.float32)
     return view["points"].astype(np.float32), col
 
 
-def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
-    """The first ``max_views`` (0: every) view files of the generator folder ``data``, each checked with its
-    scene file; :class:`InputError` naming ``--data`` or ``--max-views`` otherwise (before any work)."""
+def check_data_folder(data: str, max_views: int = 0) -> None:
+    """The checks of :func:`views_to_evaluate` that need neither numpy nor torch: ``max_views`` in range,
+    ``data`` a folder (:class:`InputError` naming ``--max-views`` / ``--data``)."""
     if not 0 <= max_views <= MAX_EVAL_VIEWS:
         raise InputError(f"--max-views {max_views}: must be from 0 to {MAX_EVAL_VIEWS:,} (0 = every view)")
     if not os.path.isdir(data):
         raise InputError(f"--data {data} is not a folder")
+
+
+def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
+    """The first ``max_views`` (0: every) view files of the generator folder ``data``, each checked with its
+    scene file; :class:`InputError` naming ``--data`` or ``--max-views`` otherwise (before any work)."""
+    from .data import check_manifest, check_view_files, read_manifest, view_files
+
+    check_data_folder(data, max_views)
     every = view_files(data)
     if not every:
         raise InputError(f"no generator view files (*_view_*.npz) under --data {data}")
@@ -218,6 +246,10 @@ def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:
 
 def mesh_collider_factory(data_root: str, gripper: GripperConfig):
     """``scene dict -> collider`` using the generator's meshes (python-fcl), or None when unavailable."""
+    import numpy as np
+
+    from .data import read_manifest
+
     try:
         from datagen.grasps import SceneCollider
         from datagen.objects import NAMED_SETS, make_object_set
@@ -242,7 +274,7 @@ def mesh_collider_factory(data_root: str, gripper: GripperConfig):
 
 
 def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
-        selection: SelectionConfig | None = SelectionConfig(), detector=None, score_threshold: float = 0.5) -> dict:
+        selection: SelectionConfig | None | str = "default", detector=None, score_threshold: float = 0.5) -> dict:
     """Evaluates ``predict(points, colors) -> GraspSet`` on view files: the
     paper's figures over the predictions' view-valid grasps, and the top-k
     figures over what ``regnet.infer`` returns: the ``detector``'s grasps for
@@ -250,6 +282,15 @@ def run(files: list[str], predict, gripper: GripperConfig, collider_for=None,
     one, the predictions after :func:`regnet.postprocess.postprocess` (no
     further score threshold; ``selection`` from the view's camera, None: the
     network's order)."""
+    import numpy as np
+
+    from .geometry.grasp_set import GraspSet
+    from .postprocess import postprocess
+    from .selection import SelectionConfig
+
+    if isinstance(selection, str):  # "default": the default SelectionConfig(), made here: its module imports torch
+        selection = SelectionConfig()
+
     total, per_type = Tally(), defaultdict(Tally)
     for f in files:
         view, scene = load_view(f)
@@ -342,9 +383,15 @@ def _main(argv: list[str]) -> int:
         check_writable(args.json, "--json")
     for w in args.weights or ():
         check_checkpoint_file(w, "--weights")
+    check_data_folder(args.data, args.max_views)
+    from .checkpoint import load_checkpoint  # torch from here on, after every check that needs none
+    from .detector import GraspDetector
+    from .precision import choose_precision
+    from .selection import SelectionConfig
+
     files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
-        from .infer import DEFAULT_WEIGHTS
+        from .defaults import DEFAULT_WEIGHTS
 
         args.weights = [str(DEFAULT_WEIGHTS)]  # the shipped weights
     device = torch_device(args.device)

@@ -19,7 +19,7 @@ import re
 import stat
 from typing import IO, Any
 
-__all__ = ["CheckpointError", "InputError", "JSON_MAX_BYTES", "JSON_MAX_DEPTH", "input_file", "open_input", "read_input", "read_json",
+__all__ = ["CheckpointError", "InputError", "check_checkpoint_file", "JSON_MAX_BYTES", "JSON_MAX_DEPTH", "input_file", "open_input", "read_input", "read_json",
            "what_is"]
 
 
@@ -85,6 +85,18 @@ def input_file(path: str | os.PathLike, flag: str | None = None, max_bytes: int 
     if max_bytes is not None and st.st_size > max_bytes:
         raise InputError(f"{name}: is {st.st_size:,} bytes; a {what} holds at most {max_bytes:,}")
     return st.st_size
+
+
+def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> None:
+    """Refuses, without torch and before any load, a checkpoint path that is not a readable regular file
+    (:func:`regnet.inputs.input_file`: missing, a folder, a FIFO, a device); :class:`CheckpointError`
+    naming ``flag`` (``--weights``, ``--resume``, ``--init``) when given."""
+    try:
+        input_file(path, flag, what="checkpoint")
+    except InputError as e:
+        if flag is None and str(e).endswith(": no such file"):
+            raise CheckpointError(f"weights file not found: {os.fspath(path)}") from None
+        raise CheckpointError(f"{'' if flag else 'weights file '}{e}") from None
 
 
 def open_input(path: str | os.PathLike, flag: str | None = None, max_bytes: int | None = None,
