@@ -10,21 +10,25 @@ by their score, with the score colour bar.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
-
-from regnet.render import write_png
-
 __all__ = ["confidence_colors", "main", "render_png", "write_png"]
+
+
+def __getattr__(name: str):  # regnet.render (numpy, torch) is imported after the command line's checks
+    if name == "write_png":
+        from regnet.render import write_png
+
+        return write_png
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def confidence_colors(c: np.ndarray) -> np.ndarray:
     """Map c_p in [0, 1] to rgb uint8: grey (0) -> yellow (0.5) -> red (1)."""
+    import numpy as np
+
     c = np.clip(np.asarray(c, np.float64), 0.0, 1.0)[:, None]
     grey = np.array([150.0, 150.0, 150.0])
     yellow = np.array([250.0, 220.0, 40.0])
@@ -44,6 +48,8 @@ def render_png(view: dict, gripper, max_grasps: int = 30, views: Sequence[str] =
     Returns:
         ``(H, W * len(views), 3)`` uint8.
     """
+    import numpy as np
+
     from regnet.geometry import GraspSet
     from regnet.render import render_grasps
 
@@ -69,10 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: list[str]) -> int:
     from regnet import cli
-    from regnet.cloud_io import InputError, load_arrays
-    from regnet.inputs import input_file
-    from regnet.data import check_view_file, dataset_gripper
-    from regnet.geometry import GripperConfig
+    from regnet.inputs import InputError, input_file
 
     p = cli.ArgumentParser(prog="python -m datagen.show", description="Draw a datagen view file (c_p colours, grasp outlines) to a PNG, headless.")
     p.add_argument("file", help="a scene_XXXXX_view_K.npz file")
@@ -86,6 +89,11 @@ def _main(argv: list[str]) -> int:
     if not args.png.lower().endswith(".png"):
         raise InputError(f"--png {args.png}: must end in .png (the picture is written as PNG)")
     cli.check_writable(args.png, "--png")
+    from regnet.cloud_io import load_arrays  # numpy and torch from here on, after the checks that need neither
+    from regnet.data import check_view_file, dataset_gripper
+    from regnet.geometry import GripperConfig
+    from regnet.render import write_png
+
     check_view_file(path, camera=True)  # complete, with the arrays and shapes drawn below
     view = load_arrays(path)
     gripper = dataset_gripper(path.parent) or GripperConfig()
