@@ -30,15 +30,11 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-
-from regnet.checkpoint import check_checkpoint_file
 from regnet.cli import ArgumentParser, check_writable, int_in, number_in, run, write_text_atomic
-from regnet.cloud_io import InputError, cloud_from_depth, read_cloud
-from regnet.inputs import input_file
-from regnet.detector import GraspDetector
-from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
-from regnet.precision import PRECISIONS, cpu_name
+from regnet.defaults import PRECISIONS
+from regnet.inputs import InputError, check_checkpoint_file, input_file
+
+# numpy, torch and the detector are imported after the command line's checks (in measure and _body).
 
 CLOUD_EXTS = (".ply", ".pcd", ".xyz", ".npy", ".npz")
 
@@ -74,6 +70,11 @@ def find_captures(paths: list[str]) -> list[dict]:
 
 def measure(det: GraspDetector, cap: dict, args) -> dict:
     """Runs the detector on one capture and computes the figures of the module docstring."""
+    import numpy as np
+
+    from regnet.cloud_io import cloud_from_depth, read_cloud
+    from regnet.geometry.rules import HAND_BOXES, fingertips_above_table, gripper_counts
+
     if "depth" in cap:
         if args.intrinsics is None:
             raise InputError(f"{cap['depth']}: depth frames need --intrinsics FX FY CX CY")
@@ -131,6 +132,9 @@ def _body(args) -> int:
                 input_file(c[key])
     if any("depth" in c for c in caps) and args.intrinsics is None:
         raise InputError("depth frames need --intrinsics FX FY CX CY")
+    from regnet.detector import GraspDetector
+    from regnet.precision import cpu_name
+
     det = GraspDetector.from_pretrained(args.weights, precision=args.precision)
     print(f"CPU: {cpu_name()}; precision {det.precision.name} ({det.precision.reason})", file=sys.stderr)
     rows = []
