@@ -25,19 +25,18 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import sys
 import time
 
-import numpy as np
-
-from regnet.checkpoint import load_checkpoint
 from regnet.cli import ArgumentParser, check_writable, int_in, run, write_text_atomic
-from regnet.defaults import MAX_VIEWS
-from regnet.cloud_io import InputError
-from regnet.detector import DEFAULT_VIEWS, DEFAULT_WEIGHTS, GraspDetector
-from regnet.evaluate import Tally, check_top, load_view, mesh_collider_factory, view_inputs, views_to_evaluate
-from regnet.selection import SelectionConfig, selection_features
+from regnet.defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS
+from regnet.evaluate import (Tally, check_data_folder, check_top, load_view, mesh_collider_factory, view_inputs,
+                             views_to_evaluate)
+from regnet.inputs import InputError
+
+# numpy, torch, the detector and the selection rules are imported after the command line's checks.
 
 NETWORK_ORDER = "network order (no selection)"
 """The name of the rule without selection."""
@@ -54,6 +53,8 @@ def rule_grid(min_antipodal: list[float], max_hidden: list[float],
               antipodal_weight: list[float]) -> dict[str, SelectionConfig | None]:
     """The rules by name: every combination (SelectionConfig raises ValueError for a value out of range),
     then the network's order (None)."""
+    from regnet.selection import SelectionConfig
+
     rules: dict[str, SelectionConfig | None] = {}
     for a, h, w in itertools.product(min_antipodal, max_hidden, antipodal_weight):
         cfg = SelectionConfig(max_hidden=h, min_antipodal=a, antipodal_weight=w)
@@ -65,6 +66,10 @@ def rule_grid(min_antipodal: list[float], max_hidden: list[float],
 def study(det: GraspDetector, files: list[str], rules: dict[str, SelectionConfig | None], collider_for=None,
           progress: bool = False) -> dict[str, dict]:
     """``{rule: regnet.evaluate's top-k metrics}`` of ``det`` on the view files (steps 1-3 of the module)."""
+    import numpy as np
+
+    from regnet.selection import SelectionConfig, selection_features
+
     tallies = {name: Tally() for name in rules}
     measuring = SelectionConfig()  # the features depend only on its measuring settings, shared by every rule
     t0 = time.perf_counter()
@@ -105,16 +110,22 @@ def markdown(results: dict[str, dict[str, dict]], default: str) -> str:
 
 def _floats(p: ArgumentParser, flag: str, values: list[float]) -> list[float]:
     for v in values:
-        if not (np.isfinite(v) and 0.0 <= v <= 1.0):
+        if not (math.isfinite(v) and 0.0 <= v <= 1.0):
             p.error(f"{flag} {v}: every value must be in [0, 1]")
     return values
 
 
 def _body(args, p: ArgumentParser) -> int:
-    rules = rule_grid(_floats(p, "--min-antipodal", args.min_antipodal), _floats(p, "--max-hidden", args.max_hidden),
-                      _floats(p, "--antipodal-weight", args.antipodal_weight))
+    grid = (_floats(p, "--min-antipodal", args.min_antipodal), _floats(p, "--max-hidden", args.max_hidden),
+            _floats(p, "--antipodal-weight", args.antipodal_weight))
     if args.json:
         check_writable(args.json, "--json")
+    check_data_folder(args.data, args.max_views)
+    from regnet.checkpoint import load_checkpoint  # torch from here on, after the checks that need none
+    from regnet.detector import GraspDetector
+    from regnet.selection import SelectionConfig
+
+    rules = rule_grid(*grid)
     files = views_to_evaluate(args.data, args.max_views)
     if not args.weights:
         args.weights = [str(DEFAULT_WEIGHTS)]
