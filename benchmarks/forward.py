@@ -22,15 +22,7 @@ import os
 import statistics
 import time
 
-import numpy as np
-import torch
-from torch.utils.flop_counter import FlopCounterMode
-
-from regnet import ModelConfig, RegNet, load_checkpoint
-from regnet.geometry import rotation_distance
-from regnet.model import backbone
-from regnet.precision import PRECISIONS, choose_precision, cpu_name
-from regnet.testing import tabletop_cloud
+from regnet.defaults import PRECISIONS
 
 from .kernels import median_ms
 
@@ -43,6 +35,8 @@ def matmul_gflops(dtype: torch.dtype, n: int = 2048, budget_s: float = 2.0) -> t
     timed products, stopping once ``budget_s`` is spent (the fastest: the machine's peak, which a busy
     neighbour on a shared CPU can only slow). On a CPU that emulates bf16 (about 1 GFLOP/s on
     an AVX2-only Zen 3) this keeps the bf16 figure to about ``budget_s`` instead of minutes at 2048."""
+    import torch
+
     g = torch.Generator().manual_seed(0)
 
     def pair(m: int):
@@ -71,6 +65,10 @@ def matmul_gflops(dtype: torch.dtype, n: int = 2048, budget_s: float = 2.0) -> t
 def machine_rates(budget_s: float = 2.0) -> dict[str, object]:
     """Both matrix-multiply rates of this machine (fp32 and bf16, :func:`matmul_gflops`), its CPU, and
     what ``--precision auto`` picks on it: the record every forward-pass figure is judged against."""
+    import torch
+
+    from regnet.precision import choose_precision, cpu_name
+
     fp32, n32 = matmul_gflops(torch.float32, budget_s=budget_s)
     bf16, n16 = matmul_gflops(torch.bfloat16, budget_s=budget_s)
     return {"cpu": cpu_name(), "cores": os.cpu_count(), "matmul_fp32_gflops": fp32, "matmul_fp32_size": n32,
@@ -87,6 +85,8 @@ def floors(gflop: float, rates: dict) -> dict[str, float]:
 
 def rates_line(rates: dict, threads: int) -> str:
     """One line naming the CPU and both matmul rates."""
+    import torch
+
     return (f"CPU: {rates['cpu']} ({rates['cores']} cores), threads {threads}, torch {torch.__version__}; matmul "
             f"fp32 {rates['matmul_fp32_gflops']:.0f} GFLOP/s (n = {rates['matmul_fp32_size']}), bf16 "
             f"{rates['matmul_bf16_gflops']:.0f} GFLOP/s (n = {rates['matmul_bf16_size']}); --precision auto: "
@@ -95,6 +95,11 @@ def rates_line(rates: dict, threads: int) -> str:
 
 def forward_gflop(model: RegNet, xyz: torch.Tensor, rgb: torch.Tensor | None) -> float:
     """GFLOP of one ``model(xyz, rgb)`` (torch's FlopCounterMode: convolutions and linear layers)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from regnet.model import backbone
+
     fused = backbone.USE_FUSED
     backbone.USE_FUSED = False  # the counter cannot see inside the fused op
     try:
@@ -108,11 +113,17 @@ def forward_gflop(model: RegNet, xyz: torch.Tensor, rgb: torch.Tensor | None) ->
 
 def timed_precisions(choice: str) -> list[str]:
     """The precisions ``--precision`` times: ``both``, or the one :func:`choose_precision` picks."""
+    from regnet.precision import choose_precision
+
     return ["fp32", "bf16"] if choice == "both" else [choose_precision(choice).name]
 
 
 def grasp_agreement(a, b, top: int = 50, dist: float = 0.01, angle_deg: float = 10.0) -> float:
     """Fraction of ``b``'s top grasps with a grasp of ``a`` within ``dist`` and ``angle_deg``."""
+    import numpy as np
+
+    from regnet.geometry import rotation_distance
+
     if len(b) == 0 or len(a) == 0:
         return float(len(a) == len(b))
     b = b[: min(top, len(b))]
@@ -153,9 +164,16 @@ def _main(argv: list[str]) -> int:
     if args.json:
         cli.check_writable(args.json, "--json")
     if getattr(args, "weights", None):
-        from regnet.checkpoint import check_checkpoint_file
+        from regnet.inputs import check_checkpoint_file
 
         check_checkpoint_file(args.weights, "--weights")
+    import numpy as np  # numpy, torch and the network from here on, after every check
+    import torch
+
+    from regnet import ModelConfig, RegNet, load_checkpoint
+    from regnet.precision import choose_precision
+    from regnet.testing import tabletop_cloud
+
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     if args.weights:

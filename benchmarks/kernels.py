@@ -19,11 +19,8 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-import torch
-
-from regnet import ops
-from regnet.testing import random_rotations, tabletop_cloud
+# numpy, torch and regnet's kernels are imported in the functions that use them: a wrong command answers
+# without them.
 
 
 @dataclass
@@ -56,6 +53,8 @@ def _d2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def fps_torch(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
+    import torch
+
     out = torch.zeros(xyz.shape[0], npoint, dtype=torch.int64)
     for b in range(xyz.shape[0]):
         p = xyz[b]
@@ -69,6 +68,8 @@ def fps_torch(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
 
 
 def ball_query_torch(xyz, new_xyz, radius, nsample, chunk=512):
+    import torch
+
     B, M = new_xyz.shape[:2]
     idx = torch.zeros(B, M, nsample, dtype=torch.int64)
     for b in range(B):
@@ -86,6 +87,8 @@ def ball_query_torch(xyz, new_xyz, radius, nsample, chunk=512):
 
 
 def three_nn_torch(unknown, known, chunk=4096):
+    import torch
+
     outs = []
     for b in range(unknown.shape[0]):
         parts = [torch.topk(_d2(unknown[b, s : s + chunk], known[b]), 3, largest=False) for s in range(0, unknown.shape[1], chunk)]
@@ -94,16 +97,22 @@ def three_nn_torch(unknown, known, chunk=4096):
 
 
 def interpolate_torch(features, idx, weight):
+    import torch
+
     return torch.stack([(features[b][:, idx[b]] * weight[b]).sum(-1) for b in range(features.shape[0])])
 
 
 def group_index_select(features, idx):
+    import torch
+
     B, C, _ = features.shape
     M, K = idx.shape[1:]
     return torch.stack([features[b].index_select(1, idx[b].reshape(-1)).view(C, M, K) for b in range(B)])
 
 
 def group_gather(features, idx):
+    import torch
+
     B, C, _ = features.shape
     M, K = idx.shape[1:]
     return torch.gather(features, 2, idx.reshape(B, 1, M * K).expand(B, C, M * K)).view(B, C, M, K)
@@ -111,6 +120,8 @@ def group_gather(features, idx):
 
 def local_torch(xyz, center, rotation, chunk=64):
     """Box membership by dense transform of every point for every grasp."""
+    import torch
+
     out = []
     for b in range(xyz.shape[0]):
         for s in range(0, center.shape[1], chunk):
@@ -120,6 +131,8 @@ def local_torch(xyz, center, rotation, chunk=64):
 
 
 def crop_torch(xyz, center, rotation, lo, hi, max_points):
+    import torch
+
     res = []
     for local in local_torch(xyz, center, rotation):
         inside = ((local > lo) & (local < hi)).all(-1)
@@ -131,6 +144,8 @@ def crop_torch(xyz, center, rotation, lo, hi, max_points):
 
 
 def counts_torch(xyz, center, rotation, boxes):
+    import torch
+
     return [
         torch.stack([((local > boxes[p, 0]) & (local < boxes[p, 1])).all(-1).sum(-1) for p in range(boxes.shape[0])], -1)
         for local in local_torch(xyz, center, rotation)
@@ -148,6 +163,9 @@ def _try_import(name: str):
 
 
 def peer_fps(pts: list[np.ndarray], npoint: int, repeats: int) -> dict[str, float]:
+    import numpy as np
+    import torch
+
     fpsample = _try_import("fpsample")
     out: dict[str, float] = {}
     if fpsample is not None:
@@ -178,6 +196,9 @@ def _o3d_ml():
 
 
 def peer_ball(pts, centres, radius, nsample, repeats, threads) -> dict[str, float]:
+    import numpy as np
+    import torch
+
     out: dict[str, float] = {}
     spatial = _try_import("scipy.spatial")
     if spatial is not None:
@@ -209,6 +230,9 @@ def peer_ball(pts, centres, radius, nsample, repeats, threads) -> dict[str, floa
 
 
 def peer_knn(unknown, known, repeats, threads) -> dict[str, float]:
+    import numpy as np
+    import torch
+
     out: dict[str, float] = {}
     spatial = _try_import("scipy.spatial")
     if spatial is not None:
@@ -229,10 +253,21 @@ def peer_knn(unknown, known, repeats, threads) -> dict[str, float]:
 
 
 def scenes(batch: int, n: int, seed: int) -> torch.Tensor:
+    import numpy as np
+    import torch
+
+    from regnet.testing import tabletop_cloud
+
     return torch.from_numpy(np.stack([tabletop_cloud(n, 10, seed + b) for b in range(batch)]))
 
 
 def run(repeats: int, threads: int, n: int, batches: list[int], brute: bool, seed: int = 0) -> list[Row]:
+    import numpy as np
+    import torch
+
+    from regnet import ops
+    from regnet.testing import random_rotations
+
     torch.set_num_threads(threads)
     rows: list[Row] = []
     brute_reps = max(1, min(3, repeats))
@@ -331,6 +366,8 @@ def markdown(rows: list[Row]) -> str:
 
 
 def environment(threads: int) -> dict[str, object]:
+    import torch
+
     cpu = platform.processor() or "unknown"
     try:
         with open("/proc/cpuinfo") as f:
@@ -368,7 +405,7 @@ def _main(argv: list[str]) -> int:
     if args.json:
         cli.check_writable(args.json, "--json")
     if getattr(args, "weights", None):
-        from regnet.checkpoint import check_checkpoint_file
+        from regnet.inputs import check_checkpoint_file
 
         check_checkpoint_file(args.weights, "--weights")
     env = environment(args.threads)
