@@ -33,21 +33,11 @@ import statistics
 import time
 from dataclasses import asdict, dataclass
 
-import numpy as np
-import torch
-
-from regnet import GripperConfig, ModelConfig, RegNet, load_checkpoint
 from regnet import cli
-from regnet.baselines import sample_and_evaluate
-from regnet.checkpoint import check_checkpoint_file
-from regnet.cloud_io import InputError, load_arrays
-from regnet.geometry.grasp_set import GraspSet
-from regnet.geometry.rules import view_valid
+from regnet.defaults import PRECISIONS
+from regnet.evaluate import check_data_folder
+from regnet.inputs import InputError, check_checkpoint_file
 from regnet.model.config import VARIANTS
-from regnet.model.network import prepare_cloud
-from regnet.postprocess import postprocess
-from regnet.precision import PRECISIONS, choose_precision
-from regnet.testing import tabletop_cloud
 
 from .forward import floors, forward_gflop, machine_rates, rates_line, timed_precisions
 
@@ -77,12 +67,16 @@ class Row:
 
 def load_clouds(data: str | None, n_points: int, count: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Clouds from the generator's view files in ``data`` (sorted), or a built-in scene."""
+    import numpy as np
+
+    from regnet.cloud_io import load_arrays
+    from regnet.testing import tabletop_cloud
+
     if data:
         from regnet.data import check_view_file
         from regnet.evaluate import view_inputs
 
-        if not os.path.isdir(data):
-            raise InputError(f"--data {data} is not a folder")
+        check_data_folder(data)
         files = sorted(glob.glob(os.path.join(data, "**", "*_view_*.npz"), recursive=True))
         if not files:
             raise InputError(f"no *_view_*.npz files under --data {data}")
@@ -101,6 +95,15 @@ def median(xs: list[float]) -> float:
 
 
 def time_network(name: str, model: RegNet, clouds, runs: int, precision: str, trained: bool, top_k: int = 1000) -> Row:
+    import numpy as np
+    import torch
+
+    from regnet.geometry.grasp_set import GraspSet
+    from regnet.geometry.rules import view_valid
+    from regnet.model.network import prepare_cloud
+    from regnet.postprocess import postprocess
+    from regnet.precision import choose_precision
+
     cfg = model.config
     fw, pr, kept = [], [], []
     ctx = choose_precision(precision).autocast
@@ -138,6 +141,10 @@ def time_network(name: str, model: RegNet, clouds, runs: int, precision: str, tr
 
 
 def time_baseline(clouds, runs: int, n_points: int, gripper: GripperConfig) -> Row:
+    import numpy as np
+
+    from regnet.baselines import sample_and_evaluate
+
     pr, kept = [], []
     for r in range(runs + 1):
         pts, _ = clouds[r % len(clouds)]
@@ -200,6 +207,12 @@ def _main(argv: list[str]) -> int:
         cli.check_writable(args.json, "--json")
     if args.weights:
         check_checkpoint_file(args.weights, "--weights")
+    if args.data:
+        check_data_folder(args.data)
+    import torch  # torch and the networks from here on, after every check that needs neither
+
+    from regnet import ModelConfig, RegNet, load_checkpoint
+
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     overrides = {"num_points": args.points} if args.points else {}
