@@ -38,11 +38,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import torch
-
-from regnet import load_checkpoint
-from regnet.data import ViewDataset, collate, dataset_gripper
-from regnet.model import backbone, network
+# torch, the network and the data are imported in the functions that use them, after the command line's checks.
 
 PHASES = ("data", "encode", "propose", "crop", "refine", "match", "rn_labels", "scene_free", "losses", "backward",
           "optimizer")
@@ -80,6 +76,8 @@ class PhaseTimer:
 def timed_model(model: network.RegNet, timer: PhaseTimer):
     """Times the stages of ``model``'s forward pass (instance methods) and the
     network module's label builders, restoring both afterwards."""
+    from regnet.model import network
+
     for name in ("encode", "propose", "crop", "refine"):
         setattr(model, name, timer.wrap(name, getattr(model, name)))
     model.match = timer.wrap("match", model.match)
@@ -97,6 +95,10 @@ def timed_model(model: network.RegNet, timer: PhaseTimer):
 
 def train_step(model, opt, ds: ViewDataset, items: list[int], bf16: bool, seed: int) -> dict[str, float]:
     """One training step; returns the seconds of every phase of :data:`PHASES` and ``total``."""
+    import torch
+
+    from regnet.data import collate
+
     timer = PhaseTimer()
     t0 = time.perf_counter()
     with timer.phase("data"):
@@ -155,12 +157,22 @@ def _main(argv: list[str]) -> int:
     if args.json:
         cli.check_writable(args.json, "--json")
     if getattr(args, "weights", None):
-        from regnet.checkpoint import check_checkpoint_file
+        from regnet.inputs import check_checkpoint_file
 
         check_checkpoint_file(args.weights, "--weights")
+    if args.data:
+        from regnet.evaluate import check_data_folder
+
+        check_data_folder(args.data)
+    import torch  # torch, the network and the data from here on, after every check that needs none
+
+    from regnet import load_checkpoint
+    from regnet.data import ViewDataset, dataset_gripper
+    from regnet.model import backbone
+
     torch.set_num_threads(args.threads)
     if args.weights is None:
-        from regnet.infer import DEFAULT_WEIGHTS
+        from regnet.defaults import DEFAULT_WEIGHTS
 
         args.weights = str(DEFAULT_WEIGHTS)
     base, _ = load_checkpoint(args.weights)
