@@ -16,7 +16,6 @@ server's detector call, and the first request against the rest.
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import statistics
@@ -26,14 +25,9 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-from torch.utils.flop_counter import FlopCounterMode
-
-from regnet.cloud_io import depth_to_cloud, pixel_colors, read_depth, read_image
-from regnet.detector import GraspDetector
-from regnet.model import backbone
-from regnet.precision import PRECISIONS
+from regnet.cli import ArgumentParser, check_writable, int_in, number_in, run
+from regnet.defaults import PRECISIONS
+from regnet.inputs import input_file
 
 from .forward import machine_rates, rates_line
 
@@ -43,6 +37,10 @@ REAL = ROOT.parent / "shared" / "data" / "real" / "bin_toys"
 
 def call_gflop(det: GraspDetector, pts, cols) -> float:
     """GFLOP of the network passes of one detector call (the dense layers, as benchmarks.forward counts)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from regnet.model import backbone
+
     fused = backbone.USE_FUSED
     backbone.USE_FUSED = False
     try:
@@ -101,19 +99,36 @@ def time_server(args, depth: np.ndarray, rgb: np.ndarray | None, n: int) -> dict
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.capture", description=__doc__.splitlines()[0])
+    """Exit 0, or 2 with one line on stderr for bad arguments or files (checked before any import of torch)."""
+    p = ArgumentParser(prog="python -m benchmarks.capture", description=__doc__.splitlines()[0])
     p.add_argument("--depth", default=str(REAL / "depth_000.npy"))
     p.add_argument("--rgb", default=str(REAL / "color_000.png"))
-    p.add_argument("--intrinsics", nargs=4, type=float, default=[927.17, 927.37, 651.32, 349.62])
-    p.add_argument("--depth-scale", type=float, default=1000.0)
-    p.add_argument("--runs", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--intrinsics", nargs=4, type=number_in(-1e6, 1e6), default=[927.17, 927.37, 651.32, 349.62])
+    p.add_argument("--depth-scale", type=number_in(1e-3, 1e6), default=1000.0, help="depth units per metre, 0.001 to 1e6")
+    p.add_argument("--runs", type=int_in(1, 10_000), default=3, help="timed calls, 1 to 10,000")
+    p.add_argument("--threads", type=int_in(1, 1024), default=2, help="torch threads, 1 to 1024")
     p.add_argument("--precision", choices=PRECISIONS, default="auto")
     p.add_argument("--unbatched", action="store_true", help="also time one network call per pass (batch=1)")
-    p.add_argument("--serve", type=int, default=0, metavar="N", help="also time N requests to regnet-serve")
-    p.add_argument("--matmul-budget", type=float, default=2.0)
+    p.add_argument("--serve", type=int_in(0, 10_000), default=0, metavar="N",
+                   help="also time N requests to regnet-serve, 0 to 10,000")
+    p.add_argument("--matmul-budget", type=number_in(0.05, 600.0), default=2.0, metavar="S",
+                   help="seconds for each matmul rate, 0.05 to 600")
     p.add_argument("--json", metavar="PATH")
-    args = p.parse_args(argv)
+    return run(p, argv, _body)
+
+
+def _body(args) -> int:
+    input_file(args.depth, "--depth")
+    if args.rgb:
+        input_file(args.rgb, "--rgb")
+    if args.json:
+        check_writable(args.json, "--json")
+    import numpy as np  # numpy, torch and the detector from here on, after every check
+    import torch
+
+    from regnet.cloud_io import depth_to_cloud, pixel_colors, read_depth, read_image
+    from regnet.detector import GraspDetector
+
     torch.set_num_threads(args.threads)
     depth = read_depth(args.depth, args.depth_scale)
     pts, flat = depth_to_cloud(depth, tuple(args.intrinsics))
