@@ -45,7 +45,7 @@ from dataclasses import dataclass, fields
 from . import cli
 from .cli import check_writable, torch_device, write_text_atomic
 from .defaults import DEFAULT_VIEWS, MAX_VIEWS, PRECISIONS
-from .inputs import InputError, check_checkpoint_file
+from .inputs import InputError, check_checkpoint_file, check_folder
 from .model.config import REFINE_RANKS
 
 # numpy, torch and the network are imported where they are used, after the command line's checks:
@@ -224,8 +224,7 @@ def check_data_folder(data: str, max_views: int = 0) -> None:
     ``data`` a folder (:class:`InputError` naming ``--max-views`` / ``--data``)."""
     if not 0 <= max_views <= MAX_EVAL_VIEWS:
         raise InputError(f"--max-views {max_views}: must be from 0 to {MAX_EVAL_VIEWS:,} (0 = every view)")
-    if not os.path.isdir(data):
-        raise InputError(f"--data {data} is not a folder")
+    check_folder(data, "--data")
 
 
 def views_to_evaluate(data: str, max_views: int = 0) -> list[str]:

@@ -19,8 +19,8 @@ import re
 import stat
 from typing import IO, Any
 
-__all__ = ["CheckpointError", "InputError", "check_checkpoint_file", "JSON_MAX_BYTES", "JSON_MAX_DEPTH", "input_file", "open_input", "read_input", "read_json",
-           "what_is"]
+__all__ = ["CheckpointError", "InputError", "JSON_MAX_BYTES", "JSON_MAX_DEPTH", "check_checkpoint_file", "check_folder",
+           "input_file", "open_input", "read_input", "read_json", "what_is"]
 
 
 class InputError(ValueError):
@@ -97,6 +97,13 @@ def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> N
         if flag is None and str(e).endswith(": no such file"):
             raise CheckpointError(f"weights file not found: {os.fspath(path)}") from None
         raise CheckpointError(f"{'' if flag else 'weights file '}{e}") from None
+
+
+def check_folder(path: str | os.PathLike, flag: str) -> None:
+    """Refuses a ``path`` that is not a folder (missing, or a file): :class:`InputError`
+    "``flag path`` is not a folder"."""
+    if not os.path.isdir(path):
+        raise InputError(f"{flag} {os.fspath(path)} is not a folder")
 
 
 def open_input(path: str | os.PathLike, flag: str | None = None, max_bytes: int | None = None,

@@ -36,27 +36,29 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
-import torch
-import torch.distributed as dist
-from tqdm import tqdm
-
-from .checkpoint import CheckpointError, check_checkpoint_file, checkpoint_meta, read_checkpoint, save_checkpoint
 from .cli import ArgumentParser, run, torch_device, write_text_atomic
-from .cloud_io import InputError
-from .data import ViewDataset, check_manifest, check_view_files, collate, dataset_gripper, view_files
-from .geometry.gripper import GripperConfig
+from .defaults import PRECISIONS
+from .inputs import CheckpointError, InputError, check_checkpoint_file, check_folder
 from .model.config import VARIANTS, ModelConfig
-from .model.network import RegNet
-from .model.targets import SceneTargets
-from .precision import PRECISIONS, choose_precision
-from .raster import curve_image, write_curve_png  # noqa: F401  (curve_image: the loss plot, re-exported)
+
+# numpy, torch and the network are imported in the functions that use them: the command line and its
+# TrainConfig checks (every flag's range, --init's file) answer without them. curve_image stays importable.
+
+
+def __getattr__(name: str):
+    if name in ("curve_image", "write_curve_png"):
+        from . import raster
+
+        return getattr(raster, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 LOSS_KEYS = ("total", "score", "grn", "refine", "grn_cls", "grn_center", "grn_r", "grn_theta", "grn_score")
 
 
 def split_files(files: list[str], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
     """A fixed split by scene (all views of a scene on one side)."""
+    import numpy as np
+
     scenes = sorted({os.path.basename(f).split("_view_")[0] for f in files})
     rng = np.random.default_rng(seed)
     val = set(rng.choice(scenes, size=int(round(val_fraction * len(scenes))), replace=False).tolist()) if val_fraction > 0 else set()
@@ -263,6 +265,9 @@ def learning_rate(cfg: TrainConfig, epoch: int, step: int, steps_per_epoch: int)
 
 
 def _ddp() -> tuple[int, int]:
+    import torch
+    import torch.distributed as dist
+
     if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     if dist.is_initialized():
@@ -273,10 +278,12 @@ def _ddp() -> tuple[int, int]:
 def data_files(cfg: TrainConfig, progress: bool = False) -> tuple[list[str], GripperConfig]:
     """The view files of every ``--data`` folder, each checked (:func:`~regnet.data.check_view_file`),
     and the gripper they share; raises :class:`InputError` naming the first bad folder or file."""
+    from .data import check_manifest, check_view_files, dataset_gripper, view_files
+    from .geometry.gripper import GripperConfig
+
     files, grippers = [], []
     for root in cfg.data:
-        if not os.path.isdir(root):
-            raise InputError(f"--data {root} is not a folder")
+        check_folder(root, "--data")
         found = view_files(root)
         if not found:
             raise InputError(f"--data {root}: no generator view files (*_view_*.npz) in it")
@@ -313,6 +320,8 @@ def prepare_out(out: Path, cfg: TrainConfig, model: RegNet) -> None:
 
 
 def _save(path: Path, model: RegNet, meta: dict, extra: dict | None = None) -> None:
+    from .checkpoint import save_checkpoint
+
     try:
         save_checkpoint(path, model, meta=meta, extra_state=extra)
     except OSError as e:  # a full disk or a folder removed under the run: the temp file is gone already
@@ -329,6 +338,10 @@ class Resumed(NamedTuple):
 def resume_from(last: Path, cfg: TrainConfig, model: RegNet, opt: torch.optim.Optimizer) -> Resumed:
     """Loads the weights, optimiser and random state of ``last`` into ``model`` and ``opt`` after checking
     that it is a run's own last.pt trained with the same settings; raises InputError / CheckpointError."""
+    import torch
+
+    from .checkpoint import checkpoint_meta, read_checkpoint
+
     if not last.exists():
         epochs = sorted(last.parent.glob("epoch_[0-9][0-9][0-9].pt"))
         if epochs:
@@ -372,6 +385,8 @@ def init_weights(model: RegNet, init: str) -> tuple[list[str], list[str]]:
     """``--init``: copies the matching tensors of checkpoint ``init`` into ``model``; returns the names
     left at their initial values and those widened for colour (an xyz-only checkpoint into an rgb model,
     :func:`init_from`). Refuses a checkpoint that fits under half of the backbone."""
+    from .checkpoint import read_checkpoint
+
     blob = read_checkpoint(init)
     try:
         ck_rgb = bool(json.loads(blob["model_config"]).get("use_rgb", True))
@@ -389,6 +404,8 @@ def init_weights(model: RegNet, init: str) -> tuple[list[str], list[str]]:
 def epoch_batches(n: int, cfg: TrainConfig, epoch: int, rank: int = 0, world: int = 1) -> list[np.ndarray]:
     """The view indices of each step of ``epoch`` on process ``rank`` (a seeded permutation, sharded, cut
     into batches, capped at ``max_steps``)."""
+    import numpy as np
+
     order = np.random.default_rng([cfg.seed, epoch]).permutation(n)[rank::world]
     batches = [order[i : i + cfg.batch_size] for i in range(0, len(order), cfg.batch_size)]
     return batches[: cfg.max_steps] if cfg.max_steps else batches
@@ -399,12 +416,18 @@ def epoch_loader(ds: ViewDataset, batches: list[np.ndarray], cfg: TrainConfig) -
     ``cfg.workers`` processes ahead of the model (two batches each); every item is sampled from its own
     (seed, epoch, index) generator, so any number of workers gives the same batches. Its shuffling
     generator is seeded apart from torch's global one, which the run's dropout uses."""
+    import torch
+
+    from .data import collate
+
     return torch.utils.data.DataLoader(
         ds, batch_sampler=[b.tolist() for b in batches], collate_fn=collate, num_workers=cfg.workers,
         prefetch_factor=2 if cfg.workers else None, generator=torch.Generator().manual_seed(cfg.seed))
 
 
 def _targets_to(targets: list[SceneTargets], device: torch.device) -> list[SceneTargets]:
+    import torch
+
     if device.type == "cpu":
         return targets
     return [dataclasses.replace(t, **{f.name: getattr(t, f.name).to(device) for f in fields(t)
@@ -418,6 +441,17 @@ def train(cfg: TrainConfig) -> dict:
     :class:`InputError` or :class:`CheckpointError` with one line saying what is wrong."""
     if cfg.init:
         check_checkpoint_file(cfg.init, "--init")  # before the data checks: a FIFO or folder is named at once
+    for root in cfg.data:
+        check_folder(root, "--data")
+    import torch  # torch and the network from here on, after the checks that need neither
+    import torch.distributed as dist
+    from tqdm import tqdm
+
+    from .data import ViewDataset
+    from .model.network import RegNet
+    from .precision import choose_precision
+    from .raster import write_curve_png
+
     rank, world = _ddp()
     device = torch_device(cfg.device)
     precision = choose_precision(cfg.precision, device)
@@ -515,6 +549,8 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor],
 
     Returns ``(loaded, fresh, widened)`` names; ``fresh`` keep their initial values (another
     variant's heads, or the first layer of a model whose inputs differ otherwise)."""
+    import torch
+
     own = model.state_dict()
     take = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
     widened = []
