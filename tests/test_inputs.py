@@ -317,6 +317,41 @@ def test_infer_answers_before_importing_torch(tmp_path):
     assert r.stdout.split() == ["[0,", "2,", "2]", "False", "False"], r.stdout + r.stderr
 
 
+_AS_MAIN = ("import runpy, sys\nsys.argv = sys.argv[1:]\ncode = 0\ntry:\n"
+            "    runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)\n"
+            "except SystemExit as e:\n    code = e.code or 0\n"
+            "print('\\nexit', code, 'torch' in sys.modules)\n")
+"""``python -m MODULE ARGS...`` in this process (runpy), then a last stdout line: its exit status and whether
+torch was imported."""
+
+
+@pytest.mark.parametrize("module, bad, flag", [
+    ("regnet.evaluate", ["--data", "{missing}"], "--data"),
+    ("regnet.train", ["--data", "x", "--out", "{tmp}/run", "--epochs", "0"], "--epochs"),
+    ("benchmarks.timing", ["--threads", "0"], "--threads"),
+    ("benchmarks.forward", ["--threads", "0"], "--threads"),
+    ("benchmarks.kernels", ["--threads", "0"], "--threads"),
+    ("benchmarks.train_step", ["--threads", "0"], "--threads"),
+    ("benchmarks.real", ["x", "--depth-scale", "0"], "--depth-scale"),
+    ("benchmarks.selection_study", ["--data", "{missing}"], "--data"),
+    ("benchmarks.capture", ["--threads", "0"], "--threads"),
+    ("datagen.show", ["f.npz", "--png", "a.png", "--grasps", "-1"], "--grasps"),
+])
+@pytest.mark.parametrize("case", ["help", "bad"])
+def test_other_commands_answer_before_importing_torch(module, bad, flag, case, tmp_path):
+    """`python -m MODULE --help` and a wrong command: exit 0 / exit 2 with one stderr line naming the flag,
+    and torch never imported (the figures in docs/inference.md's bad-input section)."""
+    argv = ["--help"] if case == "help" else [a.format(missing=tmp_path / "missing", tmp=tmp_path) for a in bad]
+    r = subprocess.run([sys.executable, "-c", _AS_MAIN, module, *argv], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.stdout.splitlines()[-1] == f"exit {0 if case == 'help' else 2} False", r.stdout[-500:] + r.stderr
+    if case == "help":
+        assert "usage:" in r.stdout and r.stderr == "", r.stderr
+    else:
+        lines = r.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"python -m {module}: error: ") and flag in lines[0], r.stderr
+
+
 # --------------------------------------------------------------------------- images
 
 
