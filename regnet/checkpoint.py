@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from .geometry.gripper import GripperConfig
-from .inputs import CheckpointError, InputError, check_checkpoint_file, input_file  # noqa: F401 - re-exported
+from .inputs import CheckpointError, check_checkpoint_file  # noqa: F401 - check_checkpoint_file: re-exported, its home is torch-free
 from .model.config import ModelConfig
 from .model.network import RegNet
 
