@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from .geometry.gripper import GripperConfig
-from .inputs import CheckpointError, check_checkpoint_file  # noqa: F401 - check_checkpoint_file: re-exported, its home is torch-free
+from .inputs import CheckpointError, check_checkpoint_file  # noqa: F401 - re-exported (home: regnet.inputs)
 from .model.config import ModelConfig
 from .model.network import RegNet
 
