@@ -1,4 +1,4 @@
-"""Shared test fixtures."""
+"""Shared test fixtures and assertions (``from conftest import ...``: pytest puts this folder on the path)."""
 
 from __future__ import annotations
 
@@ -23,3 +23,15 @@ def procedural_views(tmp_path_factory):
         return made[views, seed]
 
     return make
+
+
+def assert_exit_2(main, argv, capsys, *words) -> str:
+    """Runs a command's ``main(argv)``; asserts exit 2 and one stderr line, no traceback, holding every word.
+    Returns the line."""
+    code = main([str(a) for a in argv])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
+    return err

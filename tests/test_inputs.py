@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_exit_2
 
 from regnet.inputs import InputError, input_file, json_depth, read_json
 
@@ -166,13 +167,7 @@ def test_infer_refuses_every_bad_file_at_every_flag_before_the_network(inputs, f
 
 
 def _one_line(main, argv, capsys, *words) -> str:
-    code = main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip()
-    assert code == 2, err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
+    return assert_exit_2(main, argv, capsys, *words)
 
 
 @pytest.mark.parametrize("kind", ["fifo", "device", "folder"])

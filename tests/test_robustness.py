@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_exit_2
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -178,13 +179,7 @@ def views(procedural_views) -> Path:
 
 
 def _one_line_exit_2(main, argv, capsys, *words) -> str:
-    code = main(argv)
-    err = capsys.readouterr().err.strip()
-    assert code == 2, err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
+    return assert_exit_2(main, argv, capsys, *words)
 
 
 @pytest.mark.parametrize("case", ["no_scene", "truncated_view", "truncated_scene", "manifest", "json_dir",

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import assert_exit_2
 import torch
 
 from regnet import load_checkpoint
@@ -83,13 +84,7 @@ def test_two_process_ddp_run(data, tmp_path):
 
 def _fails(capsys, argv: list[str], *words: str) -> str:
     """Runs the command; asserts exit 2 and one stderr line holding every word."""
-    code = train_main(argv)
-    err = capsys.readouterr().err.strip()
-    assert code == 2, err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    for w in words:
-        assert w in err, err
-    return err
+    return assert_exit_2(train_main, argv, capsys, *words)
 
 
 def test_bad_input(tmp_path, capsys):
