@@ -22,22 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from regnet.cli import ArgumentParser, check_writable, run, write_text_atomic
+from regnet.cli import ArgumentParser, check_writable, int_in, number_in, run, write_text_atomic
 from regnet.cloud_io import InputError
 
 PROTOCOL_NAMES = ("paper", "vgn")
 MAX_ROUNDS = 100000
-
-
-def _bounded_int(text: str, lo: int, hi: int, flag: str) -> int:
-    """``text`` as an integer in ``[lo, hi]``; InputError naming ``flag`` otherwise."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise InputError(f"{flag} {text!r}: not an integer") from None
-    if not lo <= v <= hi:
-        raise InputError(f"{flag} {v}: must be in [{lo}, {hi}]")
-    return v
 
 
 def build_parser() -> ArgumentParser:
@@ -48,7 +37,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--protocol", choices=PROTOCOL_NAMES, default="paper",
                    help="paper: 10 objects, up to 15 attempts; vgn: 5 objects, 2 failures in a row end a round")
     p.add_argument("--scene", choices=("pile", "packed"), default="pile", help="with --protocol vgn: pile or packed")
-    p.add_argument("--rounds", type=str, default="10", help=f"rounds (1-{MAX_ROUNDS}, default 10)")
+    p.add_argument("--rounds", type=int_in(1, MAX_ROUNDS), default=10, help=f"rounds (1 to {MAX_ROUNDS:,}, default 10)")
     p.add_argument("--method", default="regnet", help="regnet, baseline, random, or module:function (default regnet)")
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
     p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, or a folder of meshes")
@@ -56,9 +45,10 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
     p.add_argument("--camera", choices=sorted(CAMERAS), default="kinect_v2", help="camera model (default kinect_v2)")
     p.add_argument("--placement", choices=sorted(PLACEMENTS), default="kinect_v2", help="camera placement (default kinect_v2)")
-    p.add_argument("--friction", type=float, default=1.0, help="sliding friction of every contact (default 1.0)")
-    p.add_argument("--seed", type=str, default="0", help="base seed; round r uses SeedSequence([seed, r])")
-    p.add_argument("--threads", type=str, default="0", help="torch threads (0: torch's default; 1-256)")
+    p.add_argument("--friction", type=number_in(0.0, 5.0, lo_open=True), default=1.0,
+                   help="sliding friction of every contact, in (0, 5] (default 1.0)")
+    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0, help="base seed; round r uses SeedSequence([seed, r])")
+    p.add_argument("--threads", type=int_in(0, 256), default=0, help="torch threads (0: torch's default; 0 to 256)")
     p.add_argument("--render", metavar="DIR", default=None, help="write one picture per attempt into DIR (created)")
     p.add_argument("--json", default=None, help="also write the summary here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -69,14 +59,9 @@ def _config(args):
     from datagen.sim.clutter import ClutterConfig
     from datagen.sim.physics import PhysicsConfig
 
-    rounds = _bounded_int(args.rounds, 1, MAX_ROUNDS, "--rounds")
-    seed = _bounded_int(args.seed, 0, 2**63 - 1, "--seed")
-    if not (np.isfinite(args.friction) and 0.0 < args.friction <= 5.0):
-        raise InputError(f"--friction {args.friction}: must be in (0, 5]")
     protocol = "paper" if args.protocol == "paper" else f"vgn-{args.scene}"
-    cfg = ClutterConfig(protocol=protocol, camera=args.camera, placement=args.placement, seed=seed,
-                        physics=PhysicsConfig(friction=float(args.friction)))
-    return cfg, rounds
+    return ClutterConfig(protocol=protocol, camera=args.camera, placement=args.placement, seed=args.seed,
+                         physics=PhysicsConfig(friction=float(args.friction)))
 
 
 def _render(path: Path, img, T_wc: np.ndarray, T_wg, att, end: str | None, gripper) -> None:
@@ -116,8 +101,7 @@ def markdown(name: str, s: dict) -> str:
 def _main(args) -> int:
     from datagen.objects import ObjectError, make_object_set
 
-    cfg, n_rounds = _config(args)
-    threads = _bounded_int(args.threads, 0, 256, "--threads")
+    cfg, n_rounds, threads = _config(args), args.rounds, args.threads
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")

@@ -164,10 +164,11 @@ Method = Callable[[np.ndarray, tuple, np.ndarray, GripperConfig], "GraspSet | np
 
 
 def _cloud(depth: np.ndarray, intrinsics, rgb: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
-    from regnet.cloud_io import depth_to_cloud
+    """The camera-frame cloud of a depth image and its colours, as ``regnet-infer --depth --rgb`` makes them."""
+    from regnet.cloud_io import depth_to_cloud, pixel_colors
 
     pts, flat = depth_to_cloud(depth, intrinsics)
-    cols = None if rgb is None else rgb.reshape(-1, 3)[flat].astype(np.float64) / 255.0
+    cols = None if rgb is None else pixel_colors(rgb, depth.shape, "rgb")[flat]
     return pts, cols
 
 
