@@ -142,3 +142,42 @@ def test_selection_study_reproduces_the_detector_and_ranks_by_each_rule(procedur
     assert "--antipodal-weight 1.5" in capsys.readouterr().err
     assert selection_study.main(["--data", str(tmp_path / "none")]) == 2
     assert "--data" in capsys.readouterr().err
+
+
+def _hold_run(folder, attempts, finished) -> None:
+    """A hold_study run folder with the given attempts' candidates ``[(round, [(success, lever, score)...])]``
+    and ``finished`` rounds."""
+    from benchmarks.hold_study import FEATURES
+
+    folder.mkdir()
+    rounds = finished
+    (folder / "rounds.jsonl").write_text("".join(json.dumps({"index": r}) + "\n" for r in rounds))
+    lines = []
+    for k, (r, cands) in enumerate(attempts):
+        rows = []
+        for j, (ok, lever, score) in enumerate(cands):
+            row = {n: 0.0 for n in FEATURES}
+            row.update(lever=lever, score=score, rank=j, success=ok, reason=None if ok else "slipped during lift")
+            rows.append(row)
+        lines.append(json.dumps({"round": r, "attempt": k, "candidates": rows}))
+    (folder / "candidates.jsonl").write_text("\n".join(lines) + "\n{\"round\": cut")  # a line cut by an interruption
+
+
+def test_hold_study_ranks_the_executed_candidates_by_each_feature(tmp_path):
+    from benchmarks.hold_study import analyse, first_success
+
+    # in every attempt the grasp with the shortest lever held; the detector's first holds in 1 of 4
+    attempts = [(r, [(r == 0, 0.03 if r else 0.0, 0.9), (r != 0, 0.0 if r else 0.05, 0.8), (False, 0.02, 0.7)])
+                for r in range(4)]
+    attempts.append((9, [(True, 0.0, 0.5)]))  # round 9 never finished (not in rounds.jsonl): left out
+    _hold_run(tmp_path / "a", attempts, [0, 1, 2, 3])
+    from benchmarks.hold_study import _load
+
+    rows = _load([str(tmp_path / "a")])
+    assert len(rows) == 4
+    assert first_success(rows, lambda c: -c["rank"]) == 25.0
+    assert first_success(rows, lambda c: -c["lever"]) == 100.0
+    assert first_success(rows, lambda c: c["score"]) == 25.0
+    text = analyse([str(tmp_path / "a")], folds=2)
+    assert "| the detector's order | 25.0 |" in text and "| lowest lever | 100.0 |" in text
+    assert "| oracle (any of the K held) | 100.0 |" in text

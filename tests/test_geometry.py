@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 import json
 
 import numpy as np
@@ -26,7 +27,9 @@ from regnet.geometry import (
     fingertips_above_table,
     grasp_pose,
     gripper_counts,
+    hand_above_table,
     hand_free,
+    hand_lowest_z,
     horizontal_basis,
     invert_pose,
     origin_from_closing_center,
@@ -838,16 +841,23 @@ class TestRules:
         from regnet.model import coding
         from regnet.model.targets import SceneTargets, scene_free
         from regnet.pipeline.capture import PreparedCapture
-        from regnet.pipeline.postprocess import NetworkPass, PostprocessConfig, postprocess
+        from regnet.pipeline.postprocess import BACKOFF_CLEARANCE, NetworkPass, PostprocessConfig, postprocess
 
         points, gs = _top_down_pair()
         g = gs.gripper
         # inference's post-processing (table at z = 0 in the world frame), every point object 1
         n = len(points)
         cap = PreparedCapture(np.eye(4), points, None, np.ones(n, np.int64), [], np.ones(n, np.int64))
-        cfg = PostprocessConfig(nms=False, selection=None)
+        cfg = PostprocessConfig(nms=False, selection=None, max_backoff=0.0)
         (kept, _, _), _ = postprocess([NetworkPass(gs, np.eye(4))], cap, points, g, cfg)
         np.testing.assert_array_equal(kept.array, gs[:1].with_object_ids(1).array)
+        # backed off (the default): grasp 1 needs 12 mm to end BACKOFF_CLEARANCE above the table; 10 mm is too few
+        assert len(postprocess([NetworkPass(gs, np.eye(4))], cap, points, g, replace(cfg, max_backoff=0.01))[0].grasps) == 1
+        (moved, _, _), _ = postprocess([NetworkPass(gs, np.eye(4))], cap, points, g, replace(cfg, max_backoff=0.03))
+        assert len(moved) == 2
+        np.testing.assert_allclose(moved.origins[1], [0.5, 0.0, 0.05 + 0.01 + BACKOFF_CLEARANCE], atol=1e-12)
+        np.testing.assert_array_equal(np.delete(moved.array[1], [0, 1, 2]), np.delete(gs.with_object_ids(1).array[1], [0, 1, 2]))
+        assert hand_lowest_z(moved[1:], g)[0] == pytest.approx(BACKOFF_CLEARANCE)
         assert len(postprocess([NetworkPass(gs, np.eye(4))], cap, points, g, cfg, table_z=None)[0].grasps) == 2
         # the evaluation's view-valid count (the scene holds the same points, so both are scene-free)
         normals = np.tile([0.0, 1.0, 0.0], (len(points), 1))
@@ -874,3 +884,58 @@ def test_geometry_imports_no_torch():
             "g.view_valid; assert 'torch' in sys.modules")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+class TestTablePlane:
+    """The detector judges the support plane as a plane: hand corners above it, its points no obstacle."""
+
+    def test_lowest_corner_against_brute_force(self) -> None:
+        g = GripperConfig()
+        rng = np.random.default_rng(5)
+        gs = GraspSet.from_poses(grasp_pose(rng.normal(0, 0.05, (200, 3)), random_rotations(200, rng)), gripper=g)
+        boxes = g.boxes()
+        want = []
+        for T in gs.poses:
+            zs = [(T[:3, :3] @ np.array([b[i, 0], b[j, 1], b[k, 2]]) + T[:3, 3])[2]
+                  for name in HAND_BOXES for b in [boxes[name]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+            want.append(min(zs))
+        np.testing.assert_allclose(hand_lowest_z(gs, g), want, atol=1e-12)
+        np.testing.assert_array_equal(hand_above_table(gs, g, 0.01), np.array(want) > 0.01)
+        np.testing.assert_array_equal(hand_above_table(gs, g, 0.01, margin=0.02), np.array(want) > -0.01)
+        assert hand_lowest_z(gs[:0], g).shape == (0,) and hand_above_table(gs[:0], g).shape == (0,)
+
+    def test_a_rolled_grasp_with_its_tip_line_above_the_table_is_below_it(self) -> None:
+        # approach 45 degrees from vertical, rolled so that the closing axis rises 45 degrees: the tip line
+        # centre is 1 cm up, the lower finger's tip (w/2 + t) sin 45 = 3.5 cm lower
+        g = GripperConfig()
+        c = np.sqrt(0.5)
+        a, y = np.array([c, 0.0, -c]), np.array([c, 0.0, c])
+        T = grasp_pose(np.array([0.0, 0.0, 0.01]) - a * g.depth, np.stack([a, y, np.cross(a, y)], axis=1))
+        gs = GraspSet.from_poses(T[None], gripper=g)
+        assert fingertips_above_table(gs, g).all() and not hand_above_table(gs, g).all()
+        assert hand_lowest_z(gs, g)[0] < 0.01 - (0.5 * g.width + g.finger_thickness) * c + 1e-9
+
+    def test_table_points_beside_a_low_object_do_not_block_the_fingers(self) -> None:
+        from regnet.pipeline.capture import TABLE, PreparedCapture
+        from regnet.pipeline.postprocess import view_rule
+
+        g = GripperConfig()
+        R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach -z, closing y
+        # a 2 cm tall bar along x at y = 0, and a noisy table (+-5 mm, within the capture's 6 mm) around it
+        rng = np.random.default_rng(0)
+        bar = np.stack(np.meshgrid(np.linspace(-0.03, 0.03, 13), np.linspace(-0.008, 0.008, 5),
+                                   np.linspace(0.007, 0.02, 4)), -1).reshape(-1, 3)
+        xy = rng.uniform(-0.1, 0.1, (20000, 2))
+        table = np.column_stack([xy, rng.uniform(-0.005, 0.005, len(xy))])
+        points = np.concatenate([bar, table])
+        labels = np.concatenate([np.ones(len(bar), np.int64), np.full(len(table), TABLE)])
+        cap = PreparedCapture(np.eye(4), points, None, labels, [], labels)
+        tip = 0.003  # fingertips 3 mm above the plane, inside the table's noise
+        gs = GraspSet.from_poses(grasp_pose(np.array([0.0, 0.0, tip + g.depth]), R)[None], gripper=g)
+        assert not view_valid(points, gs, g).any()  # the table's points fill the fingertips
+        assert view_rule(cap, gs, g).all()
+        # the same fingertips 3 mm into the table are rejected by the plane
+        deep = GraspSet.from_poses(grasp_pose(np.array([0.0, 0.0, -tip + g.depth]), R)[None], gripper=g)
+        assert not view_rule(cap, deep, g).any()
+        # without a known table the points decide again
+        assert not view_rule(cap, gs, g, table_z=None).any()

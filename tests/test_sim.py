@@ -258,3 +258,63 @@ def test_single_protocol_writes_real_like_frames_that_benchmarks_real_reads(tmp_
 
     pts, _ = cloud_from_depth(str(depth[0]), (fx, fy, cx, cy))
     assert len(pts) > 1000 and 0.25 < np.median(pts[:, 2]) < 2.0
+
+
+def test_restore_replays_the_same_outcome():
+    # two boxes; a grasp that lifts one, restored and executed again, gives the same outcome and end state,
+    # and a grasp executed after the restore sees the scene as it was before the first
+    a, b = procedural_asset("box_small"), procedural_asset("box_tall")
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[0, :2, 3], T[1, :2, 3] = (0.0, 0.0), (0.15, 0.0)
+    for i, o in enumerate((a, b)):
+        T[i, 2, 3] = -o.vertices[:, 2].min() + 0.0005
+    w = SimWorld([object_physics(o, CFG, decompose=False) for o in (a, b)], T, G, CFG)
+    w.settle()
+    snap = w.snapshot()
+    first = w.execute(top_down(a))
+    after = w.object_poses()
+    assert first.success and first.lifted == [0] and not w.active[0]
+    w.restore(snap)
+    assert w.active.all() and w.on_table().all()
+    again = w.execute(top_down(a))
+    assert (again.success, again.lifted, again.reason) == (first.success, first.lifted, first.reason)
+    assert again.width == first.width and np.array_equal(w.object_poses(), after)
+    w.restore(snap)
+    other = w.execute(top_down(b, xy=(0.15, 0.0)))
+    assert other.success and other.lifted == [1] and w.active[0]
+
+
+def test_labelled_candidates_leave_the_round_unchanged():
+    # a method whose first grasp is the random method's and whose next two close in empty air, 30 cm up
+    from regnet.geometry.frames import invert_pose
+
+    objs = make_object_set("procedural")
+    base = make_method("random", seed=1)
+    seen = {}
+
+    def method(depth, intrinsics, rgb, gripper):
+        first = base(depth, intrinsics, rgb, gripper).poses
+        T_cw = invert_pose(seen["T_wc"])
+        air = [T_cw @ grasp([0, 0, -1], [1, 0, 0], [0.2 * s, 0.2, 0.3]) for s in (-1, 1)]
+        return np.concatenate([first, np.stack(air)])
+
+    cfg = ClutterConfig(protocol="vgn-packed", seed=3)
+    labels = []
+
+    def on_candidates(k, img, T_wc, poses, outcomes):
+        labels.append((k, len(poses), [(o.success, o.reason) for o in outcomes]))
+
+    def on_attempt(k, img, T_wc, T_wg, att, end):
+        seen["T_wc"] = T_wc
+
+    # the camera is drawn before the first image: find it with one unlabelled attempt's hook
+    r0 = run_round(0, objs, lambda *a: np.zeros((0, 4, 4)), G, cfg, on_attempt)
+    assert r0.end == "nothing detected" and not r0.attempts
+    plain = run_round(0, objs, method, G, cfg)
+    labelled = run_round(0, objs, method, G, cfg, label_candidates=3, on_candidates=on_candidates)
+    strip = lambda r: [{k: v for k, v in a.items() if not k.startswith("seconds")} for a in r.to_dict()["attempts"]]  # noqa: E731
+    assert strip(plain) == strip(labelled) and plain.end == labelled.end
+    assert [k for k, _, _ in labels] == list(range(len(labelled.attempts)))
+    for (k, n, outs), att in zip(labels, labelled.attempts):
+        assert n == 3 and outs[0] == (att.success, att.reason)  # the executed grasp's label is its attempt
+        assert outs[1:] == [(False, "empty close")] * 2

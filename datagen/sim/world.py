@@ -192,6 +192,29 @@ class SimWorld:
         p = self.data.xpos[self.obj_body]
         return self.active & (p[:, 2] > 0.0) & (np.abs(p[:, 0]) < self.table_half[0]) & (np.abs(p[:, 1]) < self.table_half[1])
 
+    def snapshot(self) -> tuple:
+        """Everything :meth:`restore` needs to put the world back exactly as it is now (the MuJoCo state, the
+        solver's warm start, the removed objects' contact and gravity settings, :attr:`active`, the time)."""
+        import mujoco
+
+        m = self.model
+        d = mujoco.MjData(m)
+        mujoco.mj_copyData(d, m, self.data)
+        return d, self.active.copy(), m.geom_contype.copy(), m.geom_conaffinity.copy(), m.body_gravcomp.copy(), self.time
+
+    def restore(self, snap: tuple) -> None:
+        """Puts the world back to a :meth:`snapshot`: what follows is what would have followed it."""
+        import mujoco
+
+        m = self.model
+        d, active, contype, conaffinity, gravcomp, t = snap
+        mujoco.mj_copyData(self.data, m, d)
+        self.active[:] = active
+        m.geom_contype[:] = contype
+        m.geom_conaffinity[:] = conaffinity
+        m.body_gravcomp[:] = gravcomp
+        self.time = t
+
     def remove(self, idx) -> None:
         """Takes objects out of the scene: no contacts, no gravity, parked far from the table."""
         import mujoco

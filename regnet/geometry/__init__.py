@@ -43,7 +43,8 @@ from .grasp_set import COLUMNS, GRASPNET_COLUMNS, NUM_COLUMNS, GraspSet
 from .gripper import BOX_NAMES, CLOSING_BOX, HAND_BOXES, GripperConfig, points_in_box
 
 _RULES = ("TABLE_TIP_MARGIN", "antipodal_from_crop", "antipodal_scores", "closing_crop", "estimate_normals",
-          "fingertips_above_table", "gripper_counts", "hand_free", "tips_above_table", "view_valid")
+          "fingertips_above_table", "gripper_counts", "hand_above_table", "hand_free", "hand_lowest_z", "tips_above_table",
+          "view_valid")
 """Names of :mod:`.rules` (torch and the compiled kernels), imported on first use."""
 
 
@@ -71,7 +72,9 @@ __all__ = [
     "estimate_normals",
     "fingertips_above_table",
     "gripper_counts",
+    "hand_above_table",
     "hand_free",
+    "hand_lowest_z",
     "tips_above_table",
     "view_valid",
     "COLUMNS",

@@ -417,6 +417,16 @@ class GraspSet:
         data[:, _SCORE] = _column(scores, len(self), "scores", 0.0)
         return GraspSet._trusted(data, self._gripper)
 
+    def with_origins(self, origins: np.ndarray) -> "GraspSet":
+        """The same grasps moved to new ``(n, 3)`` frame origins, metres (rotations, widths, depths, scores and
+        ids unchanged)."""
+        o = np.asarray(origins, dtype=np.float64)
+        if o.shape != (len(self), 3) or not np.isfinite(o).all():
+            raise ValueError(f"origins must be ({len(self)}, 3) finite, got {o.shape}")
+        data = np.array(self._data)
+        data[:, _ORIGIN] = o
+        return GraspSet._trusted(data, self._gripper)
+
     def with_object_ids(self, object_ids: np.ndarray | int) -> "GraspSet":
         """The same grasps with new ``(n,)`` or scalar integer object ids (-1 = unknown)."""
         data = np.array(self._data)

@@ -46,7 +46,9 @@ __all__ = [
     "estimate_normals",
     "fingertips_above_table",
     "gripper_counts",
+    "hand_above_table",
     "hand_free",
+    "hand_lowest_z",
     "hand_free_frames",
     "kernel_inputs",
     "tips_above_table",
@@ -78,6 +80,30 @@ def fingertips_above_table(grasps: "GraspSet", gripper: "GripperConfig", table_z
     ``origin + approach * gripper.depth`` of ``grasps``."""
     tips = grasps.origins + grasps.approach * gripper.depth
     return tips_above_table(tips[:, 2], gripper, table_z)
+
+
+def hand_lowest_z(grasps: "GraspSet", gripper: "GripperConfig") -> np.ndarray:
+    """``(n,)`` the height of the lowest corner of each grasp's palm and fingers (:data:`HAND_BOXES`), metres
+    (world z)."""
+    if len(grasps) == 0:
+        return np.zeros(0)
+    boxes = gripper.boxes_array(HAND_BOXES, dtype=np.float64)  # (3, 2, 3)
+    pick = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T  # (8, 3): lo / hi per axis
+    corners = np.stack([b[pick, np.arange(3)] for b in boxes]).reshape(-1, 3)  # (24, 3) grasp frame
+    return (grasps.origins[:, 2:3] + grasps.rotations[:, 2, :] @ corners.T).min(axis=1)
+
+
+def hand_above_table(grasps: "GraspSet", gripper: "GripperConfig", table_z: float = 0.0,
+                     margin: float = 0.0) -> np.ndarray:
+    """``(n,)`` bool: every corner of the palm and both fingers lies above the table plane
+    ``z = table_z - margin`` (metres, z up; :func:`hand_lowest_z`).
+
+    The table as a plane rather than as its points: the fingertip rule (:func:`tips_above_table`) looks at
+    the centre of the fingertip line only, so a grasp rolled about its approach can put the lower finger
+    centimetres into the table; and the table's own points, noisy by a few millimetres, fill a fingertip that
+    reaches down beside a low object (a pen, a marker, a flat box's edge).
+    """
+    return hand_lowest_z(grasps, gripper) > table_z - margin
 
 
 def kernel_inputs(points: np.ndarray, grasps: "GraspSet") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -130,7 +156,7 @@ def hand_free_frames(points: np.ndarray, origins: np.ndarray, rotations: np.ndar
 
 
 def view_valid(points: np.ndarray, grasps: "GraspSet", gripper: "GripperConfig", table_z: float | None = 0.0,
-               min_closing_points: int = 16) -> np.ndarray:
+               min_closing_points: int = 16, obstacles: np.ndarray | None = None) -> np.ndarray:
     """The view rule: which grasps are acceptable against the observed cloud.
 
     A grasp is view-valid when no observed point lies in its palm or fingers,
@@ -146,12 +172,20 @@ def view_valid(points: np.ndarray, grasps: "GraspSet", gripper: "GripperConfig",
             network's gravity-aligned frame); ``None`` skips the table rule
             (a frame without a known table, e.g. a camera frame).
         min_closing_points: points required in the closing area.
+        obstacles: ``(M, 3)`` the points the palm and fingers must not hold, when not all of ``points``
+            (the detector's pipeline leaves out the support plane's own points and judges the table as
+            a plane, :func:`hand_above_table`); the closing area still counts ``points``.
 
     Returns:
         ``(n,)`` bool.
     """
-    counts = gripper_counts(points, grasps, gripper, BOX_NAMES)
-    ok = _hand_empty(counts) & (counts[CLOSING_BOX] >= min_closing_points)
+    if obstacles is None:
+        counts = gripper_counts(points, grasps, gripper, BOX_NAMES)
+        hand = _hand_empty(counts)
+    else:
+        counts = gripper_counts(points, grasps, gripper, (CLOSING_BOX,))
+        hand = _hand_empty(gripper_counts(obstacles, grasps, gripper, HAND_BOXES))
+    ok = hand & (counts[CLOSING_BOX] >= min_closing_points)
     if table_z is not None and len(grasps):
         ok &= fingertips_above_table(grasps, gripper, table_z)
     return ok

@@ -38,16 +38,19 @@ from ..core.defaults import DEFAULT_KEEP_THRESHOLD
 from ..core.inputs import InputError
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
-from ..geometry.rules import gripper_counts, hand_free, view_valid
-from .capture import STRUCTURE, PreparedCapture
+from ..geometry.rules import gripper_counts, hand_above_table, hand_free, hand_lowest_z, view_valid
+from .capture import STRUCTURE, TABLE, PreparedCapture
 from .selection import Ranked, SelectionConfig, SelectionFeatures, rank, selection_features
 
 __all__ = ["DEFAULT_KEEP_THRESHOLD", "FALLBACK_THRESHOLD", "NetworkPass", "PostprocessConfig", "assign_objects",
-           "candidates", "finish", "keep_best_tier", "keep_objects", "keep_passes", "nms_and_hand_check", "object_mask",
-           "per_object_nms", "postprocess", "view_valid"]
+           "back_off", "candidates", "finish", "keep_best_tier", "keep_objects", "keep_passes", "nms_and_hand_check", "object_mask",
+           "per_object_nms", "postprocess", "view_rule", "view_valid"]
 
 FALLBACK_THRESHOLD = 0.2
 """The default lower score bound for objects with no grasp above the keep threshold."""
+
+BACKOFF_CLEARANCE = 0.002
+"""How far above the table a backed-off grasp's lowest hand corner ends, metres (:func:`back_off`)."""
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,10 @@ class PostprocessConfig:
     """NMS distance between grasp origins, metres (graspnetAPI's)."""
     nms_rotation_deg: float = 30.0
     """NMS angle, degrees (graspnetAPI's)."""
+    max_backoff: float = 0.03
+    """Step 2: a grasp whose hand reaches below the table is moved back along its approach until every hand
+    corner is :data:`BACKOFF_CLEARANCE` above it, when that takes at most this far, metres (0: such grasps
+    are dropped, as before 2026-12-18)."""
     selection: SelectionConfig | None = SelectionConfig()
     """The selection checks' settings, or None for the network's order (the key is then the score)."""
 
@@ -88,7 +95,7 @@ class PostprocessConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        for name in ("nms_translation", "nms_rotation_deg"):
+        for name in ("nms_translation", "nms_rotation_deg", "max_backoff"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -225,6 +232,44 @@ def nms_and_hand_check(ranked: Ranked, structure: np.ndarray, gripper: GripperCo
         ranked = _take(ranked, np.flatnonzero([row.tobytes() not in bad for row in rows(ranked)]))
 
 
+def back_off(grasps: GraspSet, gripper: GripperConfig, table_z: float = 0.0, max_backoff: float = 0.03,
+             clearance: float = BACKOFF_CLEARANCE) -> GraspSet:
+    """Step 2's repair: each grasp whose hand reaches below the table plane ``z = table_z``
+    (:func:`~regnet.geometry.rules.hand_above_table`) and whose approach points down is moved back along
+    its approach until its lowest hand corner is ``clearance`` above the plane, if that is at most
+    ``max_backoff`` metres; the others are returned as they are (the view rule then drops those still
+    below). The network places its grasps on low objects (a pen, a marker, the edge of a flat box) as deep
+    as on tall ones, into the table; backed off, the fingers close on the object nearer their tips.
+    Scores are unchanged (the network scored the deeper pose; the selection then judges the new one).
+    Departs from the authors' pipeline, which drops such grasps (``max_backoff = 0``)."""
+    if len(grasps) == 0 or max_backoff <= 0.0:
+        return grasps
+    zmin = hand_lowest_z(grasps, gripper)
+    down = -grasps.approach[:, 2]
+    fix = np.flatnonzero((zmin <= table_z) & (down > 0.1))
+    if not len(fix):
+        return grasps
+    s = (table_z + clearance - zmin[fix]) / down[fix]  # distance back along the approach
+    ok = s <= max_backoff
+    origins = np.array(grasps.origins)
+    origins[fix[ok]] -= s[ok, None] * grasps.approach[fix[ok]]
+    return grasps.with_origins(origins)
+
+
+def view_rule(capture: PreparedCapture, grasps: GraspSet, gripper: GripperConfig, table_z: float | None = 0.0,
+              min_closing_points: int = 16) -> np.ndarray:
+    """Step 2, ``(n,)`` bool: :func:`~regnet.geometry.rules.view_valid` against the capture's kept points, with
+    the support plane judged as a plane where one is known (``table_z``): no hand corner below it
+    (:func:`~regnet.geometry.rules.hand_above_table`), and its own points (label ``TABLE``, within the
+    capture's ``object_min_height`` of it) are no obstacle. Their depth noise would otherwise fill the
+    fingertips of every grasp that reaches down beside a low object; the closing area still counts them."""
+    if table_z is None:
+        return view_valid(capture.points, grasps, gripper, None, min_closing_points)
+    obstacles = capture.points[capture.labels != TABLE]
+    return (view_valid(capture.points, grasps, gripper, table_z, min_closing_points, obstacles)
+            & hand_above_table(grasps, gripper, table_z))
+
+
 def candidates(passes: Sequence[NetworkPass], capture: PreparedCapture, gripper: GripperConfig,
                cfg: PostprocessConfig = PostprocessConfig(), table_z: float | None = 0.0, objects=None,
                stages: dict | None = None) -> GraspSet:
@@ -245,7 +290,9 @@ def candidates(passes: Sequence[NetworkPass], capture: PreparedCapture, gripper:
     st = {} if stages is None else stages
     g = keep_passes(passes, cfg, gripper)
     st["network_grasps"] = len(g)
-    g = g[view_valid(capture.points, g, gripper, table_z, cfg.min_closing_points)]
+    if table_z is not None:
+        g = back_off(g, gripper, table_z, cfg.max_backoff)
+    g = g[view_rule(capture, g, gripper, table_z, cfg.min_closing_points)]
     st["after_view_rule"] = len(g)
     ids = assign_objects(capture.points, capture.labels, g, gripper)
     g = g.with_object_ids(ids)[ids > 0]
@@ -286,7 +333,7 @@ def finish(grasps: GraspSet, capture: PreparedCapture, points: np.ndarray, gripp
         st["selection_passed"] = int(ranked.passed.sum())
     else:
         ranked = Ranked(grasps, np.array(grasps.scores), None)
-    structure = points[capture.point_labels >= STRUCTURE]
+    structure = points[(capture.point_labels >= STRUCTURE) & (capture.point_labels != TABLE)]
     ranked, st["full_resolution_rejects"] = nms_and_hand_check(ranked, structure, gripper, cfg)
     return ranked
 

@@ -1,0 +1,291 @@
+"""``python -m benchmarks.hold_study``: which of regnet's grasps hold when executed, and what a ranking
+could know of it beforehand.
+
+Runs clutter-removal rounds in MuJoCo (:mod:`datagen.sim.clutter`, the protocols of ``benchmarks.clutter``)
+with regnet's detector, and before each attempt also executes each of the detector's first ``--candidates``
+grasps from a snapshot of the scene (the scene is then restored exactly, so the rounds are those of
+``benchmarks.clutter``). Every candidate's outcome is written beside what the detector knew of it from the
+capture (:func:`candidate_features`): the network's score, the ranking key, the antipodal score in view, and
+where the grasp sits on its object's observed points (the lever of the object's estimated centre of mass
+about the closing axis, the object's size, how much of it is between the fingers).
+
+``--analyse DIR [DIR ...]`` reads such runs and prints, per object set, the first-grasp success of the
+detector's order, of the best candidate (the oracle), and of re-rankings of the first K by a feature, and
+fits a logistic model of "held" on the features with cross-validation by round. Collect on training objects
+(``--objects ycb``) to choose a rule, and measure it on ``ycb-novel`` with ``benchmarks.clutter``.
+
+Writes ``--out DIR``: ``candidates.jsonl`` (one line per attempt, as it ends) and ``rounds.jsonl``; a rerun
+resumes after the last finished round.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from regnet.cli import ArgumentParser, int_in, run
+from regnet.core.atomic import write_text_atomic
+from regnet.core.inputs import InputError
+
+FEATURES = ("score", "rank_key", "view_antipodal", "lever", "offset", "height", "length", "volume",
+            "closing_points", "object_width", "grip_height", "approach_down", "object_depth")
+"""The per-candidate features :func:`candidate_features` returns, in this order."""
+
+
+def candidate_features(det, gripper) -> dict[str, np.ndarray]:
+    """Per grasp of a :class:`~regnet.pipeline.detector.Detections` ``det``, in the detector's world frame
+    (z up, table at z = 0), metres:
+
+    * ``score`` (P(y=1)), ``rank_key`` (the selection's key), ``view_antipodal`` (the authors' antipodal score
+      on the observed points);
+    * of the grasp's object (its capture label's kept points): ``height`` (highest point), ``length`` (the
+      longer side of its points' bounding rectangle in the table plane), ``volume`` (that rectangle times the
+      height);
+    * ``offset``: distance from the closing centre to the object's estimated centre of mass (its points'
+      mean in the table plane, half its height); ``lever``: the horizontal arm of gravity about the closing
+      axis, ``|(c_m - c) . unit(z x y)|``, the torque the fingers' friction must resist per newton of weight;
+    * ``closing_points``: object points between the fingers; ``object_width``: their extent along the
+      closing axis; ``object_depth``: their extent along the approach (how much finger they touch);
+      ``grip_height``: the closing centre's height over the object's; ``approach_down``: ``-approach_z``.
+    """
+    from regnet.geometry.rules import gripper_counts  # noqa: F401 - loads the kernels
+    from regnet.pipeline.selection import view_antipodal
+
+    cap = det.capture
+    g = det.grasps.transform(det.T_world_input)
+    n = len(g)
+    out = {k: np.zeros(n) for k in FEATURES}
+    if n == 0:
+        return out
+    out["score"] = np.asarray(g.scores, float)
+    out["rank_key"] = np.asarray(det.rank_keys if det.rank_keys is not None else g.scores, float)
+    out["view_antipodal"] = view_antipodal(cap.points, g, gripper)
+    closing = gripper.boxes()["closing"]
+    cc = g.closing_centers
+    for j in range(n):
+        P = cap.points[cap.labels == g.object_ids[j]]
+        if len(P) == 0:
+            continue
+        h = float(P[:, 2].max())
+        xy = P[:, :2] - P[:, :2].mean(axis=0)
+        ev, vec = np.linalg.eigh(xy.T @ xy)
+        ext = np.ptp(xy @ vec, axis=0)
+        com = np.array([*P[:, :2].mean(axis=0), 0.5 * h])
+        y = g.rotations[j][:, 1]
+        a = g.rotations[j][:, 0]
+        perp = np.cross([0.0, 0.0, 1.0], y)
+        r = com - cc[j]
+        local = (P - g.origins[j]) @ g.rotations[j]
+        inside = np.all((local > closing[0]) & (local < closing[1]), axis=1)
+        L = local[inside]
+        out["height"][j], out["length"][j], out["volume"][j] = h, float(ext.max()), float(ext[0] * ext[1] * h)
+        out["offset"][j] = float(np.linalg.norm(r))
+        out["lever"][j] = float(abs(r @ perp / np.linalg.norm(perp))) if np.linalg.norm(perp) > 1e-6 else 0.0
+        out["closing_points"][j] = float(inside.sum())
+        out["object_width"][j] = float(np.ptp(L[:, 1])) if len(L) else 0.0
+        out["object_depth"][j] = float(np.ptp(L[:, 0])) if len(L) else 0.0
+        out["grip_height"][j] = float(cc[j, 2] / max(h, 1e-3))
+        out["approach_down"][j] = float(-a[2])
+    return out
+
+
+def build_parser() -> ArgumentParser:
+    p = ArgumentParser(prog="python -m benchmarks.hold_study", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", help="run folder (created; a rerun with the same arguments resumes)")
+    p.add_argument("--analyse", nargs="+", metavar="DIR", help="analyse these run folders instead of running")
+    p.add_argument("--protocol", choices=("paper", "vgn", "single"), default="paper")
+    p.add_argument("--scene", choices=("pile", "packed"), default="pile", help="with --protocol vgn")
+    p.add_argument("--rounds", type=int_in(1, 100000), default=10)
+    p.add_argument("--candidates", type=int_in(2, 50), default=6, help="grasps executed per attempt (2 to 50, default 6)")
+    p.add_argument("--objects", default="ycb", help="object set (default ycb: training objects)")
+    p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
+    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=1000)
+    p.add_argument("--threads", type=int_in(0, 256), default=1)
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _collect(args) -> int:
+    from datagen.objects import ObjectError, make_object_set
+    from datagen.sim.clutter import ClutterConfig, RoundResult, run_round
+    from regnet.pipeline.detector import GraspDetector
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        objects = make_object_set(args.objects)
+    except ObjectError as e:
+        raise InputError(str(e)) from None
+    proto = f"vgn-{args.scene}" if args.protocol == "vgn" else args.protocol
+    cfg = ClutterConfig(protocol=proto, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run_cfg = {"clutter": cfg.to_dict(), "objects": args.objects, "weights": args.weights, "candidates": args.candidates}
+    cfg_path = out / "config.json"
+    if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(run_cfg)):
+        raise InputError(f"--out {out}: holds a run with other settings; use another folder")
+    write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
+    det = GraspDetector.from_pretrained(args.weights)
+    gripper = det.gripper
+    last: dict = {}
+
+    def predict(depth, intrinsics, rgb, gripper):
+        from datagen.sim.clutter import _cloud
+
+        pts, cols = _cloud(depth, intrinsics, rgb)
+        last["det"] = det(pts, cols)
+        return last["det"].grasps
+
+    done = set()
+    log = out / "rounds.jsonl"
+    if log.exists():
+        for line in log.read_text().splitlines():
+            try:
+                done.add(RoundResult.from_dict(json.loads(line)).index)
+            except (ValueError, KeyError, TypeError):
+                continue
+    from tqdm import tqdm
+
+    cache: dict = {}
+    with open(log, "a") as rfh, open(out / "candidates.jsonl", "a") as cfh:
+        for i in tqdm([i for i in range(args.rounds) if i not in done], disable=args.no_progress, unit="round"):
+            lines: list[str] = []
+
+            def on_candidates(k, img, T_wc, poses, outcomes, i=i):
+                f = candidate_features(last["det"], gripper)
+                rows = []
+                for j, o in enumerate(outcomes):
+                    row = {name: round(float(f[name][j]), 5) for name in FEATURES}
+                    row.update(rank=j, success=bool(o.success), reason=o.reason)
+                    rows.append(row)
+                lines.append(json.dumps({"round": i, "attempt": k, "candidates": rows}))
+
+            r = run_round(i, objects, predict, gripper, cfg, None, cache, args.candidates, on_candidates)
+            for line in lines:
+                cfh.write(line + "\n")
+            cfh.flush()
+            os.fsync(cfh.fileno())
+            rfh.write(json.dumps(r.to_dict()) + "\n")
+            rfh.flush()
+            os.fsync(rfh.fileno())
+    return 0
+
+
+def _load(dirs: list[str]) -> list[dict]:
+    rows = []
+    for d in dirs:
+        done = set()
+        rp = Path(d) / "rounds.jsonl"
+        if not rp.exists():
+            raise InputError(f"--analyse {d}: no rounds.jsonl (not a hold_study run)")
+        for line in rp.read_text().splitlines():
+            try:
+                done.add(json.loads(line)["index"])
+            except (ValueError, KeyError):
+                continue
+        for line in (Path(d) / "candidates.jsonl").read_text().splitlines():
+            try:
+                a = json.loads(line)
+            except ValueError:
+                continue
+            if a["round"] in done:  # candidates of a round cut by an interruption are left out
+                a["run"] = d
+                rows.append(a)
+    return rows
+
+
+def _logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iters: int = 50) -> np.ndarray:
+    """Weights (with a bias last) of an L2-regularised logistic regression, by Newton's method."""
+    A = np.column_stack([X, np.ones(len(X))])
+    w = np.zeros(A.shape[1])
+    R = l2 * np.eye(A.shape[1])
+    R[-1, -1] = 1e-3  # a class seen alone keeps the bias finite
+    for _ in range(iters):
+        p = 1.0 / (1.0 + np.exp(-np.clip(A @ w, -30.0, 30.0)))
+        H = A.T @ (A * (p * (1 - p))[:, None]) + R
+        w -= np.linalg.solve(H, A.T @ (p - y) + R @ w)
+    return w
+
+
+def _matrix(attempts: list[dict], names=FEATURES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidates' features ``(m, F)``, labels ``(m,)`` and attempt index ``(m,)``."""
+    X, y, a = [], [], []
+    for k, att in enumerate(attempts):
+        for c in att["candidates"]:
+            X.append([c[n] for n in names])
+            y.append(float(c["success"]))
+            a.append(k)
+    return np.asarray(X, float), np.asarray(y), np.asarray(a)
+
+
+def first_success(attempts: list[dict], key) -> float:
+    """Share of attempts whose candidate with the highest ``key(candidate)`` held (ties: the detector's order)."""
+    won = 0
+    for att in attempts:
+        best = max(att["candidates"], key=lambda c: (key(c), -c["rank"]))
+        won += best["success"]
+    return 100.0 * won / max(1, len(attempts))
+
+
+def analyse(dirs: list[str], folds: int = 5) -> str:
+    rows = [a for a in _load(dirs) if len(a["candidates"]) >= 2]
+    if not rows:
+        raise InputError("--analyse: no attempt with two or more executed candidates")
+    lines = [f"{len(rows)} attempts with >= 2 executed candidates, "
+             f"{sum(len(a['candidates']) for a in rows)} candidates executed", "",
+             "| ranking of the first K | first grasp held % |", "|---|---|"]
+    lines.append(f"| the detector's order | {first_success(rows, lambda c: -c['rank']):.1f} |")
+    lines.append(f"| oracle (any of the K held) | {100.0 * np.mean([any(c['success'] for c in a['candidates']) for a in rows]):.1f} |")
+    for name in FEATURES:
+        for sign in (1, -1):
+            v = first_success(rows, lambda c, n=name, s=sign: s * c[n])
+            lines.append(f"| {'highest' if sign > 0 else 'lowest'} {name} | {v:.1f} |")
+    # logistic model, cross-validated by round (every attempt of a round in the same fold)
+    rounds = sorted({(a["run"], a["round"]) for a in rows})
+    fold_of = {r: k % folds for k, r in enumerate(rounds)}
+    X, y, att = _matrix(rows)
+    mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
+    Z = (X - mu) / sd
+    won, n_att = 0, 0
+    for f in range(folds):
+        test = np.array([fold_of[(rows[k]["run"], rows[k]["round"])] == f for k in att])
+        if not test.any() or test.all():
+            continue
+        w = _logistic(Z[~test], y[~test])
+        p = np.column_stack([Z[test], np.ones(test.sum())]) @ w
+        for k in np.unique(att[test]):
+            m = att[test] == k
+            order = np.lexsort((np.arange(m.sum()), -p[m]))
+            won += y[test][m][order[0]]
+            n_att += 1
+    lines.append(f"| logistic model of all features, {folds}-fold by round | {100.0 * won / max(1, n_att):.1f} |")
+    w = _logistic(Z, y)
+    lines += ["", "Logistic weights (standardised features, all data): " +
+              ", ".join(f"{n} {v:+.2f}" for n, v in zip(FEATURES, w[:-1]))]
+    held = y.mean() * 100
+    lines.append(f"Candidates held: {held:.1f}%; the detector's first: "
+                 f"{100.0 * np.mean([a['candidates'][0]['success'] for a in rows]):.1f}%")
+    return "\n".join(lines)
+
+
+def _main(args) -> int:
+    if args.analyse:
+        print(analyse(args.analyse))
+        return 0
+    if not args.out:
+        raise InputError("--out is required (or --analyse DIR ...)")
+    return _collect(args)
+
+
+def main(argv=None) -> int:
+    return run(build_parser(), argv, _main)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
