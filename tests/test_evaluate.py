@@ -89,6 +89,10 @@ def test_top_k_metrics_follow_the_ranked_order():
     assert (t.top_mesh_checked, t.top1_scene_free, t.top1_mesh_free, t.top1_success, t.topk_mesh_free) == (1, 1, 0, 0, 0)
     t = check_top(r, scene, normals, g, collider=FakeCollider(0.1))  # B's mesh hit: A still succeeds
     assert (t.top1_mesh_free, t.top1_success, t.topk_mesh_free, t.topk_success) == (1, 1, 1, 1)
+    # every returned grasp is mesh-checked, also beyond the first k: with k = 1 B still counts
+    t = check_top(r, scene, normals, g, collider=FakeCollider(0.1), k=1)
+    assert (t.topk_grasps, t.returned_grasps, t.returned_mesh_free) == (1, 2, 1)
+    assert t.metrics()["returned_mesh_collision_free"] == 0.5
     # a view without grasps counts in the denominator of every top-1 figure
     total = check_top(r, scene, normals, g)
     total.add(check_top(r[:0], scene, normals, g))

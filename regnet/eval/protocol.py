@@ -92,6 +92,8 @@ class Tally:
     topk_mesh_free: int = 0
     topk_antipodal: float = 0.0
     topk_success: int = 0
+    returned_grasps: int = 0  # every grasp post-processing returned, where the mesh check ran
+    returned_mesh_free: int = 0
 
     def add(self, o: "Tally") -> None:
         for f in fields(self):
@@ -113,6 +115,7 @@ class Tally:
             if self.top_mesh_checked:
                 out["top1_mesh_collision_free"] = self.top1_mesh_free / v
                 out[f"top{TOP_K}_mesh_collision_free"] = self.topk_mesh_free / k
+                out["returned_mesh_collision_free"] = self.returned_mesh_free / max(1, self.returned_grasps)
         return out
 
 
@@ -164,7 +167,8 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
     antipodal score counts 0 when they collide (as the paper's figure); with a
     ``collider`` they are also checked against the meshes, and a success is
     mesh-collision-free (else scene-collision-free) with antipodal score >=
-    :data:`SUCCESS_ANTIPODAL`.
+    :data:`SUCCESS_ANTIPODAL`, and every returned grasp, not only the first ``k``, is checked against the
+    meshes (``returned_mesh_collision_free``: what a robot that retries down the list meets).
     """
     from ..geometry.rules import antipodal_scores, fingertips_above_table, hand_free
 
@@ -182,6 +186,8 @@ def check_top(ranked: GraspSet, scene_points: np.ndarray, scene_normals: np.ndar
     t.top1_success, t.topk_success = int(success[0]), int(success.sum())
     if mesh is not None:
         t.top1_mesh_free, t.topk_mesh_free = int(mesh[0]), int(mesh.sum())
+        rest = mesh_free(collider, ranked[k:]) if len(ranked) > k else []
+        t.returned_grasps, t.returned_mesh_free = len(ranked), int(mesh.sum() + sum(rest))
     return t
 
 
