@@ -264,7 +264,8 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
             order = np.lexsort((np.arange(m.sum()), -p[m]))
             won += y[test][m][order[0]]
             n_att += 1
-    lines.append(f"| logistic model of all features, {folds}-fold by round | {100.0 * won / max(1, n_att):.1f} |")
+    cv = f"{100.0 * won / n_att:.1f}" if n_att else "n/a (one round)"
+    lines.append(f"| logistic model of all features, {folds}-fold by round | {cv} |")
     w = _logistic(Z, y)
     lines += ["", "Logistic weights (standardised features, all data): " +
               ", ".join(f"{n} {v:+.2f}" for n, v in zip(FEATURES, w[:-1]))]
