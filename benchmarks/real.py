@@ -13,11 +13,13 @@ settings of ``python -m regnet.infer``:
 * ``objects`` / ``objects_grasped``: clusters found, and how many have a grasp;
 * ``tips_above_plane``: share of grasps whose fingertips stay above the plane;
 * ``first_good`` (issue #22's good first grasp): the first grasp closes on an object (as ``on_objects``), its
-  fingertips stay above the plane, no full-resolution point lies in its palm or fingers, and its antipodal
+  fingertips stay above the plane, its hand does not collide (as ``hand_collisions``), and its antipodal
   score on the capture's points and normals (``first_antipodal``) is at least 0.5;
 * ``hand_collisions``: grasps whose palm or fingers hold a point of the
   **full-resolution** capture (the detector checks the voxel grid: this is an
-  independent check, table, walls and robot included);
+  independent check, walls and robot included) or reach below the support plane; the table is judged as
+  its plane, as the detector judges it (``regnet.pipeline.postprocess.view_rule``): its points within the
+  capture's 6 mm band are its depth noise, not obstacles (before 2026-12-18 they counted);
 * ``seconds``: the library call (after loading), and ``command_seconds``: the
   whole ``python -m regnet.infer`` command in a fresh process (``--command``).
 
@@ -81,7 +83,6 @@ def first_grasp_good(grasps, capture, full_points, gripper, no_table: bool = Fal
     above the plane (skipped with ``no_table``), no point of ``full_points`` (the full-resolution capture,
     world frame) lies in its palm or fingers, and its antipodal score on the capture's points and normals is
     at least :data:`GOOD_ANTIPODAL`. Returns ``(good, antipodal score)``; ``(False, 0.0)`` without grasps."""
-    from regnet.geometry import HAND_BOXES
     from regnet.geometry.rules import fingertips_above_table, gripper_counts
     from regnet.pipeline.selection import view_antipodal
 
@@ -90,10 +91,25 @@ def first_grasp_good(grasps, capture, full_points, gripper, no_table: bool = Fal
     first = grasps[:1]
     obj = gripper_counts(capture.points[capture.labels > 0], first, gripper, ("closing",))["closing"][0]
     other = gripper_counts(capture.points[capture.labels <= 0], first, gripper, ("closing",))["closing"][0]
-    hand = sum(int(v[0]) for v in gripper_counts(full_points, first, gripper, HAND_BOXES).values())
+    hand = hand_collides(first, capture, full_points, gripper, no_table)[0]
     tips = True if no_table else bool(fingertips_above_table(first, gripper)[0])
     anti = float(view_antipodal(capture.points, first, gripper)[0])
-    return bool(obj > other and tips and hand == 0 and anti >= GOOD_ANTIPODAL), anti
+    return bool(obj > other and tips and not hand and anti >= GOOD_ANTIPODAL), anti
+
+
+def hand_collides(grasps, capture, full_points, gripper, no_table: bool = False):
+    """``(n,)`` bool: the grasp's palm or fingers hold a point of ``full_points`` (the full-resolution capture
+    in the world frame, in the order of ``capture.point_labels``) other than the table's, or reach below the
+    support plane (``hand_collisions`` of the module docstring)."""
+    from regnet.geometry import HAND_BOXES
+    from regnet.geometry.rules import gripper_counts, hand_above_table
+    from regnet.pipeline.capture import TABLE
+
+    obstacles = full_points[capture.point_labels != TABLE]
+    hit = sum(gripper_counts(obstacles, grasps, gripper, HAND_BOXES).values()) > 0
+    if not no_table:
+        hit |= ~hand_above_table(grasps, gripper)
+    return hit
 
 
 def measure(det: GraspDetector, cap: dict, args) -> dict:
@@ -101,7 +117,6 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
     import numpy as np
 
     from regnet.io.clouds import cloud_from_depth, read_cloud
-    from regnet.geometry import HAND_BOXES
     from regnet.geometry.rules import fingertips_above_table, gripper_counts
 
     if "depth" in cap:
@@ -127,8 +142,7 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
         row["tips_above_plane"] = (round(float(fingertips_above_table(gs, det.gripper).mean()), 4)
                                    if not no_table else None)
         full = pts[np.isfinite(pts).all(axis=1)] @ res.T_world_input[:3, :3].T + res.T_world_input[:3, 3]
-        hand = gripper_counts(full, gs, det.gripper, HAND_BOXES)
-        row["hand_collisions"] = int((sum(hand.values()) > 0).sum())
+        row["hand_collisions"] = int(hand_collides(gs, cp, full, det.gripper, no_table).sum())
         row["first_good"], anti = first_grasp_good(gs, cp, full, det.gripper, no_table)
         row["first_antipodal"] = round(anti, 3)
     if args.command:

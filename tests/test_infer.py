@@ -590,3 +590,13 @@ def test_benchmarks_real_first_grasp_test_passes_a_known_grasp_and_fails_it_move
     aside[0, :2, 3] += 0.2  # over bare table: nothing between the fingers
     assert not first_grasp_good(GraspSet.from_poses(aside, widths=g.width, gripper=g), cap, s["points"], g)[0]
     assert first_grasp_good(GraspSet.empty(g), cap, s["points"], g) == (False, 0.0)
+    # the table is judged as its plane: a hand below it collides even with the table's points left out
+    from benchmarks.real import hand_collides
+
+    from regnet.geometry import hand_lowest_z
+
+    low = aside.copy()  # over bare table, the hand's lowest corner 1 cm into it: only the plane can tell
+    low[0, 2, 3] -= hand_lowest_z(GraspSet.from_poses(aside, gripper=g), g)[0] + 0.01
+    both = GraspSet.from_poses(np.concatenate([s["grasp_poses"][:1], low]), widths=g.width, gripper=g)
+    np.testing.assert_array_equal(hand_collides(both, cap, s["points"], g), [False, True])
+    np.testing.assert_array_equal(hand_collides(both, cap, s["points"], g, no_table=True), [False, False])
