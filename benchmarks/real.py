@@ -19,7 +19,7 @@ settings of ``python -m regnet.infer``:
   **full-resolution** capture (the detector checks the voxel grid: this is an
   independent check, walls and robot included) or reach below the support plane; the table is judged as
   its plane, as the detector judges it (``regnet.pipeline.postprocess.view_rule``): its points within the
-  capture's 6 mm band are its depth noise, not obstacles (before 2026-12-18 they counted);
+  capture's 6 mm band are its depth noise, not obstacles (before 2026-12-17 they counted);
 * ``seconds``: the library call (after loading), and ``command_seconds``: the
   whole ``python -m regnet.infer`` command in a fresh process (``--command``).
 

@@ -82,7 +82,7 @@ class PostprocessConfig:
     max_backoff: float = 0.03
     """Step 2: a grasp whose hand reaches below the table is moved back along its approach until every hand
     corner is :data:`BACKOFF_CLEARANCE` above it, when that takes at most this far, metres (0: such grasps
-    are dropped, as before 2026-12-18)."""
+    are dropped, as before 2026-12-17)."""
     selection: SelectionConfig | None = SelectionConfig()
     """The selection checks' settings, or None for the network's order (the key is then the score)."""
 
