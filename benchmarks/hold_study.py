@@ -47,13 +47,13 @@ def candidate_features(det, gripper) -> dict[str, np.ndarray]:
       height);
     * ``offset``: distance from the closing centre to the object's estimated centre of mass (its points'
       mean in the table plane, half its height); ``lever``: the horizontal arm of gravity about the closing
-      axis, ``|(c_m - c) . unit(z x y)|``, the torque the fingers' friction must resist per newton of weight;
+      axis (:func:`regnet.pipeline.selection.gravity_levers`), the torque the fingers' friction must resist
+      per newton of weight;
     * ``closing_points``: object points between the fingers; ``object_width``: their extent along the
       closing axis; ``object_depth``: their extent along the approach (how much finger they touch);
       ``grip_height``: the closing centre's height over the object's; ``approach_down``: ``-approach_z``.
     """
-    from regnet.geometry.rules import gripper_counts  # noqa: F401 - loads the kernels
-    from regnet.pipeline.selection import view_antipodal
+    from regnet.pipeline.selection import gravity_levers, view_antipodal
 
     cap = det.capture
     g = det.grasps.transform(det.T_world_input)
@@ -64,6 +64,7 @@ def candidate_features(det, gripper) -> dict[str, np.ndarray]:
     out["score"] = np.asarray(g.scores, float)
     out["rank_key"] = np.asarray(det.rank_keys if det.rank_keys is not None else g.scores, float)
     out["view_antipodal"] = view_antipodal(cap.points, g, gripper)
+    out["lever"] = gravity_levers(g, cap.points, cap.labels)
     closing = gripper.boxes()["closing"]
     cc = g.closing_centers
     for j in range(n):
@@ -75,16 +76,13 @@ def candidate_features(det, gripper) -> dict[str, np.ndarray]:
         ev, vec = np.linalg.eigh(xy.T @ xy)
         ext = np.ptp(xy @ vec, axis=0)
         com = np.array([*P[:, :2].mean(axis=0), 0.5 * h])
-        y = g.rotations[j][:, 1]
         a = g.rotations[j][:, 0]
-        perp = np.cross([0.0, 0.0, 1.0], y)
         r = com - cc[j]
         local = (P - g.origins[j]) @ g.rotations[j]
         inside = np.all((local > closing[0]) & (local < closing[1]), axis=1)
         L = local[inside]
         out["height"][j], out["length"][j], out["volume"][j] = h, float(ext.max()), float(ext[0] * ext[1] * h)
         out["offset"][j] = float(np.linalg.norm(r))
-        out["lever"][j] = float(abs(r @ perp / np.linalg.norm(perp))) if np.linalg.norm(perp) > 1e-6 else 0.0
         out["closing_points"][j] = float(inside.sum())
         out["object_width"][j] = float(np.ptp(L[:, 1])) if len(L) else 0.0
         out["object_depth"][j] = float(np.ptp(L[:, 0])) if len(L) else 0.0

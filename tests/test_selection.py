@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from regnet.geometry.rules import antipodal_scores
-from regnet.geometry import GraspSet, GripperConfig
+from regnet.geometry import GraspSet, GripperConfig, grasp_pose
 from regnet.pipeline.capture import PreparedCapture
 from regnet.pipeline.postprocess import NetworkPass, PostprocessConfig, postprocess
 from regnet.pipeline.selection import (SelectionConfig, angular_spacing, hand_samples, hidden_fraction, select,
@@ -250,3 +250,45 @@ def test_postprocess_config_refuses_bad_values(kw):
     assert PostprocessConfig(keep_threshold=0.1, fallback_threshold=0.2).network_threshold == 0.1
     assert PostprocessConfig(keep_threshold=0.5, fallback_threshold=0.2, last_resort=False).tiers
     assert not PostprocessConfig(fallback_threshold=None, last_resort=False).tiers
+
+
+def test_gravity_lever_is_the_horizontal_arm_about_the_closing_axis():
+    from regnet.pipeline.selection import SelectionConfig, SelectionFeatures, gravity_levers, rank
+
+    g = GripperConfig()
+    # a bar of points along x from 0 to 0.2 m, 2 cm tall (object 1), and a cube far away (object 2)
+    bar = np.stack(np.meshgrid(np.linspace(0, 0.2, 41), np.linspace(-0.01, 0.01, 5), np.linspace(0, 0.02, 5)),
+                   -1).reshape(-1, 3)
+    cube = np.random.default_rng(0).uniform(-0.02, 0.02, (200, 3)) + [1.0, 1.0, 0.02]
+    pts, labels = np.concatenate([bar, cube]), np.r_[np.ones(len(bar), int), np.full(len(cube), 2)]
+    down = np.array([0.0, 0.0, -1.0])
+
+    def pose(centre, closing):
+        y = np.asarray(closing, float) / np.linalg.norm(closing)
+        R = np.stack([down, y, np.cross(down, y)], axis=1)
+        return grasp_pose(np.asarray(centre, float) - down * g.closing_center_offset, R)
+
+    # closing across the bar 2 cm from its end: arm 8 cm; along the bar: arm 0 (its centre line); beside the
+    # bar's middle, 3 cm off its axis, the closing axis at 45 degrees: the brute-force projection
+    T = np.stack([pose([0.02, 0.0, 0.01], [0, 1, 0]), pose([0.02, 0.0, 0.01], [1, 0, 0]),
+                  pose([0.1, 0.03, 0.01], [1, 1, 0]), pose([1.0, 1.0, 0.02], [0, 1, 0])])
+    gs = GraspSet.from_poses(T, scores=[0.9, 0.8, 0.7, 0.6], object_ids=np.array([1, 1, 1, 2]), gripper=g)
+    com = np.array([0.1, 0.0, 0.01])
+    u = [np.cross([0, 0, 1.0], gs.rotations[i][:, 1]) for i in range(4)]
+    want = [abs((com - gs.closing_centers[i]) @ u[i] / np.linalg.norm(u[i])) for i in range(3)]
+    got = gravity_levers(gs, pts, labels)
+    np.testing.assert_allclose(got[:3], want, atol=1e-9)
+    assert got[0] == pytest.approx(0.08, abs=1e-9) and got[1] == pytest.approx(0.0, abs=1e-9)
+    assert got[3] < 0.005  # the cube grasped at its centre
+    # a vertical closing axis: gravity has no torque about it
+    side = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # approach +x, closing +z
+    v = GraspSet.from_poses(grasp_pose(np.array([0.0, 0.0, 0.01]), side)[None], object_ids=1, gripper=g)
+    assert gravity_levers(v, pts, labels)[0] == 0.0
+    # rank demotes the long lever: grasp 0 (8 cm) falls behind grasp 1 although it scores higher
+    feats = SelectionFeatures(np.ones(4), None, got)
+    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0))
+    assert r.grasps.scores.tolist() == [0.8, 0.7, 0.6, 0.9] and r.passed.tolist() == [True, True, True, False]
+    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0, max_lever=None))
+    assert r.grasps.scores.tolist() == [0.9, 0.8, 0.7, 0.6]
+    with pytest.raises(ValueError, match="max_lever"):
+        SelectionConfig(max_lever=0.0)

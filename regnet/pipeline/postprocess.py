@@ -328,7 +328,8 @@ def finish(grasps: GraspSet, capture: PreparedCapture, points: np.ndarray, gripp
     sel = cfg.selection
     if sel is not None:
         if features is None:
-            features = selection_features(grasps, points, gripper, T_world_camera, sel, normal_points=capture.points)
+            features = selection_features(grasps, points, gripper, T_world_camera, sel, normal_points=capture.points,
+                                          normal_labels=capture.labels)
         ranked = rank(grasps, features, sel)
         st["selection_passed"] = int(ranked.passed.sum())
     else:

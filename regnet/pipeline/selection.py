@@ -15,9 +15,16 @@ camera they were seen from, decide which grasps go first:
   from the capture (:func:`view_antipodal`), at least
   :attr:`SelectionConfig.min_antipodal`.
 
+* **short lever** (where the objects are known, z up): the horizontal arm of
+  gravity about the closing axis, from the object's estimated centre of mass
+  (its observed points' mean in the table plane, half its height), at most
+  :attr:`SelectionConfig.max_lever` (:func:`gravity_levers`). The fingers'
+  friction must resist that torque; executed in MuJoCo, grasps far from the
+  centre of a hammer, a drill or a long bottle slip out during the lift.
+
 The grasps are then ranked by a key that mixes the network's score with the
 antipodal score in view, ``(1 - w) * score + w * view_antipodal`` with
-``w`` = :attr:`SelectionConfig.antipodal_weight`, and grasps that fail either
+``w`` = :attr:`SelectionConfig.antipodal_weight`, and grasps that fail a
 check keep their place in the output but are demoted: their key is multiplied
 by :attr:`SelectionConfig.demote` (0.5). The key is returned beside the grasps
 (:class:`Ranked`); their score stays the network's P(y=1). :func:`rank` is
@@ -44,8 +51,8 @@ from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import HAND_BOXES, GripperConfig
 from ..geometry.rules import antipodal_from_crop, closing_crop, estimate_normals
 
-__all__ = ["MAX_CELLS", "Ranked", "SelectionConfig", "SelectionFeatures", "angular_spacing", "hand_samples",
-           "hidden_fraction", "rank", "select", "selection_features", "view_antipodal"]
+__all__ = ["MAX_CELLS", "Ranked", "SelectionConfig", "SelectionFeatures", "angular_spacing", "gravity_levers",
+           "hand_samples", "hidden_fraction", "rank", "select", "selection_features", "view_antipodal"]
 
 MAX_CELLS = 4_000_000
 """Most cells of :func:`hidden_fraction`'s depth buffer (16 MB)."""
@@ -61,6 +68,10 @@ class SelectionConfig:
     """Smallest antipodal score of the grasp on the observed points (the authors' score, in [0, 1])."""
     demote: float = 0.5
     """Factor on the ranking key of a grasp that fails a check, in [0, 1)."""
+    max_lever: float | None = 0.05
+    """Longest horizontal arm of gravity about the closing axis (:func:`gravity_levers`), metres; None: no such
+    check. Chosen on executed grasps of the training objects (``benchmarks.hold_study``, docs/simulation.md):
+    3-6 cm did equally well, 5 cm is the middle."""
     antipodal_weight: float = 0.5
     """Weight ``w`` of the antipodal score in view in the ranking key ``(1 - w) * score + w * view antipodal``,
     in [0, 1] (0: the network's score alone)."""
@@ -86,6 +97,8 @@ class SelectionConfig:
             raise ValueError(f"margin must be a finite number >= 0, got {self.margin!r}")
         if not (np.isfinite(self.cell_factor) and self.cell_factor > 0.0):
             raise ValueError(f"cell_factor must be > 0, got {self.cell_factor!r}")
+        if self.max_lever is not None and not (np.isfinite(self.max_lever) and self.max_lever > 0.0):
+            raise ValueError(f"max_lever must be > 0 or None, got {self.max_lever!r}")
         if not (np.isfinite(self.normal_radius) and self.normal_radius > 0.0):
             raise ValueError(f"normal_radius must be > 0, got {self.normal_radius!r}")
         if int(self.samples) < 2 or int(self.normal_neighbours) < 3:
@@ -200,6 +213,33 @@ def view_antipodal(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig,
     return antipodal_from_crop(crop, normals, grasps)
 
 
+def gravity_levers(grasps: GraspSet, points: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``(n,)`` each grasp's gravity lever, metres: the horizontal arm of its object's weight about the
+    closing axis, ``|(c_m - c) . u|`` with ``c`` the closing centre and ``u`` the unit horizontal
+    direction across the closing axis (``z x y``; 0 for a vertical closing axis, about which gravity has no
+    torque). The object is the grasp's ``object_ids`` among the ``labels`` ``(N,)`` of the observed
+    ``points`` ``(N, 3)`` (z up, the table at z = 0: the detector's world frame); its centre of mass ``c_m``
+    is estimated as its points' mean in the table plane at half its height. A grasp whose object has no
+    point gets 0."""
+    n = len(grasps)
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    ids = grasps.object_ids
+    y = grasps.rotations[:, :, 1]
+    u = np.stack([-y[:, 1], y[:, 0], np.zeros(n)], axis=1)  # z x y
+    norm = np.linalg.norm(u, axis=1)
+    for k in np.unique(ids):
+        P = points[labels == k]
+        if len(P) == 0:
+            continue
+        m = ids == k
+        com = np.array([*P[:, :2].mean(axis=0), 0.5 * float(P[:, 2].max())])
+        r = com - grasps.closing_centers[m]
+        out[m] = np.where(norm[m] > 1e-9, np.abs(np.einsum("ij,ij->i", r, u[m])) / np.maximum(norm[m], 1e-9), 0.0)
+    return out
+
+
 class Ranked(NamedTuple):
     """Grasps in ranking order, best first, with their ranking keys (:func:`rank`)."""
 
@@ -220,12 +260,16 @@ class SelectionFeatures(NamedTuple):
     hidden: np.ndarray | None
     """``(n,)`` share of the hand's samples behind the observed surface (:func:`hidden_fraction`), or
     None where the camera is unknown (the seen-free check is then skipped)."""
+    lever: np.ndarray | None = None
+    """``(n,)`` the gravity lever (:func:`gravity_levers`), metres, or None where the objects are not known
+    (the lever check is then skipped)."""
 
 
 def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig,
                        T_points_camera: np.ndarray | None, cfg: SelectionConfig = SelectionConfig(),
-                       cell: float | None = None, normal_points: np.ndarray | None = None) -> SelectionFeatures:
-    """The two checks' measurements of ``grasps`` (arguments as :func:`select`; of ``cfg`` only the
+                       cell: float | None = None, normal_points: np.ndarray | None = None,
+                       normal_labels: np.ndarray | None = None) -> SelectionFeatures:
+    """The checks' measurements of ``grasps`` (arguments as :func:`select`; of ``cfg`` only the
     measuring settings count: margin, cell_factor, samples, normal_radius, normal_neighbours)."""
     npts = points if normal_points is None else normal_points
     anti = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours)
@@ -233,25 +277,29 @@ def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperCon
     if T_points_camera is not None:
         hidden = hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
                                  cfg.cell_factor)
-    return SelectionFeatures(anti, hidden)
+    lever = None if normal_labels is None else gravity_levers(grasps, npts, normal_labels)
+    return SelectionFeatures(anti, hidden, lever)
 
 
 def rank(grasps: GraspSet, features: SelectionFeatures,
          cfg: SelectionConfig = SelectionConfig()) -> Ranked:
     """The grasps ordered by the ranking key, best first: ``(1 - w) * score + w * view antipodal``
     (``w`` = ``cfg.antipodal_weight``), times ``cfg.demote`` for those that fail a check
-    (``view antipodal < cfg.min_antipodal``, or ``hidden > cfg.max_hidden``); ties keep the input order.
+    (``view antipodal < cfg.min_antipodal``, ``hidden > cfg.max_hidden``, or ``lever > cfg.max_lever``);
+    ties keep the input order.
 
     Returns:
         :class:`Ranked` ``(grasps, rank_keys, passed)``: the grasps sorted best first (scores unchanged),
         their keys, and whether each passed both checks, in that order.
     """
-    anti, hidden = features
-    if len(anti) != len(grasps) or (hidden is not None and len(hidden) != len(grasps)):
+    anti, hidden, lever = features
+    if len(anti) != len(grasps) or any(f is not None and len(f) != len(grasps) for f in (hidden, lever)):
         raise ValueError(f"features of {len(anti)} grasps for {len(grasps)} grasps")
     ok = anti >= cfg.min_antipodal
     if hidden is not None:
         ok &= hidden <= cfg.max_hidden
+    if lever is not None and cfg.max_lever is not None:
+        ok &= lever <= cfg.max_lever
     key = (1.0 - cfg.antipodal_weight) * grasps.scores + cfg.antipodal_weight * anti
     keys = np.where(ok, key, key * cfg.demote)
     order = np.argsort(-keys, kind="stable")
@@ -260,7 +308,7 @@ def rank(grasps: GraspSet, features: SelectionFeatures,
 
 def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_points_camera: np.ndarray | None,
            cfg: SelectionConfig = SelectionConfig(), cell: float | None = None,
-           normal_points: np.ndarray | None = None) -> Ranked:
+           normal_points: np.ndarray | None = None, normal_labels: np.ndarray | None = None) -> Ranked:
     """The grasps ordered by the ranking key (the module's docstring), best first: :func:`rank` of their
     :func:`selection_features`.
 
@@ -275,10 +323,14 @@ def select(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig, T_point
             ray spacing of ``points``).
         normal_points: the cloud for the normals and antipodal score (default ``points``; a
             voxel-downsampled copy is faster on large captures).
+        normal_labels: ``(len(normal_points),)`` the object id of each of those points (the capture's
+            labels), matching the grasps' ``object_ids``, in a frame with z up and the table at z = 0: the
+            lever check's objects (None: that check is skipped).
 
     Returns:
         :class:`Ranked`, as :func:`rank`.
     """
     if len(grasps) == 0:
         return Ranked(grasps, np.zeros(0), np.zeros(0, dtype=bool))
-    return rank(grasps, selection_features(grasps, points, gripper, T_points_camera, cfg, cell, normal_points), cfg)
+    return rank(grasps, selection_features(grasps, points, gripper, T_points_camera, cfg, cell, normal_points,
+                                           normal_labels), cfg)
