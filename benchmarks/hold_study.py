@@ -160,7 +160,8 @@ def _collect(args) -> int:
                 rows = []
                 for j, o in enumerate(outcomes):
                     row = {name: round(float(f[name][j]), 5) for name in FEATURES}
-                    row.update(rank=j, success=bool(o.success), reason=o.reason)
+                    row.update(rank=j, success=bool(o.success), reason=o.reason,
+                               object=int(last["det"].grasps.object_ids[j]))
                     rows.append(row)
                 lines.append(json.dumps({"round": i, "attempt": k, "candidates": rows}))
 
@@ -231,6 +232,12 @@ def first_success(attempts: list[dict], key) -> float:
     return 100.0 * won / max(1, len(attempts))
 
 
+def _object(c: dict):
+    """A candidate's object in its attempt: its capture id (runs before 2026-12-17 22:10 lack it: the object's
+    measured height, length and volume, the same for every grasp on it)."""
+    return c["object"] if "object" in c else (c["height"], c["length"], c["volume"])
+
+
 def analyse(dirs: list[str], folds: int = 5) -> str:
     rows = [a for a in _load(dirs) if len(a["candidates"]) >= 2]
     if not rows:
@@ -244,6 +251,17 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
         for sign in (1, -1):
             v = first_success(rows, lambda c, n=name, s=sign: s * c[n])
             lines.append(f"| {'highest' if sign > 0 else 'lowest'} {name} | {v:.1f} |")
+    # the same rankings among the candidates on the first grasp's object only: a better grasp, not another object
+    same = [dict(a, candidates=[c for c in a["candidates"] if _object(c) == _object(a["candidates"][0])]) for a in rows]
+    same = [a for a in same if len(a["candidates"]) >= 2]
+    if same:
+        lines.append(f"| on the first grasp's object only ({len(same)} attempts): the detector's order / oracle / "
+                     f"lowest lever | {first_success(same, lambda c: -c['rank']):.1f} / "
+                     f"{100.0 * np.mean([any(c['success'] for c in a['candidates']) for a in same]):.1f} / "
+                     f"{first_success(same, lambda c: -c['lever']):.1f} |")
+    for L in (0.03, 0.05, 0.08):
+        v = first_success(rows, lambda c, L=L: c["rank_key"] * (0.5 if c["lever"] > L else 1.0))
+        lines.append(f"| the ranking key, halved where the lever exceeds {100 * L:.0f} cm | {v:.1f} |")
     # logistic model, cross-validated by round (every attempt of a round in the same fold)
     rounds = sorted({(a["run"], a["round"]) for a in rows})
     fold_of = {r: k % folds for k, r in enumerate(rounds)}
