@@ -1,7 +1,7 @@
 """Grasp selection: which of the network's grasps a robot should try first.
 
 The network's score (the RN's P(y=1)) knows only the sampled input cloud.
-Two checks against the capture itself, both from the observed points and the
+Checks against the capture itself, from the observed points and the
 camera they were seen from, decide which grasps go first:
 
 * **seen-free hand**: every sample of the palm and fingers lies in space the
