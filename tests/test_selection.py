@@ -286,9 +286,10 @@ def test_gravity_lever_is_the_horizontal_arm_about_the_closing_axis():
     assert gravity_levers(v, pts, labels)[0] == 0.0
     # rank demotes the long lever: grasp 0 (8 cm) falls behind grasp 1 although it scores higher
     feats = SelectionFeatures(np.ones(4), None, got)
-    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0))
+    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0, max_lever=0.05))
     assert r.grasps.scores.tolist() == [0.8, 0.7, 0.6, 0.9] and r.passed.tolist() == [True, True, True, False]
-    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0, max_lever=None))
+    assert SelectionConfig().max_lever is None  # off by default (docs/simulation.md)
+    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0))
     assert r.grasps.scores.tolist() == [0.9, 0.8, 0.7, 0.6]
     with pytest.raises(ValueError, match="max_lever"):
         SelectionConfig(max_lever=0.0)

@@ -15,12 +15,13 @@ camera they were seen from, decide which grasps go first:
   from the capture (:func:`view_antipodal`), at least
   :attr:`SelectionConfig.min_antipodal`.
 
-* **short lever** (where the objects are known, z up): the horizontal arm of
-  gravity about the closing axis, from the object's estimated centre of mass
-  (its observed points' mean in the table plane, half its height), at most
-  :attr:`SelectionConfig.max_lever` (:func:`gravity_levers`). The fingers'
-  friction must resist that torque; executed in MuJoCo, grasps far from the
-  centre of a hammer, a drill or a long bottle slip out during the lift.
+* **short lever** (opt-in, :attr:`SelectionConfig.max_lever`; where the
+  objects are known, z up): the horizontal arm of gravity about the closing
+  axis, from the object's estimated centre of mass (its observed points' mean
+  in the table plane, half its height; :func:`gravity_levers`). The fingers'
+  friction must resist that torque; executed in MuJoCo, grasps on a hammer's
+  handle slip out during the lift. Off by default: it did not carry over from
+  the training objects to the novel ones (docs/simulation.md).
 
 The grasps are then ranked by a key that mixes the network's score with the
 antipodal score in view, ``(1 - w) * score + w * view_antipodal`` with
@@ -68,10 +69,12 @@ class SelectionConfig:
     """Smallest antipodal score of the grasp on the observed points (the authors' score, in [0, 1])."""
     demote: float = 0.5
     """Factor on the ranking key of a grasp that fails a check, in [0, 1)."""
-    max_lever: float | None = 0.05
-    """Longest horizontal arm of gravity about the closing axis (:func:`gravity_levers`), metres; None: no such
-    check. Chosen on executed grasps of the training objects (``benchmarks.hold_study``, docs/simulation.md):
-    3-6 cm did equally well, 5 cm is the middle."""
+    max_lever: float | None = None
+    """Longest horizontal arm of gravity about the closing axis (:func:`gravity_levers`), metres; None (the
+    default): no such check. On executed grasps of the training objects 3-6 cm raised the first grasp's
+    success from 55% to 65% (``benchmarks.hold_study``); on the novel objects' paper protocol 5 cm changed
+    nothing (57.6% / 86.4% against 57.9% / 85.8%) and made a long bottle worse, so it is off
+    (docs/simulation.md)."""
     antipodal_weight: float = 0.5
     """Weight ``w`` of the antipodal score in view in the ranking key ``(1 - w) * score + w * view antipodal``,
     in [0, 1] (0: the network's score alone)."""
