@@ -45,6 +45,7 @@ def ms0(v: float) -> str:
 
 _NOVEL = ("eval_novel.json", ("methods", SHIP))
 _REAL = ("eval_novel_real.json", ("methods", SHIP))
+_PLANE = ("eval_novel_table_plane.json", ("methods", "REGNet (xyz_only)"))  # the default weights: unnamed
 
 FIGURES = [
     # README's status table
@@ -78,6 +79,9 @@ FIGURES = [
     (CARD, "| **82.62%** | 95.0% | 95.0% | 86.2% |", *_REAL, "top1_mesh_collision_free", pct1),
     (CARD, "| **82.62%** | 95.0% | 95.0% | 86.2% |", *_REAL, "top1_success", pct1),
     (CARD, "86.2% on the real-preset novel split", *_REAL, "top1_success", pct1),
+    (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top1_mesh_collision_free", pct1),
+    (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top1_success", pct1),
+    (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top5_success", pct1),
 ]
 
 
