@@ -36,9 +36,9 @@ FEATURES = ("score", "rank_key", "view_antipodal", "lever", "offset", "height", 
 """The per-candidate features :func:`candidate_features` returns, in this order."""
 
 
-def candidate_features(det, gripper) -> dict[str, np.ndarray]:
-    """Per grasp of a :class:`~regnet.pipeline.detector.Detections` ``det``, in the detector's world frame
-    (z up, table at z = 0), metres:
+def candidate_features(det, gripper, first: int | None = None) -> dict[str, np.ndarray]:
+    """Per grasp of a :class:`~regnet.pipeline.detector.Detections` ``det`` (its ``first`` grasps only, where
+    given), in the detector's world frame (z up, table at z = 0), metres:
 
     * ``score`` (P(y=1)), ``rank_key`` (the selection's key), ``view_antipodal`` (the authors' antipodal score
       on the observed points);
@@ -56,13 +56,13 @@ def candidate_features(det, gripper) -> dict[str, np.ndarray]:
     from regnet.pipeline.selection import gravity_levers, view_antipodal
 
     cap = det.capture
-    g = det.grasps.transform(det.T_world_input)
+    g = det.grasps.transform(det.T_world_input)[:first]
     n = len(g)
     out = {k: np.zeros(n) for k in FEATURES}
     if n == 0:
         return out
     out["score"] = np.asarray(g.scores, float)
-    out["rank_key"] = np.asarray(det.rank_keys if det.rank_keys is not None else g.scores, float)
+    out["rank_key"] = np.asarray(det.rank_keys[:n] if det.rank_keys is not None else g.scores, float)
     out["view_antipodal"] = view_antipodal(cap.points, g, gripper)
     out["lever"] = gravity_levers(g, cap.points, cap.labels)
     closing = gripper.boxes()["closing"]
@@ -156,7 +156,7 @@ def _collect(args) -> int:
             lines: list[str] = []
 
             def on_candidates(k, img, T_wc, poses, outcomes, i=i):
-                f = candidate_features(last["det"], gripper)
+                f = candidate_features(last["det"], gripper, len(outcomes))
                 rows = []
                 for j, o in enumerate(outcomes):
                     row = {name: round(float(f[name][j]), 5) for name in FEATURES}

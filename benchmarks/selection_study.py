@@ -85,7 +85,7 @@ def study(det: GraspDetector, files: list[str], rules: dict[str, SelectionConfig
                 t.add(Tally(views=1, top_mesh_checked=int(collider is not None)))
             continue
         feats = selection_features(c.grasps, c.points, det.gripper, c.T_world_camera, measuring,
-                                   normal_points=c.capture.points, normal_labels=c.capture.labels)
+                                   normal_points=c.capture.points)
         for name, cfg in rules.items():
             ranked = det.finish(c, cfg, features=feats).grasps
             tallies[name].add(check_top(ranked, scene["scene_points"], scene["scene_normals"], det.gripper,

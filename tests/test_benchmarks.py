@@ -126,8 +126,7 @@ def test_selection_study_reproduces_the_detector_and_ranks_by_each_rule(procedur
     det = GraspDetector.from_pretrained(views=1)
     view, _ = load_view(view_files(str(data))[0])
     c = det.candidates(view["points"], view["colors"], T_world_input=np.eye(4), T_input_camera=view["camera_pose"])
-    feats = selection_features(c.grasps, c.points, det.gripper, c.T_world_camera, normal_points=c.capture.points,
-                               normal_labels=c.capture.labels)
+    feats = selection_features(c.grasps, c.points, det.gripper, c.T_world_camera, normal_points=c.capture.points)
     assert len(c.grasps) > 1
     scores = []
     for w in (0.0, 1.0):

@@ -329,7 +329,7 @@ def finish(grasps: GraspSet, capture: PreparedCapture, points: np.ndarray, gripp
     if sel is not None:
         if features is None:
             features = selection_features(grasps, points, gripper, T_world_camera, sel, normal_points=capture.points,
-                                          normal_labels=capture.labels)
+                                          normal_labels=None if sel.max_lever is None else capture.labels)
         ranked = rank(grasps, features, sel)
         st["selection_passed"] = int(ranked.passed.sum())
     else:
