@@ -236,14 +236,21 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def _warmup(service: "Service") -> float:
-    """One request of a built-in 320 x 240 depth capture through the whole path (the first call pays for
-    torch's and the kernels' first-use costs, and for the imports of the request and JSON code)."""
+    """One request of a built-in depth capture through the whole path (the first call pays for torch's and
+    the kernels' first-use costs, and for the imports of the request and JSON code). The 320 x 240 scene is
+    stretched to 1280 x 720 (each pixel repeated 4 x 3), a large camera's image, and sent twice: the arrays
+    of a capture that size are then no longer the process's first (measured on the 2-core EPYC with the
+    bin_toys frame: after one 320 x 240 warm-up the first two requests took 0.2-0.3 s longer than the rest,
+    while the memory allocator grew its heap; after these two, 0.03-0.07 s, for 0.8 s more start-up)."""
     from .io.serve_client import encode_capture
     from .io.synthetic import DEPTH_INTRINSICS, depth_capture
 
+    fx, fy, cx, cy = DEPTH_INTRINSICS
+    depth = np.kron(depth_capture(0), np.ones((3, 4), np.uint16))  # (720, 1280)
     t = time.perf_counter()
-    service.detect(encode_capture(depth=depth_capture(0), intrinsics=np.array(DEPTH_INTRINSICS),
-                                  rgb=np.full((240, 320, 3), 128, np.uint8)), {})
+    for _ in range(2):
+        service.detect(encode_capture(depth=depth, intrinsics=np.array([4 * fx, 3 * fy, 4 * cx + 1.5, 3 * cy + 1.0]),
+                                      rgb=np.full((*depth.shape, 3), 128, np.uint8)), {})
     return round(time.perf_counter() - t, 3)
 
 

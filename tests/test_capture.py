@@ -404,3 +404,51 @@ def test_a_part_resting_on_another_stays_with_it():
     # the crease is there: a part allowed to start 6 cm up is an object of its own
     cap = prepare_capture(cam, cfg=CaptureConfig(split_stand_tolerance=0.06))
     assert cap.num_objects == 2 and cap.stages["split_clusters"] == 1
+
+
+def _hull_chain_over_every_point(xy):
+    """Andrew's monotone chain over every distinct point (the reference for the column-extremes shortcut)."""
+    pts = np.unique(xy, axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def chain(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = chain(pts), chain(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def test_convex_hull_equals_the_chain_over_every_point():
+    from regnet.pipeline.capture import _convex_hull
+
+    rng = np.random.default_rng(0)
+    for i in range(400):
+        n = int(rng.integers(1, 80))
+        xy = rng.normal(size=(n, 2))
+        if i % 2:  # on a coarse grid: repeated points, columns of several, collinear runs
+            xy = np.round(xy * rng.integers(1, 4)) / 2
+        want, got = _hull_chain_over_every_point(xy), _convex_hull(xy)
+        assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_column_bounds_and_finite_rows_match_numpy():
+    from regnet.io.clouds import column_bounds, finite_rows
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(1000, 3))
+    a[rng.integers(0, 1000, 50), rng.integers(0, 3, 50)] = np.nan
+    a[rng.integers(0, 1000, 20), rng.integers(0, 3, 20)] = np.inf
+    a[7] = -np.inf
+    ok = finite_rows(a)
+    assert np.array_equal(ok, np.isfinite(a).all(axis=1)) and 0 < ok.sum() < 1000
+    lo, hi = column_bounds(a[ok])
+    assert np.array_equal(lo, a[ok].min(axis=0)) and np.array_equal(hi, a[ok].max(axis=0))
+    lo, hi = column_bounds(np.arange(12, dtype=np.int64).reshape(3, 4))
+    assert lo.tolist() == [0, 1, 2, 3] and hi.tolist() == [8, 9, 10, 11]

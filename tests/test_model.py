@@ -655,3 +655,44 @@ def test_train_max_equals_bn_relu_max_in_float64(momentum):
         torch.testing.assert_close(b.grad, a.grad, rtol=1e-10, atol=1e-12, msg=k)
     for (k, a), b in zip(ref.bn.named_buffers(), fused.bn.buffers()):
         torch.testing.assert_close(b, a, rtol=1e-12, atol=1e-12, msg=k)
+
+
+@pytest.mark.parametrize("use_rgb", [False, True])
+@pytest.mark.parametrize("chunk", [48, 4096])
+def test_inference_in_cached_blocks_equals_the_whole_tensor_path(monkeypatch, use_rgb, chunk):
+    """Eval without autograd runs the set abstractions, the feature propagation's MLPs, the region pooling
+    and the RN's point MLP in blocks of CHUNK_ROWS rows (backbone.grouped_mlp_max); with autograd on, the
+    same model runs the whole-tensor path. Both compute the same function; a block size of 48 rows does not
+    divide the groups of any layer, so blocks also end mid-item."""
+    from regnet.model import backbone
+
+    monkeypatch.setattr(backbone, "CHUNK_ROWS", chunk)
+    cfg = tiny(use_rgb=use_rgb, refine_samples=32)
+    torch.manual_seed(0)
+    model = RegNet(cfg)
+    for m in model.modules():  # BN statistics far from the identity, some scales negative: the fold matters
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(-1.5, 1.5)
+    model.eval()
+    xyz = torch.from_numpy(np.stack([tabletop_cloud(2048, seed=s) for s in (1, 2)])).float()
+    rgb = torch.rand(2, 2048, 3, generator=torch.Generator().manual_seed(0)) if use_rgb else None
+    with torch.no_grad():
+        fast = model(xyz, rgb, generator=torch.Generator().manual_seed(3))
+    with torch.enable_grad():
+        ref = model(xyz, rgb, generator=torch.Generator().manual_seed(3))
+    assert fast.refine_logits is not None and len(fast.refine_logits) > 4
+    for a, b in [(fast.confidence, ref.confidence), (fast.residuals, ref.residuals),
+                 (fast.refine_logits, ref.refine_logits), (fast.refine_residuals, ref.refine_residuals)]:
+        b = b.detach()
+        assert b.abs().max() > 0
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
+    assert torch.equal(fast.center_idx, ref.center_idx)
+    # the region pooling on its own, with features of unit scale (an untrained backbone's are tiny)
+    feats = torch.randn(2, 2048, 24, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        fast = model.region_features(xyz, feats, ref.p_a.detach(), ref.center_idx)
+    with torch.enable_grad():
+        want = model.region_features(xyz, feats, ref.p_a.detach(), ref.center_idx)
+    assert torch.equal(fast, want)

@@ -293,3 +293,47 @@ def test_gravity_lever_is_the_horizontal_arm_about_the_closing_axis():
     assert r.grasps.scores.tolist() == [0.9, 0.8, 0.7, 0.6]
     with pytest.raises(ValueError, match="max_lever"):
         SelectionConfig(max_lever=0.0)
+
+
+def _antipodal_loop(crop, normals, grasps):
+    """The authors' antipodal score written one grasp at a time (the reference for the vectorised rule)."""
+    local, idx, count = crop
+    n_local = np.einsum("kpi,kij->kpj", normals[idx], grasps.rotations)
+    out = np.zeros(len(grasps))
+    for k in range(len(grasps)):
+        m = min(int(count[k]), idx.shape[1])
+        if m < 2:
+            continue
+        y, ny = local[k, :m, 1], np.abs(n_local[k, :m, 1])
+        ymax, ymin = y.max(), y.min()
+        d = min((ymax - ymin) / 3, 0.005)
+        left, right = y > ymax - d, y < ymin + d
+        if left.any() and right.any():
+            out[k] = ny[left].mean() * ny[right].mean()
+    return out
+
+
+def test_antipodal_from_crop_matches_the_per_grasp_loop():
+    from regnet.geometry.rules import antipodal_from_crop
+
+    rng = np.random.default_rng(3)
+    n, P, N = 300, 40, 500
+    T = np.tile(np.eye(4), (n, 1, 1))
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    T[:, :3, :3] = np.stack([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]).transpose(2, 0, 1)
+    grasps = GraspSet.from_poses(T, gripper=GripperConfig())
+    local = rng.uniform(-0.04, 0.04, size=(n, P, 3)).astype(np.float32)
+    local[::7, :, 1] = local[::7, :1, 1]  # every point at one y: a band of zero width
+    idx = rng.integers(0, N, size=(n, P))
+    count = rng.integers(0, 2 * P, size=n)  # some crops overflow max_points, some hold 0 or 1 point
+    count[:5] = [0, 1, 2, P, 2 * P]
+    normals = rng.normal(size=(N, 3)).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    got = antipodal_from_crop((local, idx, count), normals, grasps)
+    want = _antipodal_loop((local, idx, count), normals, grasps)
+    assert (want > 0).sum() > n // 2 and (want == 0).any()
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)

@@ -223,20 +223,24 @@ def antipodal_from_crop(crop: tuple[np.ndarray, np.ndarray, np.ndarray], normals
     """The authors' antipodal score (in [0, 1]) of each grasp from its :func:`closing_crop` and the
     normals of the cropped points (``normals[idx]`` is read; other rows may be anything)."""
     local, idx, count = crop
-    max_points = idx.shape[1]
-    n_local = np.einsum("kpi,kij->kpj", normals[idx], grasps.rotations)  # normals in the grasp frame
-    scores = np.zeros(len(grasps))
-    for k in range(len(grasps)):
-        m = min(int(count[k]), max_points)
-        if m < 2:
-            continue
-        y, ny = local[k, :m, 1], np.abs(n_local[k, :m, 1])
-        ymax, ymin = y.max(), y.min()
-        d = min((ymax - ymin) / 3, 0.005)
-        left, right = y > ymax - d, y < ymin + d
-        if left.any() and right.any():
-            scores[k] = ny[left].mean() * ny[right].mean()
-    return scores
+    n, max_points = idx.shape
+    if n == 0:
+        return np.zeros(0)
+    ny = np.abs(np.einsum("kpi,ki->kp", normals[idx], grasps.rotations[:, :, 1]))  # |normal . closing axis|
+    m = np.minimum(count.astype(np.int64), max_points)
+    valid = np.arange(max_points)[None] < m[:, None]  # the first m of each row are the crop's points
+    y = local[:, :, 1]
+    some = m > 0
+    ymax = np.where(some, np.where(valid, y, -np.inf).max(axis=1), 0.0)  # 0 for an empty crop (scored 0)
+    ymin = np.where(some, np.where(valid, y, np.inf).min(axis=1), 0.0)
+    d = np.minimum((ymax - ymin) / 3, 0.005)  # the contact bands: the outer third, at most 5 mm deep
+    left = valid & (y > (ymax - d)[:, None])
+    right = valid & (y < (ymin + d)[:, None])
+    nl, nr = left.sum(axis=1), right.sum(axis=1)
+    ok = (m >= 2) & (nl > 0) & (nr > 0)
+    sl = np.where(left, ny, 0.0).sum(axis=1, dtype=np.float64)
+    sr = np.where(right, ny, 0.0).sum(axis=1, dtype=np.float64)
+    return np.where(ok, sl / np.maximum(nl, 1) * (sr / np.maximum(nr, 1)), 0.0)
 
 
 def antipodal_scores(points: np.ndarray, normals: np.ndarray, grasps: GraspSet, gripper: GripperConfig,

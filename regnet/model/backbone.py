@@ -139,6 +139,9 @@ class MLP(nn.Sequential):
         """All layers after the first; with ``max_dim``, followed by a max over that dimension."""
         layers = list(self)[1:]
         if max_dim is None:
+            rows = x.numel() // max(1, x.shape[-1])
+            if layers and rows > CHUNK_ROWS and not self.training and not torch.is_grad_enabled():
+                return self._rest_chunked(x, layers)
             for m in layers:
                 x = m(x)
             return x
@@ -147,6 +150,22 @@ class MLP(nn.Sequential):
         for m in layers[:-1]:
             x = m(x)
         return layers[-1].forward_max(x, max_dim)
+
+
+    @staticmethod
+    def _rest_chunked(x: Tensor, layers: list[nn.Module]) -> Tensor:
+        """Inference: ``layers`` over blocks of :data:`CHUNK_ROWS` rows (every layer acts on rows alone),
+        each block through every layer while it is in the CPU's cache."""
+        flat = x.reshape(-1, x.shape[-1])
+        out: Tensor | None = None
+        for s in range(0, flat.shape[0], CHUNK_ROWS):
+            y = flat[s : s + CHUNK_ROWS]
+            for m in layers:
+                y = m(y)
+            if out is None:
+                out = y.new_empty(flat.shape[0], y.shape[-1])
+            out[s : s + len(y)] = y
+        return out.view(*x.shape[:-1], -1)
 
 
 _FUSED = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
@@ -161,6 +180,14 @@ measured slower on this CPU (``python -m benchmarks.train_step --threads 1``,
 small preset, 4 views: 4.79 vs 4.17 s per fp32 step, 3.81 vs 2.67 s bf16; its
 per-channel ``var_mean`` and max/min passes over the (points x neighbours x
 channels) tensor cost more in the forward pass than BN's own kernel)."""
+
+
+CHUNK_ROWS = 4096
+"""Rows (centre x neighbour) per block of the set abstraction's inference path
+(:meth:`SetAbstraction._grouped_mlp_chunked`): 4096 x 128 fp32 activations are 2 MiB. Measured on a
+2-core AMD EPYC (Zen 3), fp32, the first set abstraction's 64 -> 64 -> 128 MLP and max over 2048 x 32
+rows: 26 ms as whole tensors, 12 ms in blocks of 128 centres (1.6 GFLOP: 135 GFLOP/s against a 185
+GFLOP/s 2048^3 matmul); four passes batched: 131 vs 46 ms."""
 
 
 def linear_relu(x: Tensor, W: Tensor, b: Tensor) -> Tensor:
@@ -211,6 +238,8 @@ class SetAbstraction(nn.Module):
         first: Dense = self.mlp[0]
         W, b = first.affine()
         dt = _compute_dtype()
+        if b is not None and not torch.is_grad_enabled():
+            return new_xyz, self._grouped_mlp_chunked(xyz, new_xyz, nbr, features, W, b, dt)
         rel = (gather_rows(xyz, nbr) - new_xyz[:, :, None]).to(dt)  # (B, M, K, 3)
         if features is not None:
             # first layer per source point (bias folded in at eval), gathered, plus
@@ -222,6 +251,61 @@ class SetAbstraction(nn.Module):
             y = F.linear(rel, W[:, :3].to(dt), None if b is None else b.to(dt))
         y = F.relu(y, inplace=True) if b is not None else first.finish(y, None)
         return new_xyz, self.mlp.rest(y, max_dim=2)
+
+    def _grouped_mlp_chunked(self, xyz: Tensor, new_xyz: Tensor, nbr: Tensor, features: Tensor | None, W: Tensor,
+                             b: Tensor, dt: torch.dtype) -> Tensor:
+        """Inference (BN folded, no autograd): the same grouping, shared MLP and neighbour max as the
+        whole-tensor path, through :func:`grouped_mlp_max`."""
+        B, N, _ = xyz.shape
+        M, K = nbr.shape[1], nbr.shape[2]
+        flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * N).reshape(B * M, K)
+        pts = xyz.reshape(B * N, 3)
+        centres = new_xyz.reshape(B * M, 1, 3)
+        proj = None if features is None else F.linear(features, W[:, 3:], b).to(dt).reshape(B * N, -1)
+
+        def rel(s: int, e: int) -> Tensor:
+            ix = flat[s:e]
+            return pts.index_select(0, ix.reshape(-1)).view(*ix.shape, 3) - centres[s:e]
+
+        return grouped_mlp_max(self.mlp, W, b, dt, flat, rel, proj).view(B, M, -1)
+
+
+def grouped_mlp_max(mlp: MLP, W: Tensor, b: Tensor, dt: torch.dtype, idx: Tensor, rel, proj: Tensor | None) -> Tensor:
+    """Inference (BN folded into ``W``, ``b``; no autograd) of ``mlp`` on groups and the max over each group:
+    ``(R, C')`` for ``R`` groups of ``K`` rows, row ``(g, k)`` being ``[rel(g)[k], source row idx[g, k]]``.
+
+    Args:
+        mlp: the shared MLP; its first layer's folded ``W (C1, 3 + C)``, ``b (C1,)`` are given.
+        idx: ``(R, K)`` rows of ``proj`` per group.
+        rel: ``rel(start, end) -> (end - start, K, 3)``, the xyz part of groups ``start:end``.
+        proj: ``(S, C1)`` the first layer's feature part applied once per source row (``F.linear(f, W[:, 3:], b)``;
+            a linear layer commutes with the gather), or None when the rows have xyz only.
+
+    Runs over blocks of :data:`CHUNK_ROWS` (group x neighbour) rows, so each block's activations stay in
+    the CPU's cache through every layer instead of an ``(R, K, C)`` tensor per layer going through
+    memory. Rows are independent, so the blocks change nothing (tested bit-exact against the
+    whole-tensor path); a block never spans two batch items when ``CHUNK_ROWS / K`` divides the groups
+    per item (powers of two), so a batched pass equals its passes run one at a time.
+    """
+    R, K = idx.shape
+    W_xyz = W[:, :3].to(dt)
+    step = max(1, CHUNK_ROWS // K)
+    out: Tensor | None = None
+    for s in range(0, R, step):
+        e = min(R, s + step)
+        r = rel(s, e).to(dt).reshape(-1, 3)
+        if proj is None:
+            y = F.linear(r, W_xyz, b.to(dt))
+        else:
+            y = proj.index_select(0, idx[s:e].reshape(-1))
+            y.addmm_(r, W_xyz.t())
+        y = mlp.rest(F.relu(y, inplace=True).view(e - s, K, -1), max_dim=1)
+        if out is None:
+            out = y.new_empty(R, y.shape[-1])
+        out[s:e] = y
+    if out is None:
+        out = torch.empty(0, mlp[-1].weight.shape[0], dtype=dt)
+    return out
 
 
 class FeaturePropagation(nn.Module):

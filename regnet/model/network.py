@@ -28,7 +28,7 @@ from ..core.defaults import DEFAULT_KEEP_THRESHOLD
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from . import coding
-from .backbone import MLP, PointNet2, gather_points, gather_rows
+from .backbone import CHUNK_ROWS, MLP, PointNet2, _compute_dtype, gather_points, gather_rows, grouped_mlp_max
 from .config import ModelConfig
 from .targets import SceneTargets, match_centers, match_min_loss, match_refine, refine_labels, scene_free
 
@@ -68,7 +68,10 @@ class RefineNetwork(nn.Module):
         self.reg = nn.Sequential(_fc([h0, h1]), nn.Linear(h1, 8))
 
     def forward(self, pts: Tensor, region: Tensor) -> tuple[Tensor, Tensor]:
-        g = self.points(pts).amax(dim=1)
+        return self.head(self.points(pts).amax(dim=1), region)
+
+    def head(self, g: Tensor, region: Tensor) -> tuple[Tensor, Tensor]:
+        """The layers after the points' max-pool: pooled ``g (n, C)`` and ``region (n, D)`` -> logits, residuals."""
         h = self.fuse(torch.cat([g, region.to(g.dtype)], dim=1))
         return self.cls(h), self.reg(h)
 
@@ -182,7 +185,18 @@ class RegNet(nn.Module):
             return gather_points(feats, idx)
         nbr, _ = ops.ball_query(xyz.float().contiguous(), p_a.float().contiguous(), self.config.region_radius,
                                 self.config.region_samples)
-        return gather_rows(feats, nbr).amax(dim=2)
+        if torch.is_grad_enabled():
+            return gather_rows(feats, nbr).amax(dim=2)
+        B, N, D = feats.shape  # inference: gathered and pooled in blocks of centres that stay in cache
+        K, S = nbr.shape[1], nbr.shape[2]
+        flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * N).reshape(B * K, S)
+        src = feats.reshape(B * N, D)
+        out = feats.new_empty(B * K, D)
+        step = max(1, CHUNK_ROWS // S)
+        for s in range(0, B * K, step):
+            ix = flat[s : s + step]
+            out[s : s + len(ix)] = src.index_select(0, ix.reshape(-1)).view(len(ix), S, D).amax(dim=1)
+        return out.view(B, K, D)
 
     def _anchor_r(self, cls: Tensor) -> Tensor | None:
         return self.anchor_dirs[cls] if self.config.use_anchors else None
@@ -214,14 +228,6 @@ class RegNet(nn.Module):
         local, idx, _ = ops.crop_closing_area(pts, c, R, self.crop_lo, self.crop_hi, P)
         return local, idx, count, R
 
-    def _closing_points(self, local: Tensor, idx: Tensor, feats: Tensor) -> Tensor:
-        """RN input per closing-area point: canonical xyz / S [, backbone feature] ``(B, K, P, C)``."""
-        pts = local / self.config.center_scale
-        if self.config.refine_point_features:
-            pf = gather_rows(feats, idx)
-            pts = torch.cat([pts.to(pf.dtype), pf], dim=-1)
-        return pts
-
     def propose(self, xyz: Tensor, feats: Tensor, positive: Tensor, k: int, generator: torch.Generator):
         """Stage 2 for ``k`` centres per cloud: ``(cidx (B, k), p_a (B, k, 3),
         region (B*k, D), logits (B, k, M) or None, res (B, k, M, 8), Stage (B, k))``."""
@@ -244,8 +250,24 @@ class RegNet(nn.Module):
         """The RN on the proposals ``sel (B*K,)``: ``(y logits (k2, 2), residuals
         (k2, 8), refined Stage (k2,), the selected stage-2 (c, r, theta, s))``."""
         B, K = stage2.closing_centers.shape[:2]
-        pts = self._closing_points(local, idx, feats)  # (B, K, P, 3 [+ D])
-        rl, rr = self.rn(pts.reshape(B * K, *pts.shape[2:])[sel], region[sel])
+        P = local.shape[2]
+        loc = local.reshape(B * K, P, 3)[sel] / self.config.center_scale  # the selected proposals only
+        ix = idx.reshape(B * K, P)[sel]
+        pf = None
+        if self.config.refine_point_features:  # rows of feats (B * N, D) for each crop point
+            N = feats.shape[1]
+            ix = ix + (torch.arange(B, device=ix.device).repeat_interleave(K)[sel] * N)[:, None]
+            pf = feats.reshape(B * N, -1)
+        first = self.rn.points[0]
+        W, b = first.affine()
+        if b is not None and not torch.is_grad_enabled():  # inference: per source point, in cached blocks
+            dt = _compute_dtype()
+            proj = None if pf is None else F.linear(pf, W[:, 3:], b).to(dt)
+            g = grouped_mlp_max(self.rn.points, W, b, dt, ix, lambda s, e: loc[s:e], proj)
+            rl, rr = self.rn.head(g, region[sel])
+        else:
+            pts = loc if pf is None else torch.cat([loc.to(pf.dtype), pf.index_select(0, ix.reshape(-1)).view(*ix.shape, -1)], -1)
+            rl, rr = self.rn(pts, region[sel])
         rl, rr = rl.float(), rr.float()
         flat = lambda t: t.reshape(B * K, *t.shape[2:])[sel]  # noqa: E731
         before = (flat(stage2.closing_centers), flat(stage2.r), flat(stage2.theta), flat(stage2.score))

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.inputs import InputError
+from ..io.clouds import column_bounds
 
 __all__ = [
     "CaptureConfig",
@@ -208,8 +209,9 @@ def voxel_downsample(points: np.ndarray, voxel: float, *attrs: np.ndarray | None
         ``(points (M, 3), *attrs[, inverse])``, voxels in ascending key order (deterministic).
     """
     q = np.floor(points / voxel).astype(np.int64)
-    q -= q.min(axis=0)
-    dims = q.max(axis=0) + 1
+    lo, hi = column_bounds(q)
+    q -= lo
+    dims = hi - lo + 1
     key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
     uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
     cnt = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
@@ -331,8 +333,20 @@ def _thickness(points: np.ndarray) -> float:
 
 
 def _convex_hull(xy: np.ndarray) -> np.ndarray:
-    """``(H, 2)`` counter-clockwise hull vertices of 2-D points (Andrew's monotone chain)."""
-    pts = np.unique(xy, axis=0)
+    """``(H, 2)`` counter-clockwise hull vertices of 2-D points (Andrew's monotone chain).
+
+    Only the lowest and highest point of each distinct ``x`` can be a vertex (any other lies on the
+    segment between them), so the chain runs over those: on a grid-rounded patch a few hundred points
+    instead of tens of thousands, and the same hull."""
+    if len(xy) == 0:
+        return np.zeros((0, 2))
+    o = np.lexsort((xy[:, 1], xy[:, 0]))
+    s = xy[o]
+    new_x = np.r_[True, s[1:, 0] != s[:-1, 0]]
+    first = np.flatnonzero(new_x)
+    last = np.r_[first[1:] - 1, len(s) - 1]
+    ext = np.stack([s[first], s[last]], axis=1).reshape(-1, 2)  # per x: lowest y, then highest y
+    pts = ext[np.r_[True, (ext[1:] != ext[:-1]).any(axis=1)]]  # sorted by (x, y), without repeats
     if len(pts) < 3:
         return pts
 
@@ -380,7 +394,7 @@ def support_region(world_xy: np.ndarray, inlier_xy: np.ndarray, cell: float, min
         return np.ones(len(world_xy), dtype=bool)
     edge = np.roll(hull, -1, axis=0) - hull  # counter-clockwise: inside is left of every edge
     normal = np.column_stack([edge[:, 1], -edge[:, 0]]) / np.linalg.norm(edge, axis=1, keepdims=True)
-    outward = np.einsum("nfk,fk->nf", world_xy[:, None, :] - hull[None], normal)  # signed distance outside
+    outward = world_xy @ normal.T - (hull * normal).sum(axis=1)  # (N, F) signed distance outside each edge
     return (outward <= -cell).all(axis=1)
 
 
