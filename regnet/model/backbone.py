@@ -156,16 +156,47 @@ class MLP(nn.Sequential):
     def _rest_chunked(x: Tensor, layers: list[nn.Module]) -> Tensor:
         """Inference: ``layers`` over blocks of :data:`CHUNK_ROWS` rows (every layer acts on rows alone),
         each block through every layer while it is in the CPU's cache."""
+        folded = _folded(layers)
         flat = x.reshape(-1, x.shape[-1])
         out: Tensor | None = None
         for s in range(0, flat.shape[0], CHUNK_ROWS):
-            y = flat[s : s + CHUNK_ROWS]
-            for m in layers:
-                y = m(y)
+            y = _apply_folded(flat[s : s + CHUNK_ROWS], folded)
             if out is None:
                 out = y.new_empty(flat.shape[0], y.shape[-1])
             out[s : s + len(y)] = y
         return out.view(*x.shape[:-1], -1)
+
+
+def _folded(layers: list[nn.Module]) -> list[tuple[Tensor, Tensor, bool, Tensor | None]]:
+    """Inference: each :class:`Dense` of ``layers`` as ``(W, b, relu, negative)`` with its BN folded in
+    (``negative``: the channels whose BN scale is negative, None when none is), dropout skipped; folded
+    once per call rather than once per block (measured: 14 of the first set abstraction's 60 ms went to
+    refolding 128 times)."""
+    out = []
+    for m in layers:
+        if isinstance(m, nn.Dropout):
+            continue
+        W, b = m.affine()
+        scale = m.bn.weight / torch.sqrt(m.bn.running_var + m.bn.eps)
+        neg = scale < 0
+        out.append((W, b, m.relu, neg if bool(neg.any()) else None))
+    return out
+
+
+def _apply_folded(x: Tensor, folded: list, max_dim: int | None = None) -> Tensor:
+    """``x`` through :func:`_folded` layers; with ``max_dim``, the last layer's output maxed over that
+    dimension (before its bias and ReLU, as :meth:`Dense.forward_max`)."""
+    last = len(folded) - 1
+    for i, (W, b, relu, neg) in enumerate(folded):
+        if i == last and max_dim is not None:
+            y = F.linear(x, W.to(x.dtype))
+            hi = y.amax(dim=max_dim)
+            if neg is not None:
+                hi = torch.where(neg, y.amin(dim=max_dim), hi)
+            out = hi + b.to(hi.dtype)
+            return F.relu(out, inplace=True) if relu else out
+        x = linear_relu(x, W, b) if relu else F.linear(x, W, b)
+    return x if max_dim is None else x.amax(dim=max_dim)
 
 
 _FUSED = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
@@ -289,6 +320,7 @@ def grouped_mlp_max(mlp: MLP, W: Tensor, b: Tensor, dt: torch.dtype, idx: Tensor
     """
     R, K = idx.shape
     W_xyz = W[:, :3].to(dt)
+    folded = _folded(list(mlp)[1:])
     step = max(1, CHUNK_ROWS // K)
     out: Tensor | None = None
     for s in range(0, R, step):
@@ -299,7 +331,7 @@ def grouped_mlp_max(mlp: MLP, W: Tensor, b: Tensor, dt: torch.dtype, idx: Tensor
         else:
             y = proj.index_select(0, idx[s:e].reshape(-1))
             y.addmm_(r, W_xyz.t())
-        y = mlp.rest(F.relu(y, inplace=True).view(e - s, K, -1), max_dim=1)
+        y = _apply_folded(F.relu(y, inplace=True).view(e - s, K, -1), folded, max_dim=1)
         if out is None:
             out = y.new_empty(R, y.shape[-1])
         out[s:e] = y
