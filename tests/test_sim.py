@@ -237,6 +237,30 @@ def test_first_new_grasp_skips_repeats_of_failed_grasps_flip_included():
     assert first_new_grasp(np.zeros((0, 4, 4)), []) is None
 
 
+def test_first_new_grasp_gives_up_on_a_spot_after_n_failures_there():
+    from datagen.sim.clutter import first_new_grasp
+
+    down = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)  # approach (the pose's x) pointing down
+
+    def pose(R, x, y, z=0.1):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, [x, y, z]
+        return T
+
+    kw = dict(spot_radius=0.04, center_offset=0.02)  # closing centre 2 cm along the approach
+    failed = [pose(down, 0.0, 0.0), pose(down, 0.02, 0.02)]  # closing centres (0, 0, .08), (.02, .02, .08)
+    cands = np.stack([pose(np.eye(3), 0.01, 0.01, 0.08),  # centre (.03, .01, .08): 3.2 and 1.4 cm away; 90 degrees
+                      pose(down, 0.05, 0.03),  # centre (.05, .03, .08): 5.8 cm and 3.2 cm: near one failure
+                      pose(down, 0.2, 0.0)])  # far from both
+    assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=0, **kw) == 0  # no memory: the first
+    assert first_new_grasp(cands, failed, same_grasp=True, spot_failures=0, **kw) == 0  # repeats no failed grasp
+    assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=2, **kw) == 1  # two failures at 0's spot
+    assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=1, **kw) == 2  # one is enough at N = 1
+    assert first_new_grasp(cands[:2], failed, same_grasp=False, spot_failures=1, **kw) is None
+    assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=3, **kw) == 0  # only two failed
+    assert first_new_grasp(cands, [], same_grasp=False, spot_failures=2, **kw) == 0
+
+
 def test_single_protocol_writes_real_like_frames_that_benchmarks_real_reads(tmp_path):
     from benchmarks.clutter import main
 

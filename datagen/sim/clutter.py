@@ -107,8 +107,15 @@ class ClutterConfig:
     """Execute the method's first grasp that is not within 3 cm and 30 degrees (the detector's NMS
     distances) of a grasp that already failed in this round, as a robot that remembers its failures does;
     False: always the first grasp (the published protocols)."""
+    give_up_after: int = 0
+    """With N >= 1: also skip every grasp whose closing centre lies within half the gripper's opening of the
+    closing centres of N grasps that already failed in this round, as a robot that gives up on a spot after N
+    failures there (a flat box wider than the hand both ways, tried edge after edge); 0: never (the
+    published protocols). Combined with ``avoid_failed`` or alone."""
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.give_up_after, int) and self.give_up_after >= 0):
+            raise ValueError(f"give_up_after must be an integer >= 0, got {self.give_up_after!r}")
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {self.protocol!r}")
         if self.camera not in CAMERAS:
@@ -154,8 +161,9 @@ class RoundResult:
     """The objects on the table at the start (after the drop)."""
     attempts: list[Attempt]
     end: str
-    """``"clear"``, ``"nothing detected"``, ``"only failed grasps"`` (``avoid_failed``: every grasp returned
-    repeats a failure), ``"attempt limit"`` or ``"failures in a row"``."""
+    """``"clear"``, ``"nothing detected"``, ``"only failed grasps"`` (``avoid_failed`` / ``give_up_after``:
+    every grasp returned repeats a failure or lies on a given-up spot), ``"attempt limit"`` or ``"failures in a
+    row"``."""
     seconds: float
 
     @property
@@ -300,17 +308,28 @@ def _poses(grasps) -> np.ndarray:
     return poses
 
 
-def first_new_grasp(poses: np.ndarray, failed: list[np.ndarray]) -> int | None:
-    """Index of the first of ``(n, 4, 4)`` poses farther than :data:`SAME_GRASP_TRANSLATION` or
-    :data:`SAME_GRASP_ROTATION_DEG` (symmetric geodesic angle) from every pose of ``failed`` (same frame);
-    None when every one repeats a failure."""
-    if not failed:
-        return 0 if len(poses) else None
+def first_new_grasp(poses: np.ndarray, failed: list[np.ndarray], same_grasp: bool = True,
+                    spot_failures: int = 0, spot_radius: float = 0.04, center_offset: float = 0.0) -> int | None:
+    """Index of the first of ``(n, 4, 4)`` poses that repeats no failure: with ``same_grasp``, farther than
+    :data:`SAME_GRASP_TRANSLATION` or :data:`SAME_GRASP_ROTATION_DEG` (symmetric geodesic angle) from every
+    pose of ``failed`` (same frame); with ``spot_failures`` = N >= 1, also not with its closing centre (the
+    origin moved ``center_offset`` along the approach, the pose's x) within ``spot_radius`` of the closing
+    centres of N or more failed poses. None when every one repeats a failure."""
+    if not len(poses):
+        return None
+    if not failed or (not same_grasp and spot_failures < 1):
+        return 0
     F = np.asarray(failed)
-    near = np.linalg.norm(poses[:, None, :3, 3] - F[None, :, :3, 3], axis=-1) < SAME_GRASP_TRANSLATION
-    ang = rotation_distance(np.repeat(poses[:, None, :3, :3], len(F), 1), np.repeat(F[None, :, :3, :3], len(poses), 0))
-    same = (near & (ang < np.deg2rad(SAME_GRASP_ROTATION_DEG))).any(axis=1)
-    free = np.flatnonzero(~same)
+    bad = np.zeros(len(poses), dtype=bool)
+    if same_grasp:
+        near = np.linalg.norm(poses[:, None, :3, 3] - F[None, :, :3, 3], axis=-1) < SAME_GRASP_TRANSLATION
+        ang = rotation_distance(np.repeat(poses[:, None, :3, :3], len(F), 1), np.repeat(F[None, :, :3, :3], len(poses), 0))
+        bad |= (near & (ang < np.deg2rad(SAME_GRASP_ROTATION_DEG))).any(axis=1)
+    if spot_failures >= 1:
+        c = poses[:, :3, 3] + center_offset * poses[:, :3, 0]
+        cf = F[:, :3, 3] + center_offset * F[:, :3, 0]
+        bad |= (np.linalg.norm(c[:, None] - cf[None], axis=-1) < spot_radius).sum(axis=1) >= spot_failures
+    free = np.flatnonzero(~bad)
     return int(free[0]) if len(free) else None
 
 
@@ -435,7 +454,8 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         t0 = time.perf_counter()
         poses = _poses(method(img.depth, img.intrinsics, img.rgb, gripper))
         n = len(poses)
-        i = first_new_grasp(T_wc @ poses, failed)  # without avoid_failed nothing is remembered: the first grasp
+        i = first_new_grasp(T_wc @ poses, failed, cfg.avoid_failed, cfg.give_up_after, gripper.width / 2,
+                            gripper.closing_center_offset)  # nothing remembered: the first grasp
         T_cg = None if i is None else poses[i]
         t_detect = time.perf_counter() - t0
         if T_cg is None:
@@ -465,7 +485,7 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         if on_attempt is not None:
             on_attempt(len(attempts) - 1, img, T_wc, T_wg, att, None)
         fails = 0 if out.success else fails + 1
-        if cfg.avoid_failed and not out.success:
+        if (cfg.avoid_failed or cfg.give_up_after) and not out.success:
             failed.append(T_wg)
         if proto.max_failures_in_a_row and fails >= proto.max_failures_in_a_row:
             end = "failures in a row"
