@@ -110,6 +110,9 @@ def build_parser() -> ArgumentParser:
                    help="the network's order and score: no ranking by the antipodal score of the observed contacts, "
                         "no demotion of grasps whose hand reaches into space the camera did not see or whose "
                         "observed contacts are not antipodal (regnet.pipeline.selection)")
+    p.add_argument("--keep-failed", action="store_true",
+                   help="also return the grasps that fail the selection's checks, after the others (default: an "
+                        "object with a grasp that passes them gets only such grasps, one with none its best grasp)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=number_in(0, 10, lo_open=True), default=0.35,
@@ -325,7 +328,7 @@ def _detector(args) -> "GraspDetector":
     return GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                          views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                          selection=None if args.no_selection else SelectionConfig(),
-                                         precision=args.precision)
+                                         precision=args.precision, keep_failed=args.keep_failed)
 
 
 def _body(args, p: ArgumentParser) -> int:

@@ -212,6 +212,8 @@ def build_parser() -> ArgumentParser:
                    help=f"network passes per batched forward pass (default {DEFAULT_BATCH})")
     p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
     p.add_argument("--no-selection", action="store_true", help="the network's order (regnet-infer --no-selection)")
+    p.add_argument("--keep-failed", action="store_true",
+                   help="also return the grasps that fail the selection's checks (regnet-infer --keep-failed)")
     p.add_argument("--concurrency", type=int, default=2, help="detector calls served at once (default 2)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
@@ -281,7 +283,8 @@ def _body(args) -> int:
     t = time.perf_counter()
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, batch=args.batch, precision=args.precision,
-                                        selection=None if args.no_selection else SelectionConfig())
+                                        selection=None if args.no_selection else SelectionConfig(),
+                                        keep_failed=args.keep_failed)
     load = round(time.perf_counter() - t, 3)
     weights = str(args.weights or DEFAULT_WEIGHTS)
     service = Service(det, weights, args.concurrency)

@@ -109,13 +109,20 @@ def test_selection_in_the_detector(weights):
     assert 0 <= res.stages["selection_passed"] <= res.stages["on_objects"]
     # a check nothing passes demotes every grasp alike: with the network's score as the ranking key, the same
     # grasps in the same order, keys halved, scores (P(y=1)) untouched
-    strict = GraspDetector.from_pretrained(weights, views=1,
+    strict = GraspDetector.from_pretrained(weights, views=1, keep_failed=True,
                                            selection=SelectionConfig(min_antipodal=1.0, antipodal_weight=0.0))
     none = strict(pc, T_world_input=T_wc, score_threshold=0.0)
     assert none.stages["selection_passed"] == 0
     np.testing.assert_allclose(none.grasps.poses, plain.grasps.poses, atol=1e-9)
     np.testing.assert_allclose(none.rank_keys, plain.grasps.scores * 0.5)
     np.testing.assert_array_equal(none.grasps.scores, plain.grasps.scores)
+    # by default (keep_failed=False) each object then keeps only its best grasp: the first of its in that order
+    strict.keep_failed = False
+    best = strict(pc, T_world_input=T_wc, score_threshold=0.0)
+    ids = plain.grasps.object_ids
+    first = np.sort(np.unique(ids, return_index=True)[1])
+    np.testing.assert_allclose(best.grasps.poses, plain.grasps.poses[first], atol=1e-9)
+    assert best.stages["objects_without_passing_grasp"] == len(first) == len(np.unique(ids)) < len(ids)
     np.testing.assert_array_equal(plain.rank_keys, plain.grasps.scores)  # no selection: the key is the score
     # a segmented object without a table is not in a camera frame: the seen-free check is skipped unless a
     # camera pose is given

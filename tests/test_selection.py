@@ -160,12 +160,17 @@ def test_select_demotes_a_hand_in_unseen_space():
     # the same through the pipeline, on a capture whose every point is object 1
     n = len(cloud)
     cap = PreparedCapture(np.eye(4), cloud, None, np.ones(n, np.int64), [], np.ones(n, np.int64))
-    cfg = PostprocessConfig(nms=False, selection=plain)
+    cfg = PostprocessConfig(nms=False, selection=plain, keep_failed=True)
     ranked, st = postprocess([NetworkPass(gs, np.eye(4))], cap, cloud, G, cfg, np.eye(4), table_z=None)
     np.testing.assert_allclose(ranked.rank_keys, [0.6, 0.45])
     np.testing.assert_array_equal(ranked.grasps.scores, [0.6, 0.9])
     np.testing.assert_array_equal(ranked.passed, [True, False])
     assert st["selection_passed"] == 1 and st["kept"] == 2
+    # by default the failing grasp of an object that has a passing one is not returned
+    ranked, st = postprocess([NetworkPass(gs, np.eye(4))], cap, cloud, G, PostprocessConfig(nms=False, selection=plain),
+                             np.eye(4), table_z=None)
+    np.testing.assert_allclose(ranked.rank_keys, [0.6])
+    assert ranked.passed.all() and st["kept"] == 1 and st["objects_without_passing_grasp"] == 0
     unranked, _ = postprocess([NetworkPass(gs, np.eye(4))], cap, cloud, G, PostprocessConfig(nms=False, selection=None),
                               table_z=None)
     np.testing.assert_allclose(unranked.rank_keys, [0.9, 0.6])
@@ -337,3 +342,17 @@ def test_antipodal_from_crop_matches_the_per_grasp_loop():
     want = _antipodal_loop((local, idx, count), normals, grasps)
     assert (want > 0).sum() > n // 2 and (want == 0).any()
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+
+
+def test_failed_grasps_are_dropped_but_every_object_keeps_its_best_one():
+    from regnet.pipeline.postprocess import first_of_each_object, passed_or_object_has_none
+    from regnet.pipeline.selection import Ranked
+
+    g = GraspSet.from_poses(np.tile(np.eye(4), (6, 1, 1)), object_ids=np.array([1, 2, 1, 2, 3, 2]))
+    ranked = Ranked(g, np.array([0.9, 0.45, 0.8, 0.4, 0.35, 0.3]),
+                    np.array([True, False, False, False, False, False]))
+    # object 1 has a passing grasp: its failing one goes; objects 2 and 3 have none: all theirs stay (for now)
+    assert passed_or_object_has_none(ranked).tolist() == [True, True, False, True, True, True]
+    # after NMS and the hand check, each of those keeps its first (best) grasp
+    assert first_of_each_object(g.object_ids).tolist() == [True, True, False, False, True, False]
+    assert first_of_each_object(np.zeros(0, np.int64)).tolist() == []

@@ -172,13 +172,17 @@ class GraspDetector:
             (:func:`regnet.model.precision.choose_precision`); what was chosen and why is in every call's stages.
         batch: network passes (tiles x views) per batched forward pass of the network (>= 1); the grasps
             are the same for any value, up to the rounding of batched matrix products.
+        keep_failed: also return the grasps that fail the selection's checks, demoted (False: an object with
+            a grasp that passes them gets only such grasps, one with none its best grasp;
+            :attr:`~regnet.pipeline.postprocess.PostprocessConfig.keep_failed`).
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
                  per_object: int = 0, nms_translation: float = 0.03, nms_rotation_deg: float = 30.0,
                  views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig(),
                  fallback_threshold: float | None = FALLBACK_THRESHOLD, precision: str = "auto",
-                 batch: int = DEFAULT_BATCH, object_fallback: GroupFallback | None = GroupFallback()):
+                 batch: int = DEFAULT_BATCH, object_fallback: GroupFallback | None = GroupFallback(),
+                 keep_failed: bool = False):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
@@ -192,6 +196,7 @@ class GraspDetector:
         if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
             raise InputError(f"batch must be a positive integer, got {batch!r}")
         self.batch = int(batch)
+        self.keep_failed = bool(keep_failed)
 
     def _device(self) -> torch.device:
         p = next(self.model.parameters(), None)
@@ -294,7 +299,7 @@ class GraspDetector:
         return PostprocessConfig(keep_threshold=score_threshold, fallback_threshold=self.fallback_threshold,
                                  last_resort=self.object_fallback is not None, top_k=top_k,
                                  per_object=self.per_object, nms=nms, nms_translation=self.nms_translation,
-                                 nms_rotation_deg=self.nms_rotation_deg,
+                                 nms_rotation_deg=self.nms_rotation_deg, keep_failed=self.keep_failed,
                                  selection=self.selection if isinstance(selection, str) else selection)
 
     def finish(self, c: Candidates, selection: SelectionConfig | None, nms: bool = True,

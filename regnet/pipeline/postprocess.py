@@ -85,6 +85,12 @@ class PostprocessConfig:
     are dropped, as before 2026-12-17)."""
     selection: SelectionConfig | None = SelectionConfig()
     """The selection checks' settings, or None for the network's order (the key is then the score)."""
+    keep_failed: bool = False
+    """Whether grasps that fail the selection's checks are returned (demoted). False (the default since
+    2026-12-18): an object with a grasp that passes both checks gets only such grasps, and an object with
+    none gets its best one (the capture stage's objects each keep a grasp). On 80 views of the novel split the
+    grasps that passed were mesh-collision-free in 92% of cases and those that failed in 58% (docs/experiments.md);
+    True: every grasp, the failed ones after the others (before 2026-12-18)."""
 
     def __post_init__(self) -> None:
         for name in ("keep_threshold", "fallback_threshold"):
@@ -332,11 +338,33 @@ def finish(grasps: GraspSet, capture: PreparedCapture, points: np.ndarray, gripp
                                           normal_labels=None if sel.max_lever is None else capture.labels)
         ranked = rank(grasps, features, sel)
         st["selection_passed"] = int(ranked.passed.sum())
+        if not cfg.keep_failed:
+            ranked = _take(ranked, np.flatnonzero(passed_or_object_has_none(ranked)))
     else:
         ranked = Ranked(grasps, np.array(grasps.scores), None)
     structure = points[(capture.point_labels >= STRUCTURE) & (capture.point_labels != TABLE)]
     ranked, st["full_resolution_rejects"] = nms_and_hand_check(ranked, structure, gripper, cfg)
+    if sel is not None and not cfg.keep_failed:
+        ranked = _take(ranked, np.flatnonzero(ranked.passed | first_of_each_object(ranked.grasps.object_ids)))
+        st["objects_without_passing_grasp"] = int((~ranked.passed).sum())  # each served by its best grasp
     return ranked
+
+
+def passed_or_object_has_none(ranked: Ranked) -> np.ndarray:
+    """``(n,)`` bool: the grasps that passed the selection's checks, and every grasp of an object none of
+    whose grasps passed (those are thinned to the object's best by :func:`first_of_each_object` after NMS
+    and the full-resolution hand check, so that a rejected one is replaced by the next)."""
+    ids = ranked.grasps.object_ids
+    served = np.unique(ids[ranked.passed])
+    return ranked.passed | ~np.isin(ids, served)
+
+
+def first_of_each_object(ids: np.ndarray) -> np.ndarray:
+    """``(n,)`` bool: the first occurrence of each object id (the best, in a list ordered best first)."""
+    first = np.zeros(len(ids), dtype=bool)
+    if len(ids):
+        first[np.unique(ids, return_index=True)[1]] = True
+    return first
 
 
 def postprocess(passes: Sequence[NetworkPass], capture: PreparedCapture, points: np.ndarray,
