@@ -46,6 +46,7 @@ def ms0(v: float) -> str:
 _NOVEL = ("eval_novel.json", ("methods", SHIP))
 _REAL = ("eval_novel_real.json", ("methods", SHIP))
 _PLANE = ("eval_novel_table_plane.json", ("methods", "REGNet (xyz_only)"))  # the default weights: unnamed
+_DROP = ("eval_novel_drop_failed.json", ("methods", "REGNet (xyz_only)"))
 
 FIGURES = [
     # README's status table
@@ -82,6 +83,10 @@ FIGURES = [
     (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top1_mesh_collision_free", pct1),
     (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top1_success", pct1),
     (CARD, "| 98.1% | 97.5% | 95.0% | 92.1% |", *_PLANE, "top5_success", pct1),
+    (CARD, "| 98.1% | 97.5% | 95.0% | 92.0% |", *_DROP, "top1_mesh_collision_free", pct1),
+    (CARD, "| 98.1% | 97.5% | 95.0% | 92.0% |", *_DROP, "top5_success", pct1),
+    (CARD, "mesh-collision-free in 88.1% of cases", *_DROP, "returned_mesh_collision_free", pct1),
+    (CARD, "(69.9% before failing grasps", *_PLANE, "returned_mesh_collision_free", pct1),
 ]
 
 
