@@ -151,6 +151,7 @@ def test_round_is_summarised():
     assert s["completion_rate"] == pytest.approx(100.0 * sum(len(a.lifted) for a in r1.attempts) / len(r1.objects), abs=0.01)
     assert sum(s["failures"].values()) == len(r1.attempts) - r1.successes
     assert sum(v["successes"] for v in s["per_object"].values()) == r1.successes
+    assert s["round_ends"][r1.end] == 1 and sum(s["round_ends"].values()) == 1  # every way a round ends is counted
 
 
 def _cli(*args):

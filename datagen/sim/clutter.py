@@ -493,6 +493,10 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
     return RoundResult(int(index), placed, attempts, end, round(time.perf_counter() - t_round, 3))
 
 
+ROUND_ENDS = ("clear", "nothing detected", "only failed grasps", "attempt limit", "failures in a row")
+"""How a round can end (:attr:`RoundResult.end`)."""
+
+
 def _mean_std(v: list[float]) -> tuple[float, float]:
     a = np.asarray(v, float)
     return (float(a.mean()), float(a.std())) if len(a) else (0.0, 0.0)
@@ -542,8 +546,7 @@ def summarize(rounds: list[RoundResult]) -> dict:
         "attempts_per_round": round(len(att) / len(rounds), 2) if rounds else 0.0,
         "failures": {k: sum(a.reason == k for a in att) for k in FAILURE_REASONS},
         "objects_knocked_off": sum(len(a.knocked_off) for a in att),
-        "round_ends": {k: sum(r.end == k for r in rounds) for k in ("clear", "nothing detected", "attempt limit",
-                                                                     "failures in a row")},
+        "round_ends": {k: sum(r.end == k for r in rounds) for k in ROUND_ENDS},
         "geometric_vs_physical": {
             "geometric_good": int(geo.sum()),
             "good_and_held": int((geo & held).sum()),
