@@ -313,10 +313,10 @@ def grouped_mlp_max(mlp: MLP, W: Tensor, b: Tensor, dt: torch.dtype, idx: Tensor
             a linear layer commutes with the gather), or None when the rows have xyz only.
 
     Runs over blocks of :data:`CHUNK_ROWS` (group x neighbour) rows, so each block's activations stay in
-    the CPU's cache through every layer instead of an ``(R, K, C)`` tensor per layer going through
-    memory. Rows are independent, so the blocks change nothing (tested bit-exact against the
-    whole-tensor path); a block never spans two batch items when ``CHUNK_ROWS / K`` divides the groups
-    per item (powers of two), so a batched pass equals its passes run one at a time.
+    the CPU's cache through every layer instead of an ``(R, K, C)`` tensor per layer going through memory.
+    Rows are independent, so the blocks change nothing beyond the matmuls' rounding (tested against the
+    whole-tensor path); a block never spans two batch items when ``CHUNK_ROWS / K`` divides the groups per
+    item (powers of two), so a batched pass equals its passes run one at a time.
     """
     R, K = idx.shape
     W_xyz = W[:, :3].to(dt)
