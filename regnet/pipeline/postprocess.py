@@ -18,10 +18,12 @@ function of its own):
 5. optionally only some objects (:func:`keep_objects`);
 6. selection (:func:`regnet.pipeline.selection.rank`): the grasps ordered by the ranking key, demoting those whose
    hand reaches into unseen space or whose observed contacts are not antipodal; without selection the key
-   is the score;
+   is the score; unless ``keep_failed``, an object with a grasp that passes both checks keeps only such
+   grasps (:func:`passed_or_object_has_none`);
 7. per-object NMS by the key (:func:`per_object_nms`), the best ``per_object`` of each object, and the
    survivors' hands checked once more against the kept points at full resolution
-   (:func:`nms_and_hand_check`).
+   (:func:`nms_and_hand_check`); unless ``keep_failed``, an object none of whose grasps passed keeps its
+   best (:func:`first_of_each_object`).
 
 Steps 1-5 are :func:`candidates`, 6-7 :func:`finish`. The score (``GraspSet.scores``) stays the
 network's P(y=1) throughout; the ranking key travels beside it (:class:`~regnet.pipeline.selection.Ranked`).
