@@ -356,3 +356,29 @@ def test_failed_grasps_are_dropped_but_every_object_keeps_its_best_one():
     # after NMS and the hand check, each of those keeps its first (best) grasp
     assert first_of_each_object(g.object_ids).tolist() == [True, True, False, False, True, False]
     assert first_of_each_object(np.zeros(0, np.int64)).tolist() == []
+
+
+def test_an_object_whose_passing_grasps_all_collide_at_full_resolution_keeps_its_best_failing_one():
+    from regnet.pipeline.capture import STRUCTURE
+    from regnet.pipeline.postprocess import finish
+    from regnet.pipeline.selection import SelectionFeatures
+
+    G = GripperConfig()
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[1, :3, 3] = [0.3, 0.0, 0.0]  # object 1's failing grasp, elsewhere
+    T[2, :3, 3] = [0.0, 0.5, 0.0]  # object 2's passing grasp
+    gs = GraspSet.from_poses(T, scores=np.array([0.9, 0.8, 0.7]), object_ids=np.array([1, 1, 2]), gripper=G)
+    palm = G.boxes()["palm"].mean(axis=0)
+    full = np.array([palm, [5.0, 5.0, 5.0]])  # a structure point in grasp 0's palm at full resolution
+    cap = PreparedCapture(np.eye(4), full, None, np.array([STRUCTURE, STRUCTURE]), [], np.array([STRUCTURE, STRUCTURE]))
+    feats = SelectionFeatures(np.array([0.9, 0.1, 0.9]), np.zeros(3))  # grasp 1 fails the antipodal check
+    cfg = PostprocessConfig(selection=SelectionConfig())
+    st = {}
+    out = finish(gs, cap, full, G, cfg, np.eye(4), feats, st)
+    # object 1's passing grasp is rejected by the full-resolution check: its failing grasp serves it instead
+    assert sorted(out.grasps.object_ids.tolist()) == [1, 2]
+    np.testing.assert_allclose(out.grasps.origins[out.grasps.object_ids == 1], [[0.3, 0.0, 0.0]])
+    assert st["full_resolution_rejects"] == 1 and st["objects_without_passing_grasp"] == 1
+    # with every grasp kept, the same two survive, in the same order
+    every = finish(gs, cap, full, G, PostprocessConfig(selection=SelectionConfig(), keep_failed=True), np.eye(4), feats, {})
+    np.testing.assert_allclose(every.grasps.origins, out.grasps.origins)

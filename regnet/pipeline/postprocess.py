@@ -340,22 +340,39 @@ def finish(grasps: GraspSet, capture: PreparedCapture, points: np.ndarray, gripp
                                           normal_labels=None if sel.max_lever is None else capture.labels)
         ranked = rank(grasps, features, sel)
         st["selection_passed"] = int(ranked.passed.sum())
-        if not cfg.keep_failed:
-            ranked = _take(ranked, np.flatnonzero(passed_or_object_has_none(ranked)))
     else:
         ranked = Ranked(grasps, np.array(grasps.scores), None)
     structure = points[(capture.point_labels >= STRUCTURE) & (capture.point_labels != TABLE)]
-    ranked, st["full_resolution_rejects"] = nms_and_hand_check(ranked, structure, gripper, cfg)
-    if sel is not None and not cfg.keep_failed:
-        ranked = _take(ranked, np.flatnonzero(ranked.passed | first_of_each_object(ranked.grasps.object_ids)))
-        st["objects_without_passing_grasp"] = int((~ranked.passed).sum())  # each served by its best grasp
+    if sel is None or cfg.keep_failed:
+        ranked, st["full_resolution_rejects"] = nms_and_hand_check(ranked, structure, gripper, cfg)
+        return ranked
+    every = ranked
+    ranked, st["full_resolution_rejects"] = nms_and_hand_check(
+        _take(every, np.flatnonzero(passed_or_object_has_none(every))), structure, gripper, cfg)
+    ids = every.grasps.object_ids
+    lost = np.setdiff1d(ids, ranked.grasps.object_ids)  # every passing grasp of these failed the full-res check
+    if len(lost):
+        spare, rej = nms_and_hand_check(_take(every, np.flatnonzero(~every.passed & np.isin(ids, lost))), structure,
+                                        gripper, cfg)
+        st["full_resolution_rejects"] += rej
+        ranked = _merge(ranked, spare)
+    ranked = _take(ranked, np.flatnonzero(ranked.passed | first_of_each_object(ranked.grasps.object_ids)))
+    st["objects_without_passing_grasp"] = int((~ranked.passed).sum())  # each served by its best grasp
     return ranked
+
+
+def _merge(a: Ranked, b: Ranked) -> Ranked:
+    """Two ranked lists as one, best key first (ties: ``a``'s first)."""
+    keys = np.concatenate([a.rank_keys, b.rank_keys])
+    both = Ranked(GraspSet.concatenate([a.grasps, b.grasps]), keys, np.concatenate([a.passed, b.passed]))
+    return _take(both, np.argsort(-keys, kind="stable"))
 
 
 def passed_or_object_has_none(ranked: Ranked) -> np.ndarray:
     """``(n,)`` bool: the grasps that passed the selection's checks, and every grasp of an object none of
     whose grasps passed (those are thinned to the object's best by :func:`first_of_each_object` after NMS
-    and the full-resolution hand check, so that a rejected one is replaced by the next)."""
+    and the full-resolution hand check, so that a rejected one is replaced by the next; an object whose every
+    passing grasp fails that check is served the same way by its failing ones, in :func:`finish`)."""
     ids = ranked.grasps.object_ids
     served = np.unique(ids[ranked.passed])
     return ranked.passed | ~np.isin(ids, served)
