@@ -116,7 +116,7 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
     """Runs the detector on one capture and computes the figures of the module docstring."""
     import numpy as np
 
-    from regnet.io.clouds import cloud_from_depth, read_cloud
+    from regnet.io.clouds import cloud_from_depth, finite_rows, read_cloud
     from regnet.geometry.rules import fingertips_above_table, gripper_counts
 
     if "depth" in cap:
@@ -141,7 +141,7 @@ def measure(det: GraspDetector, cap: dict, args) -> dict:
         row["on_objects"] = round(float((obj > other).mean()), 4)
         row["tips_above_plane"] = (round(float(fingertips_above_table(gs, det.gripper).mean()), 4)
                                    if not no_table else None)
-        full = pts[np.isfinite(pts).all(axis=1)] @ res.T_world_input[:3, :3].T + res.T_world_input[:3, 3]
+        full = pts[finite_rows(pts)] @ res.T_world_input[:3, :3].T + res.T_world_input[:3, 3]
         row["hand_collisions"] = int(hand_collides(gs, cp, full, det.gripper, no_table).sum())
         row["first_good"], anti = first_grasp_good(gs, cp, full, det.gripper, no_table)
         row["first_antipodal"] = round(anti, 3)

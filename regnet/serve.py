@@ -243,16 +243,18 @@ def _warmup(service: "Service") -> float:
     stretched to 1280 x 720 (each pixel repeated 4 x 3), a large camera's image, and sent twice: the arrays
     of a capture that size are then no longer the process's first (measured on the 2-core EPYC with the
     bin_toys frame: after one 320 x 240 warm-up the first two requests took 0.2-0.3 s longer than the rest,
-    while the memory allocator grew its heap; after these two, 0.03-0.07 s, for 0.8 s more start-up)."""
+    while the memory allocator grew its heap; after these two, 0.03-0.09 s over five runs, for 0.8 s more
+    start-up)."""
     from .io.serve_client import encode_capture
     from .io.synthetic import DEPTH_INTRINSICS, depth_capture
 
     fx, fy, cx, cy = DEPTH_INTRINSICS
     depth = np.kron(depth_capture(0), np.ones((3, 4), np.uint16))  # (720, 1280)
     t = time.perf_counter()
+    body = encode_capture(depth=depth, intrinsics=np.array([4 * fx, 3 * fy, 4 * cx + 1.5, 3 * cy + 1.0]),
+                          rgb=np.full((*depth.shape, 3), 128, np.uint8))
     for _ in range(2):
-        service.detect(encode_capture(depth=depth, intrinsics=np.array([4 * fx, 3 * fy, 4 * cx + 1.5, 3 * cy + 1.0]),
-                                      rgb=np.full((*depth.shape, 3), 128, np.uint8)), {})
+        service.detect(body, {})
     return round(time.perf_counter() - t, 3)
 
 

@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from regnet.geometry import GraspSet, GripperConfig
-from regnet.geometry.frames import rotation_distance
+from regnet.geometry.frames import offset_along_approach, rotation_distance
 
 from ..config import CAMERAS, PLACEMENTS, SceneConfig, with_stereo_effects
 from ..layout import TABLE_COLOR
@@ -326,8 +326,8 @@ def first_new_grasp(poses: np.ndarray, failed: list[np.ndarray], same_grasp: boo
         ang = rotation_distance(np.repeat(poses[:, None, :3, :3], len(F), 1), np.repeat(F[None, :, :3, :3], len(poses), 0))
         bad |= (near & (ang < np.deg2rad(SAME_GRASP_ROTATION_DEG))).any(axis=1)
     if spot_failures >= 1:
-        c = poses[:, :3, 3] + center_offset * poses[:, :3, 0]
-        cf = F[:, :3, 3] + center_offset * F[:, :3, 0]
+        c = offset_along_approach(poses[:, :3, 3], poses[:, :3, :3], center_offset)
+        cf = offset_along_approach(F[:, :3, 3], F[:, :3, :3], center_offset)
         bad |= (np.linalg.norm(c[:, None] - cf[None], axis=-1) < spot_radius).sum(axis=1) >= spot_failures
     free = np.flatnonzero(~bad)
     return int(free[0]) if len(free) else None

@@ -25,6 +25,7 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from ..core.inputs import InputError
+from .clouds import finite_rows
 from .frame import Capture, capture_from_arrays
 
 DEPTH_ENCODINGS = {"16UC1": np.uint16, "mono16": np.uint16, "32FC1": np.float32, "64FC1": np.float64}
@@ -123,7 +124,7 @@ def cloud_arrays(msg, what: str) -> tuple[np.ndarray, np.ndarray | None]:
             packed = column(fields[name], "u4")  # float32 or uint32: the same 4 bytes, 0x00RRGGBB
             cols = np.column_stack([(packed >> 16) & 255, (packed >> 8) & 255, packed & 255]) / 255.0
             break
-    keep = np.isfinite(pts).all(axis=1)
+    keep = finite_rows(pts)
     if not keep.any():
         raise InputError(f"{what}: no finite point")
     return pts[keep], (cols[keep] if cols is not None else None)

@@ -49,12 +49,17 @@ class Dense(nn.Module):
         self.bn = nn.BatchNorm1d(cout)
         self.relu = relu
 
+    def running_scale(self) -> Tensor:
+        """``(C,)`` BN's per-channel factor with its running statistics: ``weight / sqrt(running_var + eps)``."""
+        bn = self.bn
+        return bn.weight / torch.sqrt(bn.running_var + bn.eps)
+
     def affine(self) -> tuple[Tensor, Tensor | None]:
         """``(W, b)`` with the BN folded in (eval) or ``(W, None)`` (training)."""
         if self.training:
             return self.weight, None
         bn = self.bn
-        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        scale = self.running_scale()
         return self.weight * scale[:, None], bn.bias - bn.running_mean * scale
 
     def finish(self, y: Tensor, bias: Tensor | None) -> Tensor:
@@ -87,7 +92,7 @@ class Dense(nn.Module):
                 return self.train_max(F.linear(x, W), dim)
             return self.forward(x).amax(dim=dim)
         y = F.linear(x, W)
-        scale = self.bn.weight / torch.sqrt(self.bn.running_var + self.bn.eps)
+        scale = self.running_scale()
         hi = y.amax(dim=dim)
         if bool((scale < 0).any()):
             hi = torch.where(scale < 0, y.amin(dim=dim), hi)
@@ -177,8 +182,7 @@ def _folded(layers: list[nn.Module]) -> list[tuple[Tensor, Tensor, bool, Tensor 
         if isinstance(m, nn.Dropout):
             continue
         W, b = m.affine()
-        scale = m.bn.weight / torch.sqrt(m.bn.running_var + m.bn.eps)
-        neg = scale < 0
+        neg = m.running_scale() < 0
         out.append((W, b, m.relu, neg if bool(neg.any()) else None))
     return out
 
@@ -247,11 +251,16 @@ def gather_points(xyz: Tensor, idx: Tensor) -> Tensor:
     return torch.gather(xyz, 1, idx[..., None].expand(-1, -1, xyz.shape[-1]))
 
 
+def batch_rows(idx: Tensor, N: int) -> Tensor:
+    """``idx (B, *S)``, rows of each batch item's ``N``, as rows of the flattened ``(B * N, ...)``: ``(B, *S)``."""
+    B = idx.shape[0]
+    return idx + (torch.arange(B, device=idx.device) * N).view(B, *([1] * (idx.dim() - 1)))
+
+
 def gather_rows(f: Tensor, idx: Tensor) -> Tensor:
     """``f (B, N, C)`` at ``idx (B, *S)`` -> ``(B, *S, C)`` (one index_select)."""
     B, N, C = f.shape
-    flat = (idx.reshape(B, -1) + torch.arange(B, device=idx.device)[:, None] * N).reshape(-1)
-    return f.reshape(B * N, C).index_select(0, flat).view(*idx.shape, C)
+    return f.reshape(B * N, C).index_select(0, batch_rows(idx, N).reshape(-1)).view(*idx.shape, C)
 
 
 class SetAbstraction(nn.Module):
@@ -289,7 +298,7 @@ class SetAbstraction(nn.Module):
         whole-tensor path, through :func:`grouped_mlp_max`."""
         B, N, _ = xyz.shape
         M, K = nbr.shape[1], nbr.shape[2]
-        flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * N).reshape(B * M, K)
+        flat = batch_rows(nbr, N).reshape(B * M, K)
         pts = xyz.reshape(B * N, 3)
         centres = new_xyz.reshape(B * M, 1, 3)
         proj = None if features is None else F.linear(features, W[:, 3:], b).to(dt).reshape(B * N, -1)

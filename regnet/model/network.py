@@ -28,7 +28,8 @@ from ..core.defaults import DEFAULT_KEEP_THRESHOLD
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from . import coding
-from .backbone import CHUNK_ROWS, MLP, PointNet2, _compute_dtype, gather_points, gather_rows, grouped_mlp_max
+from .backbone import (CHUNK_ROWS, MLP, PointNet2, _compute_dtype, batch_rows, gather_points, gather_rows,
+                       grouped_mlp_max)
 from .config import ModelConfig
 from .targets import SceneTargets, match_centers, match_min_loss, match_refine, refine_labels, scene_free
 
@@ -189,7 +190,7 @@ class RegNet(nn.Module):
             return gather_rows(feats, nbr).amax(dim=2)
         B, N, D = feats.shape  # inference: gathered and pooled in blocks of centres that stay in cache
         K, S = nbr.shape[1], nbr.shape[2]
-        flat = (nbr + torch.arange(B, device=nbr.device)[:, None, None] * N).reshape(B * K, S)
+        flat = batch_rows(nbr, N).reshape(B * K, S)
         src = feats.reshape(B * N, D)
         out = feats.new_empty(B * K, D)
         step = max(1, CHUNK_ROWS // S)
