@@ -46,6 +46,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--rounds", type=int_in(1, MAX_ROUNDS), default=10, help=f"rounds (1 to {MAX_ROUNDS:,}, default 10)")
     p.add_argument("--method", default="regnet", help="regnet, baseline, random, or module:function (default regnet)")
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
+    p.add_argument("--no-hold-model", action="store_true",
+                   help="regnet without its hold model's re-ranking (regnet-infer --no-hold-model)")
     p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, or a folder of meshes")
     p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (for a folder)")
     p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
@@ -141,6 +143,8 @@ def _main(args) -> int:
         check_writable(args.json, "--json")
     if args.weights is not None and args.method != "regnet":
         raise InputError(f"--weights is only used by --method regnet (got --method {args.method})")
+    if args.no_hold_model and args.method != "regnet":
+        raise InputError(f"--no-hold-model is only used by --method regnet (got --method {args.method})")
     try:
         objects = make_object_set(args.objects, args.scale, args.cache if args.cache else "default")
     except ObjectError as e:
@@ -148,6 +152,8 @@ def _main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     run_cfg = {"clutter": cfg.to_dict(), "method": args.method, "weights": args.weights, "objects": args.objects,
                "scale": args.scale}
+    if args.method == "regnet":
+        run_cfg["hold_model"] = not args.no_hold_model
     cfg_path = out / "config.json"
     if cfg_path.exists():
         old = json.loads(cfg_path.read_text())
@@ -163,7 +169,7 @@ def _main(args) -> int:
     from regnet.geometry import GripperConfig
 
     try:
-        method = make_method(args.method, args.weights, cfg.seed)
+        method = make_method(args.method, args.weights, cfg.seed, not args.no_hold_model)
     except ValueError as e:
         raise InputError(str(e)) from None
     gripper = getattr(method, "gripper", None) or GripperConfig()

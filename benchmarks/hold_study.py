@@ -30,71 +30,27 @@ import numpy as np
 from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import write_text_atomic
 from regnet.core.inputs import InputError
+from regnet.pipeline.hold import HOLD_FEATURES, HoldModel, hold_features
 
-FEATURES = ("score", "rank_key", "view_antipodal", "lever", "offset", "height", "length", "volume",
-            "closing_points", "object_width", "grip_height", "approach_down", "object_depth")
-"""The per-candidate features :func:`candidate_features` returns, in this order."""
+FEATURES = HOLD_FEATURES
+"""The per-candidate features (:data:`regnet.pipeline.hold.HOLD_FEATURES`)."""
 
 
 def candidate_features(det, gripper, first: int | None = None) -> dict[str, np.ndarray]:
     """Per grasp of a :class:`~regnet.pipeline.detector.Detections` ``det`` (its ``first`` grasps only, where
-    given), in the detector's world frame (z up, table at z = 0), metres:
-
-    * ``score`` (P(y=1)), ``rank_key`` (the selection's key), ``view_antipodal`` (the authors' antipodal score
-      on the observed points);
-    * of the grasp's object (its capture label's kept points): ``height`` (highest point), ``length`` (the
-      longer side of its points' bounding rectangle in the table plane), ``volume`` (that rectangle times the
-      height);
-    * ``offset``: distance from the closing centre to the object's estimated centre of mass (its points'
-      mean in the table plane, half its height); ``lever``: the horizontal arm of gravity about the closing
-      axis (:func:`regnet.pipeline.selection.gravity_levers`), the torque the fingers' friction must resist
-      per newton of weight;
-    * ``closing_points``: object points between the fingers; ``object_width``: their extent along the
-      closing axis; ``object_depth``: their extent along the approach (how much finger they touch);
-      ``grip_height``: the closing centre's height over the object's; ``approach_down``: ``-approach_z``.
-    """
-    from regnet.pipeline.selection import gravity_levers, view_antipodal
-
-    cap = det.capture
+    given): :func:`regnet.pipeline.hold.hold_features` by name."""
     g = det.grasps.transform(det.T_world_input)[:first]
-    n = len(g)
-    out = {k: np.zeros(n) for k in FEATURES}
-    if n == 0:
-        return out
-    out["score"] = np.asarray(g.scores, float)
-    out["rank_key"] = np.asarray(det.rank_keys[:n] if det.rank_keys is not None else g.scores, float)
-    out["view_antipodal"] = view_antipodal(cap.points, g, gripper)
-    out["lever"] = gravity_levers(g, cap.points, cap.labels)
-    closing = gripper.boxes()["closing"]
-    cc = g.closing_centers
-    for j in range(n):
-        P = cap.points[cap.labels == g.object_ids[j]]
-        if len(P) == 0:
-            continue
-        h = float(P[:, 2].max())
-        xy = P[:, :2] - P[:, :2].mean(axis=0)
-        ev, vec = np.linalg.eigh(xy.T @ xy)
-        ext = np.ptp(xy @ vec, axis=0)
-        com = np.array([*P[:, :2].mean(axis=0), 0.5 * h])
-        a = g.rotations[j][:, 0]
-        r = com - cc[j]
-        local = (P - g.origins[j]) @ g.rotations[j]
-        inside = np.all((local > closing[0]) & (local < closing[1]), axis=1)
-        L = local[inside]
-        out["height"][j], out["length"][j], out["volume"][j] = h, float(ext.max()), float(ext[0] * ext[1] * h)
-        out["offset"][j] = float(np.linalg.norm(r))
-        out["closing_points"][j] = float(inside.sum())
-        out["object_width"][j] = float(np.ptp(L[:, 1])) if len(L) else 0.0
-        out["object_depth"][j] = float(np.ptp(L[:, 0])) if len(L) else 0.0
-        out["grip_height"][j] = float(cc[j, 2] / max(h, 1e-3))
-        out["approach_down"][j] = float(-a[2])
-    return out
+    keys = np.asarray(det.rank_keys[:len(g)] if det.rank_keys is not None else g.scores, float)
+    X = hold_features(g, keys, det.capture, gripper)
+    return {name: X[:, k] for k, name in enumerate(FEATURES)}
 
 
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m benchmarks.hold_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", help="run folder (created; a rerun with the same arguments resumes)")
     p.add_argument("--analyse", nargs="+", metavar="DIR", help="analyse these run folders instead of running")
+    p.add_argument("--fit", metavar="FILE", help="with --analyse: also fit the hold model on all their candidates and "
+                   "write it to FILE (regnet.pipeline.hold; the shipped one is <weights stem>.hold.json)")
     p.add_argument("--protocol", choices=("paper", "vgn", "single"), default="paper")
     p.add_argument("--scene", choices=("pile", "packed"), default="pile", help="with --protocol vgn")
     p.add_argument("--rounds", type=int_in(1, 100000), default=10)
@@ -129,7 +85,7 @@ def _collect(args) -> int:
     if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(run_cfg)):
         raise InputError(f"--out {out}: holds a run with other settings; use another folder")
     write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
-    det = GraspDetector.from_pretrained(args.weights)
+    det = GraspDetector.from_pretrained(args.weights, hold=False)  # the selection's order: what a hold model re-ranks
     gripper = det.gripper
     last: dict = {}
 
@@ -262,39 +218,85 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
     for L in (0.03, 0.05, 0.08):
         v = first_success(rows, lambda c, L=L: c["rank_key"] * (0.5 if c["lever"] > L else 1.0))
         lines.append(f"| the ranking key, halved where the lever exceeds {100 * L:.0f} cm | {v:.1f} |")
-    # logistic model, cross-validated by round (every attempt of a round in the same fold)
-    rounds = sorted({(a["run"], a["round"]) for a in rows})
-    fold_of = {r: k % folds for k, r in enumerate(rounds)}
-    X, y, att = _matrix(rows)
-    mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
-    Z = (X - mu) / sd
-    won, n_att = 0, 0
-    for f in range(folds):
-        test = np.array([fold_of[(rows[k]["run"], rows[k]["round"])] == f for k in att])
-        if not test.any() or test.all():
-            continue
-        w = _logistic(Z[~test], y[~test])
-        p = np.column_stack([Z[test], np.ones(test.sum())]) @ w
-        for k in np.unique(att[test]):
-            m = att[test] == k
-            order = np.lexsort((np.arange(m.sum()), -p[m]))
-            won += y[test][m][order[0]]
-            n_att += 1
-    cv = f"{100.0 * won / n_att:.1f}" if n_att else "n/a (one round)"
+    X, y, _ = _matrix(rows)
+    cv_value = cross_validated_first(rows, folds)
+    cv = f"{cv_value:.1f}" if cv_value is not None else "n/a (one round)"
     lines.append(f"| logistic model of all features, {folds}-fold by round | {cv} |")
-    w = _logistic(Z, y)
+    model = fit_hold_model(rows)
+    w = np.asarray(model.weights)
     lines += ["", "Logistic weights (standardised features, all data): " +
-              ", ".join(f"{n} {v:+.2f}" for n, v in zip(FEATURES, w[:-1]))]
+              ", ".join(f"{n} {v:+.2f}" for n, v in zip(FEATURES, w))]
     held = y.mean() * 100
     lines.append(f"Candidates held: {held:.1f}%; the detector's first: "
                  f"{100.0 * np.mean([a['candidates'][0]['success'] for a in rows]):.1f}%")
     return "\n".join(lines)
 
 
+def cross_validated_first(rows: list[dict], folds: int = 5) -> float | None:
+    """First-grasp success (%) of attempts re-ranked by a logistic model fitted without their round
+    (``folds`` folds of rounds); None where there is only one round."""
+    rounds = sorted({(a["run"], a["round"]) for a in rows})
+    fold_of = {r: k % folds for k, r in enumerate(rounds)}
+    X, y, att = _matrix(rows)
+    won, n_att = 0, 0
+    for f in range(folds):
+        test = np.array([fold_of[(rows[k]["run"], rows[k]["round"])] == f for k in att])
+        if not test.any() or test.all():
+            continue
+        model = _fit(X[~test], y[~test])
+        p = model.probability(X[test])
+        for k in np.unique(att[test]):
+            m = att[test] == k
+            order = np.lexsort((np.arange(m.sum()), -p[m]))
+            won += y[test][m][order[0]]
+            n_att += 1
+    return 100.0 * won / n_att if n_att else None
+
+
+def _fit(X: np.ndarray, y: np.ndarray, rerank: int = 8, fitted_on: dict | None = None) -> HoldModel:
+    mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
+    w = _logistic((X - mu) / sd, y)
+    return HoldModel(mean=tuple(mu), std=tuple(sd), weights=tuple(w[:-1]), bias=float(w[-1]), rerank=rerank,
+                     fitted_on=fitted_on or {})
+
+
+def fit_hold_model(rows: list[dict], rerank: int = 8, fitted_on: dict | None = None) -> HoldModel:
+    """The hold model (:class:`~regnet.pipeline.hold.HoldModel`) of every candidate in ``rows``
+    (:func:`_load`'s attempts): an L2-regularised logistic regression of "held" on the standardised features."""
+    X, y, _ = _matrix(rows)
+    return _fit(X, y, rerank, fitted_on)
+
+
+def write_fit(dirs: list[str], path: str, folds: int = 5) -> HoldModel:
+    """Fits the hold model on the runs ``dirs`` and writes it to ``path`` (JSON, atomically), with what it
+    was fitted on and its cross-validated first-grasp success."""
+    rows = _load(dirs)
+    if not rows:
+        raise InputError("--fit: the runs hold no executed candidate")
+    configs = [json.loads((Path(d) / "config.json").read_text()) for d in dirs]
+    rerank = max(int(c["candidates"]) for c in configs)
+    X, y, _ = _matrix(rows)
+    cv = cross_validated_first([a for a in rows if len(a["candidates"]) >= 2], folds)
+    info = {"runs": [{"dir": Path(d).name, "objects": c["objects"], "protocol": c["clutter"]["protocol"],
+                      "seed": c["clutter"]["seed"], "candidates": c["candidates"]} for d, c in zip(dirs, configs)],
+            "rounds": len({(a["run"], a["round"]) for a in rows}), "attempts": len(rows), "candidates": int(len(y)),
+            "held_percent": round(100.0 * float(y.mean()), 2),
+            "first_held_percent_selection_order": round(100.0 * float(np.mean([a["candidates"][0]["success"] for a in rows])), 2),
+            "first_held_percent_cross_validated": None if cv is None else round(cv, 2)}
+    model = fit_hold_model(rows, rerank, info)
+    write_text_atomic(Path(path), json.dumps(model.to_dict(), indent=1), "--fit")
+    return model
+
+
 def _main(args) -> int:
     if args.analyse:
         print(analyse(args.analyse))
+        if args.fit:
+            m = write_fit(args.analyse, args.fit)
+            print(f"hold model written to {args.fit} ({m.fitted_on['candidates']} candidates)")
         return 0
+    if args.fit:
+        raise InputError("--fit needs --analyse DIR ...")
     if not args.out:
         raise InputError("--out is required (or --analyse DIR ...)")
     return _collect(args)

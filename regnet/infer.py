@@ -60,13 +60,14 @@ def check_output_path(flag: str, path: str) -> None:
     check_writable(path, flag)
 
 
-def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict, rank_keys=None) -> None:
-    """``--output``: ``.json`` (grouped by object, with ``rank_keys`` where given), ``.npz`` (GraspSet) or
+def write_output(path: str, gs: GraspSet, gripper: GripperConfig, stages: dict, rank_keys=None,
+                 hold_probabilities=None) -> None:
+    """``--output``: ``.json`` (grouped by object, with ``rank_keys`` and hold probabilities where given), ``.npz`` (GraspSet) or
     ``.npy`` (17-column GraspNet-API; both with the scores P(y=1), best first), written to a temporary file and
     renamed."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".json":
-        write_text_atomic(path, json.dumps(grasps_json(gs, gripper, stages, rank_keys), indent=1), "--output")
+        write_text_atomic(path, json.dumps(grasps_json(gs, gripper, stages, rank_keys, hold_probabilities), indent=1), "--output")
     elif ext == ".npz":
         write_atomic(path, gs.save, "--output")
     elif ext == ".npy":
@@ -113,6 +114,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--keep-failed", action="store_true",
                    help="also return the grasps that fail the selection's checks, after the others (default: an "
                         "object with a grasp that passes them gets only such grasps, one with none its best grasp)")
+    p.add_argument("--no-hold-model", action="store_true",
+                   help="the selection's order: do not re-rank the first grasps by the hold model fitted on grasps "
+                        "executed in simulation (<weights stem>.hold.json beside the weights; regnet.pipeline.hold)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=number_in(0, 10, lo_open=True), default=0.35,
@@ -328,7 +332,8 @@ def _detector(args) -> "GraspDetector":
     return GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                          views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                          selection=None if args.no_selection else SelectionConfig(),
-                                         precision=args.precision, keep_failed=args.keep_failed)
+                                         precision=args.precision, keep_failed=args.keep_failed,
+                                         hold=not args.no_hold_model)
 
 
 def _body(args, p: ArgumentParser) -> int:
@@ -373,7 +378,7 @@ def _body(args, p: ArgumentParser) -> int:
         res = res.on_objects(objects, "--object")
     gs, st = res.grasps, res.stages
     if args.output:
-        write_output(args.output, gs, det.gripper, st, res.rank_keys)
+        write_output(args.output, gs, det.gripper, st, res.rank_keys, res.hold_probabilities)
     if args.render or args.export:
         from .viz.raster import write_png
         from .viz.render import export_scene, render_grasps
@@ -431,7 +436,7 @@ def infer_bag(args, make_detector) -> int:
         res = det(fr.capture.points, fr.capture.colors, T_world_input=T, score_threshold=args.score_threshold,
                   top_k=args.top_k, nms=args.nms, seed=args.seed, no_table=args.no_table)
         gs, st = res.grasps, dict(res.stages)
-        doc = grasps_json(gs, det.gripper, st, res.rank_keys)
+        doc = grasps_json(gs, det.gripper, st, res.rank_keys, res.hold_probabilities)
         doc["bag"] = {"file": str(args.bag), "topic": fr.topic, "index": fr.index, "stamp_ns": fr.stamp_ns,
                       "frame_id": fr.frame_id}
         if out is not None:

@@ -140,7 +140,7 @@ class Service:
                                 no_table=params["no_table"], instance=cap.instance, T_input_camera=T_cam)
         st = dict(res.stages)
         st["seconds_request"] = round(time.perf_counter() - t0, 3)
-        return grasps_json(res.grasps, self.detector.gripper, st, res.rank_keys)
+        return grasps_json(res.grasps, self.detector.gripper, st, res.rank_keys, res.hold_probabilities)
 
 
 def create_app(service: Service):
@@ -214,6 +214,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-selection", action="store_true", help="the network's order (regnet-infer --no-selection)")
     p.add_argument("--keep-failed", action="store_true",
                    help="also return the grasps that fail the selection's checks (regnet-infer --keep-failed)")
+    p.add_argument("--no-hold-model", action="store_true",
+                   help="the selection's order, without the hold model's re-ranking (regnet-infer --no-hold-model)")
     p.add_argument("--concurrency", type=int, default=2, help="detector calls served at once (default 2)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
@@ -286,7 +288,7 @@ def _body(args) -> int:
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, batch=args.batch, precision=args.precision,
                                         selection=None if args.no_selection else SelectionConfig(),
-                                        keep_failed=args.keep_failed)
+                                        keep_failed=args.keep_failed, hold=not args.no_hold_model)
     load = round(time.perf_counter() - t, 3)
     weights = str(args.weights or DEFAULT_WEIGHTS)
     service = Service(det, weights, args.concurrency)

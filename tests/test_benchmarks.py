@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 import pytest
 
 from benchmarks import forward, kernels, timing
@@ -181,3 +183,32 @@ def test_hold_study_ranks_the_executed_candidates_by_each_feature(tmp_path):
     text = analyse([str(tmp_path / "a")], folds=2)
     assert "| the detector's order | 25.0 |" in text and "| lowest lever | 100.0 |" in text
     assert "| oracle (any of the K held) | 100.0 |" in text
+
+
+def test_hold_study_fits_the_hold_model_the_detector_loads(tmp_path, capsys):
+    from benchmarks.hold_study import main
+    from regnet.pipeline.hold import HOLD_FEATURES, load_hold_model
+
+    # 8 rounds: the grasp with the shortest lever held, whatever its rank and score
+    rng = np.random.default_rng(0)
+    attempts = []
+    for r in range(8):
+        lev = rng.uniform(0.0, 0.1, 4)
+        attempts.append((r, [(bool(v == lev.min()), float(v), float(s)) for v, s in zip(lev, rng.uniform(0.5, 1, 4))]))
+    _hold_run(tmp_path / "a", attempts, list(range(8)))
+    (tmp_path / "a" / "config.json").write_text(json.dumps({"objects": "ycb", "candidates": 4,
+                                                            "clutter": {"protocol": "paper", "seed": 5}}))
+    out = tmp_path / "m.hold.json"
+    assert main(["--analyse", str(tmp_path / "a"), "--fit", str(out)]) == 0
+    assert "hold model written" in capsys.readouterr().out
+    m = load_hold_model(out)
+    assert m.rerank == 4 and m.fitted_on["candidates"] == 32 and m.fitted_on["attempts"] == 8
+    assert m.fitted_on["runs"] == [{"dir": "a", "objects": "ycb", "protocol": "paper", "seed": 5, "candidates": 4}]
+    assert m.fitted_on["first_held_percent_cross_validated"] == 100.0  # the lever decides, and the model learns it
+    assert m.weights[HOLD_FEATURES.index("lever")] < 0
+    X = np.tile(m.mean, (2, 1))
+    X[:, HOLD_FEATURES.index("lever")] = [0.0, 0.1]
+    p = m.probability(X)
+    assert p[0] > 0.5 > 0.1 > p[1]
+    assert main(["--fit", str(out)]) == 2  # --fit needs runs to fit on
+    assert "--fit" in capsys.readouterr().err

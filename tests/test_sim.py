@@ -199,6 +199,7 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     (["--friction", "-1"], "--friction"),
     (["--objects", "/no/such/dir"], "--objects"),
     (["--method", "random", "--weights", "x.pt"], "--weights"),
+    (["--method", "baseline", "--no-hold-model"], "--no-hold-model"),
 ])
 def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2

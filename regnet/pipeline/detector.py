@@ -44,6 +44,7 @@ from ..model.network import GroupFallback, RegNet
 from ..model.precision import Precision, choose_precision, torch_device
 from . import postprocess as pp
 from .capture import CaptureConfig, PreparedCapture, prepare_capture
+from .hold import HoldModel, hold_model_path, load_hold_model, rerank
 from .postprocess import FALLBACK_THRESHOLD, NetworkPass, PostprocessConfig
 from .selection import SelectionConfig, SelectionFeatures
 
@@ -67,12 +68,16 @@ class Detections(NamedTuple):
     rank_keys: np.ndarray | None = None
     """``(n,)`` each grasp's ranking key, descending (:class:`regnet.pipeline.selection.Ranked`; without selection the
     score). The grasps' ``scores`` stay the network's P(y=1)."""
+    hold_probabilities: np.ndarray | None = None
+    """``(n,)`` the hold model's P(held) of the first grasps it re-ranked (:mod:`regnet.pipeline.hold`), NaN
+    after them; None where no hold model ran."""
 
     def on_objects(self, objects, flag: str = "objects") -> "Detections":
-        """Only the grasps (and keys) on the object ids ``objects`` (InputError naming ``flag`` for an id the
-        capture lacks)."""
+        """Only the grasps (keys, hold probabilities) on the object ids ``objects`` (InputError naming ``flag`` for
+        an id the capture lacks)."""
         m = pp.object_mask(self.grasps, objects, self.capture.num_objects, flag)
-        return self._replace(grasps=self.grasps[m], rank_keys=None if self.rank_keys is None else self.rank_keys[m])
+        return self._replace(grasps=self.grasps[m], rank_keys=None if self.rank_keys is None else self.rank_keys[m],
+                             hold_probabilities=None if self.hold_probabilities is None else self.hold_probabilities[m])
 
 
 class Candidates(NamedTuple):
@@ -101,6 +106,9 @@ class Candidates(NamedTuple):
     """``time.perf_counter()`` at the call's start."""
     config: PostprocessConfig
     """The post-processing settings of this call (its thresholds and ``top_k``, the detector's NMS)."""
+    no_table: bool = False
+    """Whether the capture is one segmented object without a table (the hold model then does not run: its
+    measures are heights over the table)."""
 
 
 def _as_array(a, name: str) -> np.ndarray:
@@ -175,6 +183,9 @@ class GraspDetector:
         keep_failed: also return the grasps that fail the selection's checks, demoted (False: an object with
             a grasp that passes them gets only such grasps, one with none its best grasp;
             :attr:`~regnet.pipeline.postprocess.PostprocessConfig.keep_failed`).
+        hold_model: re-rank the first grasps by P(held) (:mod:`regnet.pipeline.hold`; fitted for the
+            model's weights), or None for the selection's order. :meth:`from_pretrained` loads the one
+            beside the weights.
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
@@ -182,7 +193,7 @@ class GraspDetector:
                  views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig(),
                  fallback_threshold: float | None = FALLBACK_THRESHOLD, precision: str = "auto",
                  batch: int = DEFAULT_BATCH, object_fallback: GroupFallback | None = GroupFallback(),
-                 keep_failed: bool = False):
+                 keep_failed: bool = False, hold_model: HoldModel | None = None):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
@@ -197,20 +208,29 @@ class GraspDetector:
             raise InputError(f"batch must be a positive integer, got {batch!r}")
         self.batch = int(batch)
         self.keep_failed = bool(keep_failed)
+        if hold_model is not None and not isinstance(hold_model, HoldModel):
+            raise InputError(f"hold_model must be a HoldModel or None, got {type(hold_model).__name__}")
+        self.hold_model = hold_model
 
     def _device(self) -> torch.device:
         p = next(self.model.parameters(), None)
         return p.device if p is not None else torch.device("cpu")
 
     @classmethod
-    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", **kw) -> "GraspDetector":
-        """Loads ``path`` (default: the shipped weights). Raises CheckpointError if missing or corrupted."""
+    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", hold: bool = True,
+                        **kw) -> "GraspDetector":
+        """Loads ``path`` (default: the shipped weights) and, with ``hold``, the hold model fitted for them
+        (:func:`~regnet.pipeline.hold.hold_model_path`, where there is one; ``hold_model=`` overrides it).
+        Raises CheckpointError if either is missing or corrupted."""
         p = Path(path) if path is not None else DEFAULT_WEIGHTS
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
                                   "`python -m regnet.train` and pass --weights RUN/last.pt")
         dev = torch_device(device)  # before the load: a bad device fails fast
         model, _ = load_checkpoint(p)
+        hp = hold_model_path(p)
+        if hold and "hold_model" not in kw and hp.exists():
+            kw["hold_model"] = load_hold_model(hp)
         return cls(model.to(dev), **kw)
 
     # ------------------------------------------------------------------ one call
@@ -290,7 +310,7 @@ class GraspDetector:
         if T_cam is None:
             T_cam, note = _default_camera(pts, no_table and T_given is None)
         T_world_camera = None if T_cam is None else T @ T_cam
-        return Candidates(g, st["network_grasps"], world, T_world_camera, note, T, cap, st, t0, cfg)
+        return Candidates(g, st["network_grasps"], world, T_world_camera, note, T, cap, st, t0, cfg, bool(no_table))
 
     def postprocess_config(self, score_threshold: float = DEFAULT_KEEP_THRESHOLD, top_k: int = 1000, nms: bool = True,
                            selection: SelectionConfig | None | str = "detector") -> PostprocessConfig:
@@ -313,6 +333,10 @@ class GraspDetector:
             st["selection"] = c.camera_note
         cfg = dataclasses.replace(c.config, selection=selection, nms=nms)
         ranked = pp.finish(c.grasps, c.capture, c.points, self.gripper, cfg, c.T_world_camera, features, st)
+        p_hold = None
+        if self.hold_model is not None and not c.no_table:
+            ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model)
+            st["hold_reranked"] = int(min(len(ranked.grasps), self.hold_model.rerank))
         g = ranked.grasps
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
@@ -324,7 +348,7 @@ class GraspDetector:
             st["reason"] = ("every grasp collided with the observed cloud, had too few points between the fingers, "
                             "or closed on no object")
         st["seconds"] = round(time.perf_counter() - c.started, 3)
-        return Detections(g.transform(invert_pose(c.T_world_input)), c.T_world_input, cap, st, ranked.rank_keys)
+        return Detections(g.transform(invert_pose(c.T_world_input)), c.T_world_input, cap, st, ranked.rank_keys, p_hold)
 
     def _network(self, cap: PreparedCapture, thr: float, seed: int, precision: Precision,
                  num_centers: int | None, st: dict, virtual_table: bool = False) -> list[NetworkPass]:

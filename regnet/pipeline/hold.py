@@ -1,0 +1,180 @@
+"""Which of the detector's first grasps would hold: a model fitted on grasps executed in simulation.
+
+The network's score and the selection's checks judge a grasp by its geometry (no point in the hand,
+antipodal contacts). Executed in MuJoCo (``benchmarks.clutter``), regnet's first grasps fail mostly by
+slipping during the lift: a grasp far from its object's centre of mass, on a tall or long object, on a
+thin edge. :class:`HoldModel` is a logistic model of "held" on what the detector knows of each grasp
+from the capture (:data:`HOLD_FEATURES`, :func:`hold_features`), fitted on grasps of the training objects
+executed from the same scenes (``python -m benchmarks.hold_study --fit``); :func:`rerank` orders the
+detector's first :attr:`HoldModel.rerank` grasps by its probability, best first, and leaves the rest in
+the selection's order (the model was fitted on those first grasps only).
+
+The model is a small JSON file beside the network's weights (``<weights stem>.hold.json``: it is fitted
+for those weights, whose score is one of its features); :func:`load_hold_model` reads it without
+unpickling anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.inputs import CheckpointError
+from ..geometry.grasp_set import GraspSet
+from ..geometry.gripper import GripperConfig
+from .capture import PreparedCapture
+from .selection import Ranked, gravity_levers, view_antipodal
+
+__all__ = ["HOLD_FEATURES", "HoldModel", "hold_features", "hold_model_path", "load_hold_model", "rerank"]
+
+HOLD_FEATURES = ("score", "rank_key", "view_antipodal", "lever", "offset", "height", "length", "volume",
+                 "closing_points", "object_width", "grip_height", "approach_down", "object_depth")
+"""The per-grasp features of :func:`hold_features`, in its columns' order."""
+
+
+def hold_features(grasps: GraspSet, rank_keys: np.ndarray, capture: PreparedCapture,
+                  gripper: GripperConfig) -> np.ndarray:
+    """``(n, len(HOLD_FEATURES))`` what the capture tells of each grasp, in :data:`HOLD_FEATURES`' order.
+
+    ``grasps`` are in the capture's world frame (z up, the table at z = 0), with ``object_ids`` of
+    ``capture.labels``; metres:
+
+    * ``score`` (the network's P(y=1)), ``rank_key`` (the selection's key), ``view_antipodal`` (the authors'
+      antipodal score on the capture's kept points);
+    * of the grasp's object (its kept points): ``height`` (highest point), ``length`` (the longer side of
+      its points' principal rectangle in the table plane), ``volume`` (that rectangle times the height);
+    * ``offset``: distance from the closing centre to the object's estimated centre of mass (its points'
+      mean in the table plane, half its height); ``lever``: the horizontal arm of gravity about the closing
+      axis (:func:`~regnet.pipeline.selection.gravity_levers`);
+    * ``closing_points``: object points between the fingers; ``object_width``, ``object_depth``: their extent
+      along the closing axis and along the approach; ``grip_height``: the closing centre's height over the
+      object's; ``approach_down``: ``-approach_z``.
+
+    A grasp whose object has no kept point gets zeros for the object's measures.
+    """
+    n = len(grasps)
+    out = np.zeros((n, len(HOLD_FEATURES)))
+    if n == 0:
+        return out
+    col = {name: k for k, name in enumerate(HOLD_FEATURES)}
+    pts, labels = capture.points, capture.labels
+    out[:, col["score"]] = grasps.scores
+    out[:, col["rank_key"]] = rank_keys
+    out[:, col["view_antipodal"]] = view_antipodal(pts, grasps, gripper)
+    out[:, col["lever"]] = gravity_levers(grasps, pts, labels)
+    lo, hi = (np.asarray(b, float) for b in gripper.boxes()["closing"])
+    cc = grasps.closing_centers
+    for k in np.unique(grasps.object_ids):
+        P = pts[labels == k]
+        if len(P) == 0:
+            continue
+        h = float(P[:, 2].max())
+        mean_xy = P[:, :2].mean(axis=0)
+        xy = P[:, :2] - mean_xy
+        _, vec = np.linalg.eigh(xy.T @ xy)
+        ext = np.ptp(xy @ vec, axis=0)
+        com = np.array([*mean_xy, 0.5 * h])
+        for j in np.flatnonzero(grasps.object_ids == k):
+            local = (P - grasps.origins[j]) @ grasps.rotations[j]
+            inside = np.all((local > lo) & (local < hi), axis=1)
+            L = local[inside]
+            out[j, col["height"]], out[j, col["length"]] = h, float(ext.max())
+            out[j, col["volume"]] = float(ext[0] * ext[1] * h)
+            out[j, col["offset"]] = float(np.linalg.norm(com - cc[j]))
+            out[j, col["closing_points"]] = float(inside.sum())
+            out[j, col["object_width"]] = float(np.ptp(L[:, 1])) if len(L) else 0.0
+            out[j, col["object_depth"]] = float(np.ptp(L[:, 0])) if len(L) else 0.0
+            out[j, col["grip_height"]] = float(cc[j, 2] / max(h, 1e-3))
+            out[j, col["approach_down"]] = float(-grasps.rotations[j][2, 0])
+    return out
+
+
+@dataclass(frozen=True)
+class HoldModel:
+    """A logistic model of P(held) on :data:`HOLD_FEATURES` (standardised), and how many of the detector's
+    first grasps it re-ranks."""
+
+    mean: tuple[float, ...]
+    """Each feature's mean over the fitting data (the standardisation)."""
+    std: tuple[float, ...]
+    """Each feature's standard deviation over the fitting data (> 0)."""
+    weights: tuple[float, ...]
+    """The logistic weight of each standardised feature."""
+    bias: float
+    rerank: int = 8
+    """How many of the detector's first grasps are re-ranked (those the model was fitted on)."""
+    features: tuple[str, ...] = HOLD_FEATURES
+    """The features' names, in order (a file with other names is refused)."""
+    fitted_on: dict = field(default_factory=dict, compare=False)
+    """What the model was fitted on (runs, object set, counts, cross-validated figures), for the record."""
+
+    def __post_init__(self) -> None:
+        F = len(self.features)
+        if tuple(self.features) != HOLD_FEATURES:
+            raise ValueError(f"features must be {HOLD_FEATURES}, got {tuple(self.features)}")
+        for name in ("mean", "std", "weights"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (F,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be {F} finite numbers")
+        if not np.all(np.asarray(self.std, float) > 0):
+            raise ValueError("std must be > 0")
+        if not np.isfinite(self.bias):
+            raise ValueError("bias must be finite")
+        if isinstance(self.rerank, bool) or not isinstance(self.rerank, int) or self.rerank < 1:
+            raise ValueError(f"rerank must be a positive integer, got {self.rerank!r}")
+
+    def probability(self, X: np.ndarray) -> np.ndarray:
+        """``(n,)`` P(held) of rows ``X`` ``(n, F)`` of :func:`hold_features`."""
+        z = (np.asarray(X, float) - np.asarray(self.mean)) / np.asarray(self.std)
+        a = z @ np.asarray(self.weights) + self.bias
+        return 1.0 / (1.0 + np.exp(-np.clip(a, -30.0, 30.0)))
+
+    def to_dict(self) -> dict:
+        return {"features": list(self.features), "mean": list(self.mean), "std": list(self.std),
+                "weights": list(self.weights), "bias": self.bias, "rerank": self.rerank, "fitted_on": self.fitted_on}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HoldModel":
+        return cls(mean=tuple(float(v) for v in d["mean"]), std=tuple(float(v) for v in d["std"]),
+                   weights=tuple(float(v) for v in d["weights"]), bias=float(d["bias"]), rerank=int(d["rerank"]),
+                   features=tuple(d["features"]), fitted_on=dict(d.get("fitted_on", {})))
+
+
+def hold_model_path(weights: str | os.PathLike) -> Path:
+    """The hold model's file for the network weights ``weights``: ``<stem>.hold.json`` beside them."""
+    p = Path(weights)
+    return p.with_name(p.stem + ".hold.json")
+
+
+def load_hold_model(path: str | os.PathLike) -> HoldModel:
+    """Reads a :class:`HoldModel` JSON file (CheckpointError naming it if it is unreadable or malformed)."""
+    p = Path(path)
+    try:
+        return HoldModel.from_dict(json.loads(p.read_text()))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{p}: not a hold model ({e})") from None
+
+
+def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig,
+           model: HoldModel) -> tuple[Ranked, np.ndarray]:
+    """The first ``model.rerank`` grasps of ``ranked`` (world frame, with ``object_ids``) ordered by P(held),
+    best first (ties: the selection's order); the rest as they were.
+
+    Returns:
+        ``(ranked, p_hold)``: the re-ordered grasps, keys and checks' flags, and ``(n,)`` P(held) of the
+        re-ranked grasps (NaN for those after them).
+    """
+    n = len(ranked.grasps)
+    k = min(n, model.rerank)
+    p_hold = np.full(n, np.nan)
+    if k == 0:
+        return ranked, p_hold
+    p = model.probability(hold_features(ranked.grasps[:k], ranked.rank_keys[:k], capture, gripper))
+    order = np.concatenate([np.lexsort((np.arange(k), -p)), np.arange(k, n)])
+    p_hold[:k] = p
+    passed = None if ranked.passed is None else ranked.passed[order]
+    return Ranked(ranked.grasps[order], ranked.rank_keys[order], passed), p_hold[order]

@@ -1,0 +1,174 @@
+"""regnet.pipeline.hold: the features against their definitions, the model file, the re-ranking, and the
+detector loading the model fitted for its weights."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
+from regnet.core.inputs import CheckpointError
+from regnet.pipeline.capture import TABLE, PreparedCapture
+from regnet.pipeline.detector import GraspDetector
+from regnet.pipeline.hold import (HOLD_FEATURES, HoldModel, hold_features, hold_model_path, load_hold_model,
+                                  rerank)
+from regnet.pipeline.selection import Ranked
+
+G = GripperConfig()
+COL = {n: k for k, n in enumerate(HOLD_FEATURES)}
+
+
+def _box_capture(size=(0.10, 0.04, 0.06), centre=(0.05, 0.0), spacing=0.004) -> PreparedCapture:
+    """Object 1: a solid grid of points filling a box on the table (z = 0), beside a table grid."""
+    axes = [np.arange(-s / 2, s / 2 + 1e-9, spacing) for s in size[:2]] + [np.arange(0.0, size[2] + 1e-9, spacing)]
+    box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3) + [*centre, 0.0]
+    t = np.arange(-0.2, 0.2, 0.01)
+    table = np.stack(np.meshgrid(t, t, [0.0], indexing="ij"), -1).reshape(-1, 3)
+    pts = np.concatenate([box, table])
+    labels = np.concatenate([np.ones(len(box), int), np.full(len(table), TABLE)])
+    return PreparedCapture(np.eye(4), pts, None, labels, [], labels.copy())
+
+
+def _top_down(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
+    """T_world_grasp of a grasp approaching straight down (approach -z) with its closing axis at ``yaw``."""
+    a = np.array([0.0, 0.0, -1.0])
+    c = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([a, c, np.cross(a, c)])
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+def test_hold_features_match_their_definitions_on_a_box():
+    cap = _box_capture()
+    # closing across the box's 4 cm side (y), the finger base 3 cm above its 6 cm top: fingers reach 3 cm deep
+    T = np.stack([_top_down(0.05, 0.0, 0.09, np.pi / 2), _top_down(0.02, 0.0, 0.09, np.pi / 2)])
+    g = GraspSet.from_poses(T, scores=[0.9, 0.6], object_ids=1)
+    X = hold_features(g, np.array([0.7, 0.5]), cap, G)
+    assert X.shape == (2, len(HOLD_FEATURES))
+    np.testing.assert_allclose(X[:, COL["score"]], [0.9, 0.6])
+    np.testing.assert_allclose(X[:, COL["rank_key"]], [0.7, 0.5])
+    P = cap.points[cap.labels == 1]
+    np.testing.assert_allclose(X[:, COL["height"]], 0.06, atol=1e-9)
+    np.testing.assert_allclose(X[:, COL["length"]], 0.10, atol=1e-9)  # the box's longer side
+    np.testing.assert_allclose(X[:, COL["volume"]], 0.10 * 0.04 * 0.06, rtol=1e-6)
+    np.testing.assert_allclose(X[:, COL["approach_down"]], 1.0)
+    # closing centre 3 cm below the finger base: z = 0.06 (the top), grip height 1; centre of mass (0.05, 0, 0.03)
+    np.testing.assert_allclose(X[:, COL["grip_height"]], 0.06 / 0.06, atol=1e-9)
+    np.testing.assert_allclose(X[:, COL["offset"]], [0.03, np.hypot(0.03, 0.03)], atol=1e-9)
+    # the closing axis is y: the lever is the distance across it in x (0 and 3 cm)
+    np.testing.assert_allclose(X[:, COL["lever"]], [0.0, 0.03], atol=1e-9)
+    # the points between the fingers, counted one by one in the grasp frame
+    lo, hi = G.boxes()["closing"]
+    for j in range(2):
+        local = (P - g.origins[j]) @ g.rotations[j]
+        inside = np.all((local > lo) & (local < hi), axis=1)
+        assert X[j, COL["closing_points"]] == inside.sum() > 0
+        assert X[j, COL["object_width"]] == pytest.approx(np.ptp(local[inside, 1]))
+        assert X[j, COL["object_depth"]] == pytest.approx(np.ptp(local[inside, 0]))
+    np.testing.assert_allclose(X[:, COL["object_width"]], 0.04, atol=1e-9)  # the whole side between the fingers
+    assert 0.0 <= X[0, COL["view_antipodal"]] <= 1.0
+
+
+def test_a_grasp_on_an_object_without_points_gets_no_object_measures():
+    cap = _box_capture()
+    g = GraspSet.from_poses(_top_down(0.05, 0.0, 0.09)[None], scores=0.8, object_ids=2)  # no object 2
+    X = hold_features(g, np.array([0.8]), cap, G)
+    assert X[0, COL["score"]] == 0.8
+    for name in ("height", "length", "volume", "offset", "closing_points", "grip_height"):
+        assert X[0, COL[name]] == 0.0
+    assert hold_features(g[:0], np.zeros(0), cap, G).shape == (0, len(HOLD_FEATURES))
+
+
+def _model(weights=None, rerank_first=8, bias=0.0) -> HoldModel:
+    F = len(HOLD_FEATURES)
+    w = np.zeros(F) if weights is None else weights
+    return HoldModel(mean=(0.0,) * F, std=(1.0,) * F, weights=tuple(w), bias=bias, rerank=rerank_first,
+                     fitted_on={"candidates": 3})
+
+
+def test_hold_model_is_a_logistic_of_the_standardised_features_and_round_trips_through_json(tmp_path):
+    F = len(HOLD_FEATURES)
+    rng = np.random.default_rng(0)
+    m = HoldModel(mean=tuple(rng.normal(size=F)), std=tuple(rng.uniform(0.5, 2, F)), weights=tuple(rng.normal(size=F)),
+                  bias=0.3, rerank=5)
+    X = rng.normal(size=(7, F))
+    z = (X - np.array(m.mean)) / np.array(m.std)
+    np.testing.assert_allclose(m.probability(X), 1 / (1 + np.exp(-(z @ np.array(m.weights) + 0.3))))
+    path = tmp_path / "m.hold.json"
+    path.write_text(json.dumps(m.to_dict()))
+    back = load_hold_model(path)
+    assert back == m
+    np.testing.assert_array_equal(back.probability(X), m.probability(X))
+    # a malformed file is refused with its name, never half-read
+    bad = m.to_dict()
+    bad["weights"] = bad["weights"][:-1]
+    path.write_text(json.dumps(bad))
+    with pytest.raises(CheckpointError, match="m.hold.json"):
+        load_hold_model(path)
+    path.write_text("{not json")
+    with pytest.raises(CheckpointError, match="not a hold model"):
+        load_hold_model(path)
+    with pytest.raises(ValueError, match="std"):
+        HoldModel(mean=(0.0,) * F, std=(0.0,) * F, weights=(0.0,) * F, bias=0.0)
+    with pytest.raises(ValueError, match="rerank"):
+        HoldModel(mean=(0.0,) * F, std=(1.0,) * F, weights=(0.0,) * F, bias=0.0, rerank=0)
+    assert hold_model_path("/a/b/regnet_small.pt").as_posix() == "/a/b/regnet_small.hold.json"
+
+
+def test_rerank_orders_the_first_grasps_by_hold_probability_and_leaves_the_rest():
+    cap = _box_capture()
+    xs = [0.05, 0.02, 0.04, 0.06, 0.03]
+    g = GraspSet.from_poses(np.stack([_top_down(x, 0.0, 0.09, np.pi / 2) for x in xs]), scores=0.9, object_ids=1)
+    keys = np.array([0.9, 0.8, 0.7, 0.6, 0.5])
+    ranked = Ranked(g, keys, np.array([True, True, False, True, True]))
+    w = np.zeros(len(HOLD_FEATURES))
+    w[COL["lever"]] = -100.0  # the shorter the lever, the likelier to hold
+    out, p = rerank(ranked, cap, G, _model(w, rerank_first=3))
+    # the first three by lever (3, 0, 1 cm -> 0.05, 0.04, 0.02), the last two as they were
+    np.testing.assert_allclose(out.grasps.origins[:, 0], [0.05, 0.04, 0.02, 0.06, 0.03])
+    np.testing.assert_array_equal(out.rank_keys, [0.9, 0.7, 0.8, 0.6, 0.5])
+    np.testing.assert_array_equal(out.passed, [True, False, True, True, True])
+    assert p[0] > p[1] > p[2] and np.isnan(p[3:]).all()
+    # equal probabilities keep the selection's order
+    same, _ = rerank(ranked, cap, G, _model())
+    np.testing.assert_array_equal(same.grasps.origins, g.origins)
+    empty, pe = rerank(Ranked(g[:0], keys[:0], None), cap, G, _model())
+    assert len(empty.grasps) == 0 and len(pe) == 0
+
+
+def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
+    from test_infer import camera_cloud
+
+    torch.manual_seed(0)
+    weights = save_checkpoint(tmp_path / "m.pt", RegNet(ModelConfig.preset("small", num_points=2048)).eval())
+    pc, s, T_wc = camera_cloud()
+    plain = GraspDetector.from_pretrained(weights, views=1)
+    assert plain.hold_model is None
+    base = plain(pc, T_world_input=T_wc, score_threshold=0.0)
+    assert base.hold_probabilities is None and "hold_reranked" not in base.stages
+    w = np.zeros(len(HOLD_FEATURES))
+    w[COL["offset"]] = -50.0  # closest to the object's centre first
+    hold_model_path(weights).write_text(json.dumps(_model(w, rerank_first=4).to_dict()))
+    det = GraspDetector.from_pretrained(weights, views=1)
+    assert det.hold_model is not None and det.hold_model.rerank == 4
+    res = det(pc, T_world_input=T_wc, score_threshold=0.0)
+    k = min(4, len(res.grasps))
+    assert res.stages["hold_reranked"] == k
+    p = res.hold_probabilities
+    assert np.all(np.diff(p[:k]) <= 0) and np.isnan(p[k:]).all()
+    # the same grasps as without the model: the first k re-ordered among themselves, the rest untouched
+    assert len(res.grasps) == len(base.grasps)
+    np.testing.assert_allclose(np.sort(res.grasps.array[:k], axis=0), np.sort(base.grasps.array[:k], axis=0))
+    np.testing.assert_array_equal(res.grasps.array[k:], base.grasps.array[k:])
+    one = res.on_objects([int(res.grasps.object_ids[0])])
+    assert len(one.hold_probabilities) == len(one.grasps)
+    # hold=False, or hold_model=None, turns it off; a corrupt file fails the load with its name
+    assert GraspDetector.from_pretrained(weights, hold=False).hold_model is None
+    assert GraspDetector.from_pretrained(weights, hold_model=None).hold_model is None
+    hold_model_path(weights).write_text("[]")
+    with pytest.raises(CheckpointError, match="m.hold.json"):
+        GraspDetector.from_pretrained(weights)
