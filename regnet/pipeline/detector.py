@@ -15,6 +15,8 @@ The pipeline, in small steps (each stage's counts are in :attr:`Detections.stage
    selection (:mod:`regnet.pipeline.selection`: the ranking key), per-object NMS by the key,
    the best ``per_object`` grasps of each object, and the survivors' hands checked
    once more against the kept points at full resolution.
+4. where the weights have one, the hold model (:mod:`regnet.pipeline.hold`) re-orders the first grasps
+   by their probability of holding when executed (:attr:`Detections.hold_probabilities`).
 
 Grasps come back in the input's frame (``T_input_grasp``), with
 ``GraspSet.object_ids``; their scores are the network's P(y=1) and the ranking key
