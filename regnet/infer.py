@@ -117,6 +117,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-hold-model", action="store_true",
                    help="the selection's order: do not re-rank the first grasps by the hold model fitted on grasps "
                         "executed in simulation (<weights stem>.hold.json beside the weights; regnet.pipeline.hold)")
+    p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), metavar="P",
+                   help="drop the grasps the hold model gives a probability of holding below P, in [0, 1) (default: "
+                        "keep every grasp; an object may then get none)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=number_in(0, 10, lo_open=True), default=0.35,
@@ -333,7 +336,7 @@ def _detector(args) -> "GraspDetector":
                                          views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                          selection=None if args.no_selection else SelectionConfig(),
                                          precision=args.precision, keep_failed=args.keep_failed,
-                                         hold=not args.no_hold_model)
+                                         hold=not args.no_hold_model, min_hold=args.min_hold)
 
 
 def _body(args, p: ArgumentParser) -> int:

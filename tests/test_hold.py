@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
-from regnet.core.inputs import CheckpointError
+from regnet.core.inputs import CheckpointError, InputError
 from regnet.pipeline.capture import TABLE, PreparedCapture
 from regnet.pipeline.detector import GraspDetector
 from regnet.pipeline.hold import (HOLD_FEATURES, HoldModel, hold_features, hold_model_path, load_hold_model,
@@ -132,12 +132,18 @@ def test_rerank_orders_the_first_grasps_by_hold_probability_and_leaves_the_rest(
     np.testing.assert_allclose(out.grasps.origins[:, 0], [0.05, 0.04, 0.02, 0.06, 0.03])
     np.testing.assert_array_equal(out.rank_keys, [0.9, 0.7, 0.8, 0.6, 0.5])
     np.testing.assert_array_equal(out.passed, [True, False, True, True, True])
-    assert p[0] > p[1] > p[2] and np.isnan(p[3:]).all()
+    assert p[0] > p[1] > p[2]
+    assert p[3] == pytest.approx(p[1]) and p[1] > p[4] > p[2]  # every grasp has its probability (levers 1, 2 cm)
     # equal probabilities keep the selection's order
     same, _ = rerank(ranked, cap, G, _model())
     np.testing.assert_array_equal(same.grasps.origins, g.origins)
     empty, pe = rerank(Ranked(g[:0], keys[:0], None), cap, G, _model())
     assert len(empty.grasps) == 0 and len(pe) == 0
+    # a floor drops the grasps below it, wherever they are, and keeps the others' order
+    floor = float(np.sort(p)[2])
+    kept, pk = rerank(ranked, cap, G, _model(w, rerank_first=3), min_probability=floor)
+    assert len(kept.grasps) == 3 and (pk >= floor).all()
+    np.testing.assert_allclose(kept.grasps.origins[:, 0], [x for x, q in zip(out.grasps.origins[:, 0], p) if q >= floor])
 
 
 def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
@@ -159,13 +165,25 @@ def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
     k = min(4, len(res.grasps))
     assert res.stages["hold_reranked"] == k
     p = res.hold_probabilities
-    assert np.all(np.diff(p[:k]) <= 0) and np.isnan(p[k:]).all()
+    assert len(p) == len(res.grasps) and np.isfinite(p).all() and np.all(np.diff(p[:k]) <= 0)
     # the same grasps as without the model: the first k re-ordered among themselves, the rest untouched
     assert len(res.grasps) == len(base.grasps)
     np.testing.assert_allclose(np.sort(res.grasps.array[:k], axis=0), np.sort(base.grasps.array[:k], axis=0))
     np.testing.assert_array_equal(res.grasps.array[k:], base.grasps.array[k:])
     one = res.on_objects([int(res.grasps.object_ids[0])])
     assert len(one.hold_probabilities) == len(one.grasps)
+    # a floor on the probability drops the grasps below it, and says so when none is left
+    floor = float(np.median(p))
+    some = GraspDetector.from_pretrained(weights, views=1, min_hold=floor)(pc, T_world_input=T_wc, score_threshold=0.0)
+    assert 0 < len(some.grasps) < len(res.grasps) and (some.hold_probabilities >= floor).all()
+    assert some.stages["hold_dropped"] == len(res.grasps) - len(some.grasps)
+    none = GraspDetector.from_pretrained(weights, views=1, min_hold=float(p.max()) + 1e-9)(pc, T_world_input=T_wc,
+                                                                                           score_threshold=0.0)
+    assert len(none.grasps) == 0 and "min_hold" in none.stages["reason"]
+    with pytest.raises(InputError, match="min_hold"):
+        GraspDetector.from_pretrained(weights, min_hold=1.0)
+    with pytest.raises(InputError, match="needs a hold model"):
+        GraspDetector.from_pretrained(weights, hold=False, min_hold=0.3)
     # hold=False, or hold_model=None, turns it off; a corrupt file fails the load with its name
     assert GraspDetector.from_pretrained(weights, hold=False).hold_model is None
     assert GraspDetector.from_pretrained(weights, hold_model=None).hold_model is None

@@ -191,13 +191,13 @@ def _cloud(depth: np.ndarray, intrinsics, rgb: np.ndarray | None) -> tuple[np.nd
     return pts, cols
 
 
-def regnet_method(weights: str | None = None, hold: bool = True) -> Method:
+def regnet_method(weights: str | None = None, hold: bool = True, min_hold: float | None = None) -> Method:
     """regnet's ``GraspDetector`` with its defaults (the shipped weights unless ``weights``; the hold model
-    beside them unless ``hold`` is False), as a user runs it on a depth image: the cloud in the camera frame,
-    grasps back in it."""
+    beside them unless ``hold`` is False; ``min_hold`` as the detector's), as a user runs it on a depth image:
+    the cloud in the camera frame, grasps back in it."""
     from regnet.pipeline.detector import GraspDetector
 
-    det = GraspDetector.from_pretrained(weights, hold=hold)
+    det = GraspDetector.from_pretrained(weights, hold=hold, min_hold=min_hold)
 
     def predict(depth, intrinsics, rgb, gripper):
         pts, cols = _cloud(depth, intrinsics, rgb)
@@ -268,18 +268,21 @@ def random_method(seed: int = 0) -> Method:
 
 
 #: The built-in methods: name -> factory(weights, seed).
-METHODS: dict[str, Callable[[str | None, int, bool], Method]] = {
-    "regnet": lambda weights, seed, hold: regnet_method(weights, hold),
-    "baseline": lambda weights, seed, hold: baseline_method(seed),
-    "random": lambda weights, seed, hold: random_method(seed),
+METHODS: dict[str, Callable[..., Method]] = {
+    "regnet": lambda weights, seed, hold, min_hold: regnet_method(weights, hold, min_hold),
+    "baseline": lambda weights, seed, hold, min_hold: baseline_method(seed),
+    "random": lambda weights, seed, hold, min_hold: random_method(seed),
 }
+"""Built-in methods by name: ``(weights, seed, hold, min_hold) -> Method`` (the last three regnet's only)."""
 
 
-def make_method(spec: str, weights: str | None = None, seed: int = 0, hold: bool = True) -> Method:
+def make_method(spec: str, weights: str | None = None, seed: int = 0, hold: bool = True,
+                min_hold: float | None = None) -> Method:
     """A method by name (:data:`METHODS`) or ``module:function`` (imported; the function is the method);
-    ``hold``: regnet with its hold model (where its weights have one). Raises ValueError naming what is wrong."""
+    ``hold``, ``min_hold``: regnet with its hold model (where its weights have one) and that floor on its
+    probability. Raises ValueError naming what is wrong."""
     if spec in METHODS:
-        return METHODS[spec](weights, seed, hold)
+        return METHODS[spec](weights, seed, hold, min_hold)
     if ":" not in spec:
         raise ValueError(f"--method {spec}: not one of {', '.join(sorted(METHODS))} or module:function")
     mod, _, fn = spec.partition(":")

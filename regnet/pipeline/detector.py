@@ -71,8 +71,8 @@ class Detections(NamedTuple):
     """``(n,)`` each grasp's ranking key, descending (:class:`regnet.pipeline.selection.Ranked`; without selection the
     score). The grasps' ``scores`` stay the network's P(y=1)."""
     hold_probabilities: np.ndarray | None = None
-    """``(n,)`` the hold model's P(held) of the first grasps it re-ranked (:mod:`regnet.pipeline.hold`), NaN
-    after them; None where no hold model ran."""
+    """``(n,)`` the hold model's P(held) of each grasp (:mod:`regnet.pipeline.hold`; it re-orders the first
+    ones by it); None where no hold model ran."""
 
     def on_objects(self, objects, flag: str = "objects") -> "Detections":
         """Only the grasps (keys, hold probabilities) on the object ids ``objects`` (InputError naming ``flag`` for
@@ -188,6 +188,8 @@ class GraspDetector:
         hold_model: re-rank the first grasps by P(held) (:mod:`regnet.pipeline.hold`; fitted for the
             model's weights), or None for the selection's order. :meth:`from_pretrained` loads the one
             beside the weights.
+        min_hold: with a hold model, drop the grasps whose P(held) is below this, in [0, 1) (None, the
+            default: keep every grasp; an object may then get none, and a capture no grasp at all).
     """
 
     def __init__(self, model: RegNet, gripper: GripperConfig | None = None, capture: CaptureConfig | None = None,
@@ -195,7 +197,7 @@ class GraspDetector:
                  views: int = DEFAULT_VIEWS, selection: SelectionConfig | None = SelectionConfig(),
                  fallback_threshold: float | None = FALLBACK_THRESHOLD, precision: str = "auto",
                  batch: int = DEFAULT_BATCH, object_fallback: GroupFallback | None = GroupFallback(),
-                 keep_failed: bool = False, hold_model: HoldModel | None = None):
+                 keep_failed: bool = False, hold_model: HoldModel | None = None, min_hold: float | None = None):
         self.model = model.eval()
         self.gripper = gripper or model.gripper
         self.capture = capture or CaptureConfig()
@@ -213,6 +215,12 @@ class GraspDetector:
         if hold_model is not None and not isinstance(hold_model, HoldModel):
             raise InputError(f"hold_model must be a HoldModel or None, got {type(hold_model).__name__}")
         self.hold_model = hold_model
+        if min_hold is not None:
+            if isinstance(min_hold, bool) or not isinstance(min_hold, (int, float)) or not 0.0 <= min_hold < 1.0:
+                raise InputError(f"min_hold must be a number in [0, 1) or None, got {min_hold!r}")
+            if hold_model is None:
+                raise InputError("min_hold needs a hold model (none was given or found beside the weights)")
+        self.min_hold = None if min_hold is None else float(min_hold)
 
     def _device(self) -> torch.device:
         p = next(self.model.parameters(), None)
@@ -337,8 +345,11 @@ class GraspDetector:
         ranked = pp.finish(c.grasps, c.capture, c.points, self.gripper, cfg, c.T_world_camera, features, st)
         p_hold = None
         if self.hold_model is not None and not c.no_table:
-            ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model)
-            st["hold_reranked"] = int(min(len(ranked.grasps), self.hold_model.rerank))
+            n = len(ranked.grasps)
+            st["hold_reranked"] = int(min(n, self.hold_model.rerank))
+            ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model, self.min_hold)
+            if self.min_hold is not None:
+                st["hold_dropped"] = n - len(ranked.grasps)
         g = ranked.grasps
         st["kept"] = len(g)
         st["objects_with_grasps"] = int(len(np.unique(g.object_ids)))
@@ -346,6 +357,8 @@ class GraspDetector:
         if cap.num_objects == 0:
             st["reason"] = ("no object found standing on the support plane; for one segmented object without a "
                             "table pass --no-table (its frame z up, or --extrinsics)")
+        elif st.get("hold_dropped") and not len(g):
+            st["reason"] = f"every grasp's hold probability was below min_hold {self.min_hold}"
         elif c.network_grasps and not len(g):
             st["reason"] = ("every grasp collided with the observed cloud, had too few points between the fingers, "
                             "or closed on no object")

@@ -7,7 +7,8 @@ thin edge. :class:`HoldModel` is a logistic model of "held" on what the detector
 from the capture (:data:`HOLD_FEATURES`, :func:`hold_features`), fitted on grasps of the training objects
 executed from the same scenes (``python -m benchmarks.hold_study --fit``); :func:`rerank` orders the
 detector's first :attr:`HoldModel.rerank` grasps by its probability, best first, and leaves the rest in
-the selection's order (the model was fitted on those first grasps only).
+the selection's order (the model was fitted on those first grasps only); optionally it drops the grasps
+whose probability is below a floor (a robot that would rather stop than try them).
 
 The model is a small JSON file beside the network's weights (``<weights stem>.hold.json``: it is fitted
 for those weights, whose score is one of its features); :func:`load_hold_model` reads it without
@@ -159,22 +160,22 @@ def load_hold_model(path: str | os.PathLike) -> HoldModel:
         raise CheckpointError(f"{p}: not a hold model ({e})") from None
 
 
-def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig,
-           model: HoldModel) -> tuple[Ranked, np.ndarray]:
-    """The first ``model.rerank`` grasps of ``ranked`` (world frame, with ``object_ids``) ordered by P(held),
-    best first (ties: the selection's order); the rest as they were.
+def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig, model: HoldModel,
+           min_probability: float | None = None) -> tuple[Ranked, np.ndarray]:
+    """Every grasp's P(held); the first ``model.rerank`` grasps of ``ranked`` (world frame, with
+    ``object_ids``) ordered by it, best first (ties: the selection's order), the rest as they were; then,
+    with ``min_probability``, only the grasps whose P(held) is at least that.
 
     Returns:
-        ``(ranked, p_hold)``: the re-ordered grasps, keys and checks' flags, and ``(n,)`` P(held) of the
-        re-ranked grasps (NaN for those after them).
+        ``(ranked, p_hold)``: the re-ordered grasps, keys and checks' flags, and ``(n,)`` their P(held).
     """
     n = len(ranked.grasps)
+    if n == 0:
+        return ranked, np.zeros(0)
     k = min(n, model.rerank)
-    p_hold = np.full(n, np.nan)
-    if k == 0:
-        return ranked, p_hold
-    p = model.probability(hold_features(ranked.grasps[:k], ranked.rank_keys[:k], capture, gripper))
-    order = np.concatenate([np.lexsort((np.arange(k), -p)), np.arange(k, n)])
-    p_hold[:k] = p
+    p = model.probability(hold_features(ranked.grasps, ranked.rank_keys, capture, gripper))
+    order = np.concatenate([np.lexsort((np.arange(k), -p[:k])), np.arange(k, n)])
+    if min_probability is not None:
+        order = order[p[order] >= min_probability]
     passed = None if ranked.passed is None else ranked.passed[order]
-    return Ranked(ranked.grasps[order], ranked.rank_keys[order], passed), p_hold[order]
+    return Ranked(ranked.grasps[order], ranked.rank_keys[order], passed), p[order]
