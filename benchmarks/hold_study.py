@@ -20,6 +20,7 @@ resumes after the last finished round.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -283,7 +284,15 @@ def write_fit(dirs: list[str], path: str, folds: int = 5) -> HoldModel:
             "held_percent": round(100.0 * float(y.mean()), 2),
             "first_held_percent_selection_order": round(100.0 * float(np.mean([a["candidates"][0]["success"] for a in rows])), 2),
             "first_held_percent_cross_validated": None if cv is None else round(cv, 2)}
-    model = fit_hold_model(rows, rerank, info)
+    weights = {c.get("weights") for c in configs}
+    if len(weights) > 1:
+        raise InputError(f"--fit: the runs used different weights ({sorted(map(str, weights))}); fit one model per weights")
+    from regnet.core.defaults import DEFAULT_WEIGHTS
+    from regnet.model.checkpoint import load_checkpoint
+
+    w = weights.pop()
+    model, _ = load_checkpoint(Path(w) if w else DEFAULT_WEIGHTS)  # the gripper its grasps were executed with
+    model = dataclasses.replace(fit_hold_model(rows, rerank, info), gripper=model.gripper.to_dict())
     write_text_atomic(Path(path), json.dumps(model.to_dict(), indent=1), "--fit")
     return model
 

@@ -206,6 +206,9 @@ def test_hold_study_fits_the_hold_model_the_detector_loads(tmp_path, capsys):
     assert m.fitted_on["runs"] == [{"dir": "a", "objects": "ycb", "protocol": "paper", "seed": 5, "candidates": 4}]
     assert m.fitted_on["first_held_percent_cross_validated"] == 100.0  # the lever decides, and the model learns it
     assert m.weights[HOLD_FEATURES.index("lever")] < 0
+    from regnet import GripperConfig
+
+    assert m.fits(GripperConfig())  # the shipped weights' gripper, with which the runs' grasps were executed
     X = np.tile(m.mean, (2, 1))
     X[:, HOLD_FEATURES.index("lever")] = [0.0, 0.1]
     p = m.probability(X)

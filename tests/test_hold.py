@@ -3,6 +3,7 @@ detector loading the model fitted for its weights."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -94,14 +95,14 @@ def test_hold_model_is_a_logistic_of_the_standardised_features_and_round_trips_t
     F = len(HOLD_FEATURES)
     rng = np.random.default_rng(0)
     m = HoldModel(mean=tuple(rng.normal(size=F)), std=tuple(rng.uniform(0.5, 2, F)), weights=tuple(rng.normal(size=F)),
-                  bias=0.3, rerank=5)
+                  bias=0.3, rerank=5, gripper=G.to_dict())
     X = rng.normal(size=(7, F))
     z = (X - np.array(m.mean)) / np.array(m.std)
     np.testing.assert_allclose(m.probability(X), 1 / (1 + np.exp(-(z @ np.array(m.weights) + 0.3))))
     path = tmp_path / "m.hold.json"
     path.write_text(json.dumps(m.to_dict()))
     back = load_hold_model(path)
-    assert back == m
+    assert back == m and back.fits(G) and not back.fits(GripperConfig(depth=0.05))
     np.testing.assert_array_equal(back.probability(X), m.probability(X))
     # a malformed file is refused with its name, never half-read
     bad = m.to_dict()
@@ -184,6 +185,16 @@ def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
         GraspDetector.from_pretrained(weights, min_hold=1.0)
     with pytest.raises(InputError, match="needs a hold model"):
         GraspDetector.from_pretrained(weights, hold=False, min_hold=0.3)
+    # a model fitted for another gripper is not used with this one (and a floor on it is refused)
+    other = dataclasses.replace(_model(w, rerank_first=4), gripper=GripperConfig(width=0.1).to_dict())
+    odd = GraspDetector.from_pretrained(weights, views=1, hold_model=other)(pc, T_world_input=T_wc, score_threshold=0.0)
+    assert odd.hold_probabilities is None and "another gripper" in odd.stages["hold"]
+    np.testing.assert_array_equal(odd.grasps.array, base.grasps.array)
+    with pytest.raises(InputError, match="another gripper"):
+        GraspDetector.from_pretrained(weights, views=1, hold_model=other, min_hold=0.2)(pc, T_world_input=T_wc)
+    same = dataclasses.replace(other, gripper=G.to_dict())
+    assert GraspDetector.from_pretrained(weights, views=1, hold_model=same)(
+        pc, T_world_input=T_wc, score_threshold=0.0).hold_probabilities is not None
     # hold=False, or hold_model=None, turns it off; a corrupt file fails the load with its name
     assert GraspDetector.from_pretrained(weights, hold=False).hold_model is None
     assert GraspDetector.from_pretrained(weights, hold_model=None).hold_model is None

@@ -344,7 +344,12 @@ class GraspDetector:
         cfg = dataclasses.replace(c.config, selection=selection, nms=nms)
         ranked = pp.finish(c.grasps, c.capture, c.points, self.gripper, cfg, c.T_world_camera, features, st)
         p_hold = None
-        if self.hold_model is not None and not c.no_table:
+        hm = self.hold_model
+        if hm is not None and not c.no_table and not hm.fits(self.gripper):
+            if self.min_hold is not None:
+                raise InputError("min_hold: the hold model was fitted for another gripper than the detector's")
+            st["hold"] = "the hold model was fitted for another gripper: not used"
+        elif hm is not None and not c.no_table:
             n = len(ranked.grasps)
             st["hold_reranked"] = int(min(n, self.hold_model.rerank))
             ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model, self.min_hold)

@@ -110,6 +110,9 @@ class HoldModel:
     """How many of the detector's first grasps are re-ranked (those the model was fitted on)."""
     features: tuple[str, ...] = HOLD_FEATURES
     """The features' names, in order (a file with other names is refused)."""
+    gripper: dict | None = None
+    """The :class:`~regnet.geometry.gripper.GripperConfig` (as a dict) of the executed grasps it was fitted on;
+    the detector uses the model only with that gripper (None: unknown, any gripper)."""
     fitted_on: dict = field(default_factory=dict, compare=False)
     """What the model was fitted on (runs, object set, counts, cross-validated figures), for the record."""
 
@@ -127,6 +130,12 @@ class HoldModel:
             raise ValueError("bias must be finite")
         if isinstance(self.rerank, bool) or not isinstance(self.rerank, int) or self.rerank < 1:
             raise ValueError(f"rerank must be a positive integer, got {self.rerank!r}")
+        if self.gripper is not None:
+            GripperConfig.from_dict(self.gripper)  # ValueError / TypeError naming what is wrong
+
+    def fits(self, gripper: GripperConfig) -> bool:
+        """Whether the model was fitted for ``gripper`` (or for an unknown one)."""
+        return self.gripper is None or GripperConfig.from_dict(self.gripper) == gripper
 
     def probability(self, X: np.ndarray) -> np.ndarray:
         """``(n,)`` P(held) of rows ``X`` ``(n, F)`` of :func:`hold_features`."""
@@ -136,13 +145,15 @@ class HoldModel:
 
     def to_dict(self) -> dict:
         return {"features": list(self.features), "mean": list(self.mean), "std": list(self.std),
-                "weights": list(self.weights), "bias": self.bias, "rerank": self.rerank, "fitted_on": self.fitted_on}
+                "weights": list(self.weights), "bias": self.bias, "rerank": self.rerank, "gripper": self.gripper,
+                "fitted_on": self.fitted_on}
 
     @classmethod
     def from_dict(cls, d: dict) -> "HoldModel":
         return cls(mean=tuple(float(v) for v in d["mean"]), std=tuple(float(v) for v in d["std"]),
                    weights=tuple(float(v) for v in d["weights"]), bias=float(d["bias"]), rerank=int(d["rerank"]),
-                   features=tuple(d["features"]), fitted_on=dict(d.get("fitted_on", {})))
+                   features=tuple(d["features"]), gripper=None if d.get("gripper") is None else dict(d["gripper"]),
+                   fitted_on=dict(d.get("fitted_on", {})))
 
 
 def hold_model_path(weights: str | os.PathLike) -> Path:
