@@ -112,13 +112,13 @@ def _collect(args) -> int:
         for i in tqdm([i for i in range(args.rounds) if i not in done], disable=args.no_progress, unit="round"):
             lines: list[str] = []
 
-            def on_candidates(k, img, T_wc, poses, outcomes, i=i):
+            def on_candidates(k, img, T_wc, poses, outcomes, targets, i=i):
                 f = candidate_features(last["det"], gripper, len(outcomes))
                 rows = []
                 for j, o in enumerate(outcomes):
                     row = {name: round(float(f[name][j]), 5) for name in FEATURES}
                     row.update(rank=j, success=bool(o.success), reason=o.reason,
-                               object=int(last["det"].grasps.object_ids[j]))
+                               object=int(last["det"].grasps.object_ids[j]), target=targets[j])
                     rows.append(row)
                 lines.append(json.dumps({"round": i, "attempt": k, "candidates": rows}))
 

@@ -330,8 +330,9 @@ def test_labelled_candidates_leave_the_round_unchanged():
     cfg = ClutterConfig(protocol="vgn-packed", seed=3)
     labels = []
 
-    def on_candidates(k, img, T_wc, poses, outcomes):
+    def on_candidates(k, img, T_wc, poses, outcomes, targets):
         labels.append((k, len(poses), [(o.success, o.reason) for o in outcomes]))
+        assert len(targets) == len(outcomes) and targets[1:] == [None, None]  # the grasps in the air close on nothing
 
     def on_attempt(k, img, T_wc, T_wg, att, end):
         seen["T_wc"] = T_wc

@@ -408,16 +408,16 @@ def geometric_verdict(meshes: SceneMeshes, T_world_grasp: np.ndarray, gripper: G
 def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperConfig, cfg: ClutterConfig,
               on_attempt: Callable[[int, DepthImage, np.ndarray, np.ndarray | None, Attempt | None, str | None], None] | None = None,
               physics_cache: dict | None = None, label_candidates: int = 0,
-              on_candidates: Callable[[int, DepthImage, np.ndarray, np.ndarray, list], None] | None = None) -> RoundResult:
+              on_candidates: Callable[[int, DepthImage, np.ndarray, np.ndarray, list, list], None] | None = None) -> RoundResult:
     """One round of ``cfg.protocol`` (module docstring). ``on_attempt(k, image, T_world_camera,
     T_world_grasp, attempt, end)`` is called after each attempt (and once with ``attempt=None`` when the
     method returned nothing); ``physics_cache`` memoises :func:`object_physics` by name across rounds.
 
     ``label_candidates`` = K >= 2 (with ``on_candidates``): before each attempt every one of the method's
     first K grasps is also executed from a :meth:`~SimWorld.snapshot` of the scene and the scene restored,
-    and ``on_candidates(k, image, T_world_camera, T_camera_grasps (K', 4, 4), outcomes)`` receives their
-    :class:`GraspOutcome` (the executed grasp's is the attempt's own): labels for ranking studies. The
-    round itself is unchanged (the restore is exact)."""
+    and ``on_candidates(k, image, T_world_camera, T_camera_grasps (K', 4, 4), outcomes, targets)`` receives
+    their :class:`GraspOutcome` (the executed grasp's is the attempt's own) and the name of the object each
+    closed on (None: none): labels for ranking studies. The round itself is unchanged (the restore is exact)."""
     t_round = time.perf_counter()
     proto = PROTOCOLS[cfg.protocol]
     ss = np.random.SeedSequence([int(cfg.seed), int(index)])
@@ -481,7 +481,8 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         if labels:
             if i < len(labels):
                 labels[i] = out
-            on_candidates(len(attempts), img, T_wc, poses[:len(labels)], labels)
+            on_candidates(len(attempts), img, T_wc, poses[:len(labels)], labels,
+                          [None if o.target is None else assets[o.target].name for o in labels])
         att = Attempt(out.success, out.reason, [assets[i].name for i in out.lifted], [assets[i].name for i in out.knocked_off],
                       good, n, round(t_detect, 3), round(t_phys, 3), round(out.width, 5), T_wg.tolist(),
                       None if out.target is None else assets[out.target].name)
