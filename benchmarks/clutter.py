@@ -46,11 +46,12 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--rounds", type=int_in(1, MAX_ROUNDS), default=10, help=f"rounds (1 to {MAX_ROUNDS:,}, default 10)")
     p.add_argument("--method", default="regnet", help="regnet, baseline, random, or module:function (default regnet)")
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
-    p.add_argument("--no-hold-model", action="store_true",
-                   help="regnet without its hold model's re-ranking (regnet-infer --no-hold-model)")
+    p.add_argument("--hold-model", nargs="?", const=True, default=False, metavar="FILE",
+                   help="regnet with a hold model re-ranking its first grasps: FILE, or the one beside the weights "
+                        "(regnet-infer --hold-model; default: none)")
     p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), default=None, metavar="P",
-                   help="regnet without the grasps its hold model gives below P, in [0, 1) (regnet-infer --min-hold; "
-                        "default: every grasp)")
+                   help="with --hold-model: regnet without the grasps it gives below P, in [0, 1) (regnet-infer "
+                        "--min-hold; default: every grasp)")
     p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, or a folder of meshes")
     p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (for a folder)")
     p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
@@ -146,11 +147,11 @@ def _main(args) -> int:
         check_writable(args.json, "--json")
     if args.weights is not None and args.method != "regnet":
         raise InputError(f"--weights is only used by --method regnet (got --method {args.method})")
-    for flag, given in (("--no-hold-model", args.no_hold_model), ("--min-hold", args.min_hold is not None)):
+    for flag, given in (("--hold-model", args.hold_model is not False), ("--min-hold", args.min_hold is not None)):
         if given and args.method != "regnet":
             raise InputError(f"{flag} is only used by --method regnet (got --method {args.method})")
-    if args.no_hold_model and args.min_hold is not None:
-        raise InputError("--min-hold needs the hold model (drop --no-hold-model)")
+    if args.hold_model is False and args.min_hold is not None:
+        raise InputError("--min-hold needs --hold-model")
     try:
         objects = make_object_set(args.objects, args.scale, args.cache if args.cache else "default")
     except ObjectError as e:
@@ -159,7 +160,8 @@ def _main(args) -> int:
     run_cfg = {"clutter": cfg.to_dict(), "method": args.method, "weights": args.weights, "objects": args.objects,
                "scale": args.scale}
     if args.method == "regnet":
-        run_cfg["hold_model"] = not args.no_hold_model
+        if args.hold_model is not False:
+            run_cfg["hold_model"] = args.hold_model
         if args.min_hold is not None:
             run_cfg["min_hold"] = args.min_hold
     cfg_path = out / "config.json"
@@ -177,7 +179,7 @@ def _main(args) -> int:
     from regnet.geometry import GripperConfig
 
     try:
-        method = make_method(args.method, args.weights, cfg.seed, not args.no_hold_model, args.min_hold)
+        method = make_method(args.method, args.weights, cfg.seed, args.hold_model, args.min_hold)
     except ValueError as e:
         raise InputError(str(e)) from None
     gripper = getattr(method, "gripper", None) or GripperConfig()

@@ -86,7 +86,7 @@ def _collect(args) -> int:
     if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(run_cfg)):
         raise InputError(f"--out {out}: holds a run with other settings; use another folder")
     write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
-    det = GraspDetector.from_pretrained(args.weights, hold=False)  # the selection's order: what a hold model re-ranks
+    det = GraspDetector.from_pretrained(args.weights)  # no hold model: the selection's order, what one re-ranks
     gripper = det.gripper
     last: dict = {}
 

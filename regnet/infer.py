@@ -114,12 +114,13 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--keep-failed", action="store_true",
                    help="also return the grasps that fail the selection's checks, after the others (default: an "
                         "object with a grasp that passes them gets only such grasps, one with none its best grasp)")
-    p.add_argument("--no-hold-model", action="store_true",
-                   help="the selection's order: do not re-rank the first grasps by the hold model fitted on grasps "
-                        "executed in simulation (<weights stem>.hold.json beside the weights; regnet.pipeline.hold)")
+    p.add_argument("--hold-model", nargs="?", const=True, default=False, metavar="FILE",
+                   help="re-rank the first grasps by a hold model fitted on grasps executed in simulation "
+                        "(regnet.pipeline.hold): FILE, or without one the model beside the weights "
+                        "(<weights stem>.hold.json; default: none, the selection's order)")
     p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), metavar="P",
-                   help="drop the grasps the hold model gives a probability of holding below P, in [0, 1) (default: "
-                        "keep every grasp; an object may then get none)")
+                   help="with --hold-model: drop the grasps it gives a probability of holding below P, in [0, 1) "
+                        "(default: keep every grasp; an object may then get none)")
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
     p.add_argument("--workspace-height", type=number_in(0, 10, lo_open=True), default=0.35,
@@ -219,6 +220,10 @@ def check_args(args) -> dict | None:
     for dest in _INPUT_FILES:
         if getattr(args, dest) is not None:
             input_file(getattr(args, dest), _flag(dest))
+    if args.min_hold is not None and args.hold_model is False:
+        raise InputError("--min-hold needs --hold-model (it is a floor on the hold model's probability)")
+    if isinstance(args.hold_model, str):
+        read_json(args.hold_model, "--hold-model")  # a readable JSON file; its fields are checked when it loads
     if args.depth is not None and (args.pixel or args.box):
         from .io.clouds import image_size
 
@@ -336,7 +341,7 @@ def _detector(args) -> "GraspDetector":
                                          views=args.views, capture=CaptureConfig(workspace_height=args.workspace_height),
                                          selection=None if args.no_selection else SelectionConfig(),
                                          precision=args.precision, keep_failed=args.keep_failed,
-                                         hold=not args.no_hold_model, min_hold=args.min_hold)
+                                         hold=args.hold_model, min_hold=args.min_hold)
 
 
 def _body(args, p: ArgumentParser) -> int:

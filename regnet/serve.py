@@ -214,10 +214,11 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--no-selection", action="store_true", help="the network's order (regnet-infer --no-selection)")
     p.add_argument("--keep-failed", action="store_true",
                    help="also return the grasps that fail the selection's checks (regnet-infer --keep-failed)")
-    p.add_argument("--no-hold-model", action="store_true",
-                   help="the selection's order, without the hold model's re-ranking (regnet-infer --no-hold-model)")
+    p.add_argument("--hold-model", nargs="?", const=True, default=False, metavar="FILE",
+                   help="re-rank the first grasps by a hold model: FILE, or the one beside the weights "
+                        "(regnet-infer --hold-model)")
     p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), default=None, metavar="P",
-                   help="drop grasps whose hold probability is below P (regnet-infer --min-hold)")
+                   help="with --hold-model: drop grasps whose hold probability is below P (regnet-infer --min-hold)")
     p.add_argument("--concurrency", type=int, default=2, help="detector calls served at once (default 2)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
@@ -290,7 +291,7 @@ def _body(args) -> int:
     det = GraspDetector.from_pretrained(args.weights, device=args.device, per_object=args.per_object,
                                         views=args.views, batch=args.batch, precision=args.precision,
                                         selection=None if args.no_selection else SelectionConfig(),
-                                        keep_failed=args.keep_failed, hold=not args.no_hold_model,
+                                        keep_failed=args.keep_failed, hold=args.hold_model,
                                         min_hold=args.min_hold)
     load = round(time.perf_counter() - t, 3)
     weights = str(args.weights or DEFAULT_WEIGHTS)

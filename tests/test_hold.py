@@ -147,7 +147,7 @@ def test_rerank_orders_the_first_grasps_by_hold_probability_and_leaves_the_rest(
     np.testing.assert_allclose(kept.grasps.origins[:, 0], [x for x, q in zip(out.grasps.origins[:, 0], p) if q >= floor])
 
 
-def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
+def test_the_detector_loads_a_hold_model_when_asked(tmp_path):
     from test_infer import camera_cloud
 
     torch.manual_seed(0)
@@ -159,9 +159,15 @@ def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
     assert base.hold_probabilities is None and "hold_reranked" not in base.stages
     w = np.zeros(len(HOLD_FEATURES))
     w[COL["offset"]] = -50.0  # closest to the object's centre first
+    with pytest.raises(CheckpointError, match="no hold model beside"):
+        GraspDetector.from_pretrained(weights, hold=True)
     hold_model_path(weights).write_text(json.dumps(_model(w, rerank_first=4).to_dict()))
-    det = GraspDetector.from_pretrained(weights, views=1)
+    assert GraspDetector.from_pretrained(weights).hold_model is None  # opt-in: none without hold=
+    det = GraspDetector.from_pretrained(weights, views=1, hold=True)
     assert det.hold_model is not None and det.hold_model.rerank == 4
+    elsewhere = tmp_path / "other.json"
+    elsewhere.write_text(json.dumps(_model(w, rerank_first=3).to_dict()))
+    assert GraspDetector.from_pretrained(weights, hold=str(elsewhere)).hold_model.rerank == 3
     res = det(pc, T_world_input=T_wc, score_threshold=0.0)
     k = min(4, len(res.grasps))
     assert res.stages["hold_reranked"] == k
@@ -175,16 +181,17 @@ def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
     assert len(one.hold_probabilities) == len(one.grasps)
     # a floor on the probability drops the grasps below it, and says so when none is left
     floor = float(np.median(p))
-    some = GraspDetector.from_pretrained(weights, views=1, min_hold=floor)(pc, T_world_input=T_wc, score_threshold=0.0)
+    some = GraspDetector.from_pretrained(weights, views=1, hold=True, min_hold=floor)(pc, T_world_input=T_wc,
+                                                                                      score_threshold=0.0)
     assert 0 < len(some.grasps) < len(res.grasps) and (some.hold_probabilities >= floor).all()
     assert some.stages["hold_dropped"] == len(res.grasps) - len(some.grasps)
-    none = GraspDetector.from_pretrained(weights, views=1, min_hold=float(p.max()) + 1e-9)(pc, T_world_input=T_wc,
-                                                                                           score_threshold=0.0)
+    none = GraspDetector.from_pretrained(weights, views=1, hold=True, min_hold=float(p.max()) + 1e-9)(
+        pc, T_world_input=T_wc, score_threshold=0.0)
     assert len(none.grasps) == 0 and "min_hold" in none.stages["reason"]
     with pytest.raises(InputError, match="min_hold"):
-        GraspDetector.from_pretrained(weights, min_hold=1.0)
+        GraspDetector.from_pretrained(weights, hold=True, min_hold=1.0)
     with pytest.raises(InputError, match="needs a hold model"):
-        GraspDetector.from_pretrained(weights, hold=False, min_hold=0.3)
+        GraspDetector.from_pretrained(weights, min_hold=0.3)
     # a model fitted for another gripper is not used with this one (and a floor on it is refused)
     other = dataclasses.replace(_model(w, rerank_first=4), gripper=GripperConfig(width=0.1).to_dict())
     odd = GraspDetector.from_pretrained(weights, views=1, hold_model=other)(pc, T_world_input=T_wc, score_threshold=0.0)
@@ -195,9 +202,19 @@ def test_the_detector_loads_the_hold_model_beside_its_weights(tmp_path):
     same = dataclasses.replace(other, gripper=G.to_dict())
     assert GraspDetector.from_pretrained(weights, views=1, hold_model=same)(
         pc, T_world_input=T_wc, score_threshold=0.0).hold_probabilities is not None
-    # hold=False, or hold_model=None, turns it off; a corrupt file fails the load with its name
-    assert GraspDetector.from_pretrained(weights, hold=False).hold_model is None
-    assert GraspDetector.from_pretrained(weights, hold_model=None).hold_model is None
+    # a corrupt file fails the load with its name
     hold_model_path(weights).write_text("[]")
     with pytest.raises(CheckpointError, match="m.hold.json"):
-        GraspDetector.from_pretrained(weights)
+        GraspDetector.from_pretrained(weights, hold=True)
+
+
+def test_infer_refuses_a_floor_without_a_hold_model_and_a_hold_model_that_is_not_json(tmp_path, capsys):
+    from conftest import assert_exit_2
+    from regnet.infer import main
+
+    cloud = tmp_path / "c.npy"
+    np.save(cloud, np.zeros((10, 3)))
+    assert_exit_2(main, [cloud, "--min-hold", "0.3"], capsys, "--min-hold needs --hold-model")
+    bad = tmp_path / "h.json"
+    bad.write_text("{oops")
+    assert_exit_2(main, [cloud, "--hold-model", bad], capsys, "--hold-model", str(bad))

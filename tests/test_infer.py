@@ -259,6 +259,22 @@ def test_cli_end_to_end(weights, tmp_path, capsys):
                                    "--object", "2", "--output", str(tmp_path / "g2.json"), "--views", "1"])
     assert code == 0, err
     assert set(json.loads((tmp_path / "g2.json").read_text())["objects"]) <= {"2"}
+    assert all("hold_probability" not in g for gs in doc["objects"].values() for g in gs)  # none without --hold-model
+    # --hold-model FILE: every grasp carries its probability; the first ones are ordered by it
+    from regnet.pipeline.hold import HOLD_FEATURES, HoldModel
+
+    F = len(HOLD_FEATURES)
+    w = [0.0] * F
+    w[HOLD_FEATURES.index("offset")] = -30.0
+    (tmp_path / "h.json").write_text(json.dumps(HoldModel((0.0,) * F, (1.0,) * F, tuple(w), 0.0, 3).to_dict()))
+    code, out, err = _run(capsys, [str(tmp_path / "c.npy"), "--weights", str(weights), "--score-threshold", "0",
+                                   "--hold-model", str(tmp_path / "h.json"), "--output", str(tmp_path / "g3.json"),
+                                   "--views", "1", "--verbose"])
+    assert code == 0, err
+    doc3 = json.loads((tmp_path / "g3.json").read_text())
+    items = [g for gs in doc3["objects"].values() for g in gs]
+    assert doc3["num_grasps"] == doc["num_grasps"] and all(0 < g["hold_probability"] < 1 for g in items)
+    assert doc3["stages"]["hold_reranked"] == min(3, len(items))
 
 
 def _bad_input(case, tmp_path, weights):

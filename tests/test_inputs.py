@@ -144,7 +144,7 @@ def _infer(argv, capsys) -> str:
 
 
 INFER_FILE_FLAGS = ["cloud", "--depth", "--rgb", "--mask", "--segmentation", "--extrinsics", "--camera-pose",
-                    "--weights", "--gripper"]
+                    "--weights", "--gripper", "--hold-model"]
 
 
 @pytest.mark.parametrize("kind", sorted(KINDS))

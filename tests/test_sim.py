@@ -199,10 +199,10 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     (["--friction", "-1"], "--friction"),
     (["--objects", "/no/such/dir"], "--objects"),
     (["--method", "random", "--weights", "x.pt"], "--weights"),
-    (["--method", "baseline", "--no-hold-model"], "--no-hold-model"),
-    (["--method", "random", "--min-hold", "0.3"], "--min-hold"),
-    (["--min-hold", "1.5"], "--min-hold"),
-    (["--no-hold-model", "--min-hold", "0.3"], "--min-hold"),
+    (["--method", "baseline", "--hold-model"], "--hold-model"),
+    (["--method", "random", "--hold-model", "--min-hold", "0.3"], "--hold-model"),
+    (["--hold-model", "--min-hold", "1.5"], "--min-hold"),
+    (["--min-hold", "0.3"], "--min-hold"),
 ])
 def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2

@@ -191,10 +191,10 @@ def _cloud(depth: np.ndarray, intrinsics, rgb: np.ndarray | None) -> tuple[np.nd
     return pts, cols
 
 
-def regnet_method(weights: str | None = None, hold: bool = True, min_hold: float | None = None) -> Method:
-    """regnet's ``GraspDetector`` with its defaults (the shipped weights unless ``weights``; the hold model
-    beside them unless ``hold`` is False; ``min_hold`` as the detector's), as a user runs it on a depth image:
-    the cloud in the camera frame, grasps back in it."""
+def regnet_method(weights: str | None = None, hold=False, min_hold: float | None = None) -> Method:
+    """regnet's ``GraspDetector`` with its defaults (the shipped weights unless ``weights``; a hold model with
+    ``hold`` and ``min_hold`` as :meth:`~regnet.pipeline.detector.GraspDetector.from_pretrained` takes them), as a
+    user runs it on a depth image: the cloud in the camera frame, grasps back in it."""
     from regnet.pipeline.detector import GraspDetector
 
     det = GraspDetector.from_pretrained(weights, hold=hold, min_hold=min_hold)
@@ -276,11 +276,11 @@ METHODS: dict[str, Callable[..., Method]] = {
 """Built-in methods by name: ``(weights, seed, hold, min_hold) -> Method`` (the last three regnet's only)."""
 
 
-def make_method(spec: str, weights: str | None = None, seed: int = 0, hold: bool = True,
+def make_method(spec: str, weights: str | None = None, seed: int = 0, hold=False,
                 min_hold: float | None = None) -> Method:
     """A method by name (:data:`METHODS`) or ``module:function`` (imported; the function is the method);
-    ``hold``, ``min_hold``: regnet with its hold model (where its weights have one) and that floor on its
-    probability. Raises ValueError naming what is wrong."""
+    ``hold``, ``min_hold``: regnet with a hold model (True: the one beside its weights, or a path) and that
+    floor on its probability. Raises ValueError naming what is wrong."""
     if spec in METHODS:
         return METHODS[spec](weights, seed, hold, min_hold)
     if ":" not in spec:

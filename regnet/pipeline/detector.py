@@ -15,8 +15,8 @@ The pipeline, in small steps (each stage's counts are in :attr:`Detections.stage
    selection (:mod:`regnet.pipeline.selection`: the ranking key), per-object NMS by the key,
    the best ``per_object`` grasps of each object, and the survivors' hands checked
    once more against the kept points at full resolution.
-4. where the weights have one, the hold model (:mod:`regnet.pipeline.hold`) re-orders the first grasps
-   by their probability of holding when executed (:attr:`Detections.hold_probabilities`).
+4. optionally, a hold model (:mod:`regnet.pipeline.hold`) re-orders the first grasps by their
+   probability of holding when executed (:attr:`Detections.hold_probabilities`).
 
 Grasps come back in the input's frame (``T_input_grasp``), with
 ``GraspSet.object_ids``; their scores are the network's P(y=1) and the ranking key
@@ -186,8 +186,8 @@ class GraspDetector:
             a grasp that passes them gets only such grasps, one with none its best grasp;
             :attr:`~regnet.pipeline.postprocess.PostprocessConfig.keep_failed`).
         hold_model: re-rank the first grasps by P(held) (:mod:`regnet.pipeline.hold`; fitted for the
-            model's weights), or None for the selection's order. :meth:`from_pretrained` loads the one
-            beside the weights.
+            model's weights), or None (the default) for the selection's order; ``from_pretrained(hold=True)``
+            loads the one beside the weights.
         min_hold: with a hold model, drop the grasps whose P(held) is below this, in [0, 1) (None, the
             default: keep every grasp; an object may then get none, and a capture no grasp at all).
     """
@@ -227,19 +227,22 @@ class GraspDetector:
         return p.device if p is not None else torch.device("cpu")
 
     @classmethod
-    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu", hold: bool = True,
-                        **kw) -> "GraspDetector":
-        """Loads ``path`` (default: the shipped weights) and, with ``hold``, the hold model fitted for them
-        (:func:`~regnet.pipeline.hold.hold_model_path`, where there is one; ``hold_model=`` overrides it).
-        Raises CheckpointError if either is missing or corrupted."""
+    def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu",
+                        hold: bool | str | os.PathLike = False, **kw) -> "GraspDetector":
+        """Loads ``path`` (default: the shipped weights) and a hold model (:mod:`regnet.pipeline.hold`): with
+        ``hold=True`` the one fitted for those weights (:func:`~regnet.pipeline.hold.hold_model_path`), with a
+        path that file, with False (the default) none. Raises CheckpointError if a file is missing or
+        corrupted."""
         p = Path(path) if path is not None else DEFAULT_WEIGHTS
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
                                   "`python -m regnet.train` and pass --weights RUN/last.pt")
         dev = torch_device(device)  # before the load: a bad device fails fast
         model, _ = load_checkpoint(p)
-        hp = hold_model_path(p)
-        if hold and "hold_model" not in kw and hp.exists():
+        if hold is not False and hold is not None:
+            hp = hold_model_path(p) if hold is True else Path(hold)
+            if hold is True and not hp.exists():
+                raise CheckpointError(f"no hold model beside the weights {p} (expected {hp})")
             kw["hold_model"] = load_hold_model(hp)
         return cls(model.to(dev), **kw)
 
