@@ -223,6 +223,10 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
     cv_value = cross_validated_first(rows, folds)
     cv = f"{cv_value:.1f}" if cv_value is not None else "n/a (one round)"
     lines.append(f"| logistic model of all features, {folds}-fold by round | {cv} |")
+    loo = leave_objects_out(rows, folds)
+    if loo is not None:
+        lines.append(f"| logistic model, {folds}-fold by object ({loo[0]} attempts with two or more candidates on the "
+                     f"held-out objects): the detector's order / the model | {loo[1]:.1f} / {loo[2]:.1f} |")
     model = fit_hold_model(rows)
     w = np.asarray(model.weights)
     lines += ["", "Logistic weights (standardised features, all data): " +
@@ -252,6 +256,34 @@ def cross_validated_first(rows: list[dict], folds: int = 5) -> float | None:
             won += y[test][m][order[0]]
             n_att += 1
     return 100.0 * won / n_att if n_att else None
+
+
+def leave_objects_out(rows: list[dict], folds: int = 5, names=FEATURES) -> tuple[int, float, float] | None:
+    """The model fitted without some objects, ranking those objects' grasps: objects (each candidate's
+    ``target``, recorded since 2026-12-18) in ``folds`` folds; per fold a model fitted on the candidates that
+    closed on no object of the fold ranks, in each attempt, the candidates that closed on one (two or more).
+    Returns ``(attempts, first held % in the detector's order, first held % by the model)``, or None where
+    the runs record no targets."""
+    objects = sorted({c["target"] for a in rows for c in a["candidates"] if c.get("target")})
+    if len(objects) < 2:
+        return None
+    fold_of = {o: k % folds for k, o in enumerate(objects)}
+    X, y, att = _matrix(rows, names)
+    fold = np.array([fold_of.get(c.get("target"), -1) for a in rows for c in a["candidates"]])
+    n, by_order, by_model = 0, 0.0, 0.0
+    for f in range(min(folds, len(objects))):
+        test = fold == f
+        mu, sd = X[~test].mean(axis=0), X[~test].std(axis=0) + 1e-9
+        w = _logistic((X[~test] - mu) / sd, y[~test])
+        p = ((X[test] - mu) / sd) @ w[:-1] + w[-1]  # the logit orders as the probability does
+        for k in np.unique(att[test]):
+            m = att[test] == k
+            if m.sum() < 2:
+                continue
+            n += 1
+            by_order += y[test][m][0]  # candidates are in the detector's order
+            by_model += y[test][m][np.lexsort((np.arange(m.sum()), -p[m]))[0]]
+    return (n, 100.0 * by_order / n, 100.0 * by_model / n) if n else None
 
 
 def _fit(X: np.ndarray, y: np.ndarray, rerank: int = 8, fitted_on: dict | None = None) -> HoldModel:

@@ -185,6 +185,32 @@ def test_hold_study_ranks_the_executed_candidates_by_each_feature(tmp_path):
     assert "| oracle (any of the K held) | 100.0 |" in text
 
 
+def test_hold_study_leaves_objects_out(tmp_path):
+    from benchmarks.hold_study import FEATURES, _load, analyse, leave_objects_out
+
+    # six objects; on every one the grasp with the shorter lever held and the detector put it second
+    folder = tmp_path / "a"
+    folder.mkdir()
+    (folder / "rounds.jsonl").write_text("".join(json.dumps({"index": r}) + "\n" for r in range(6)))
+    lines = []
+    for r in range(6):
+        rows = []
+        for j, (ok, lever) in enumerate([(False, 0.08), (True, 0.01), (False, 0.06)]):
+            row = {n: 0.0 for n in FEATURES}
+            row.update(lever=lever + 0.001 * r, rank=j, success=ok, reason=None, target=f"obj{r}" if j < 2 else None)
+            rows.append(row)
+        lines.append(json.dumps({"round": r, "attempt": 0, "candidates": rows}))
+    (folder / "candidates.jsonl").write_text("\n".join(lines) + "\n")
+    rows = _load([str(folder)])
+    n, order, model = leave_objects_out(rows, folds=3)
+    assert (n, order, model) == (6, 0.0, 100.0)  # learnt on the other objects, it ranks these right
+    assert "fold by object (6 attempts" in analyse([str(folder)], folds=3)
+    for a in rows:  # runs without targets: no such check
+        for c in a["candidates"]:
+            c.pop("target")
+    assert leave_objects_out(rows) is None
+
+
 def test_hold_study_fits_the_hold_model_the_detector_loads(tmp_path, capsys):
     from benchmarks.hold_study import main
     from regnet.pipeline.hold import HOLD_FEATURES, load_hold_model
