@@ -225,8 +225,8 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
     lines.append(f"| logistic model of all features, {folds}-fold by round | {cv} |")
     loo = leave_objects_out(rows, folds)
     if loo is not None:
-        lines.append(f"| logistic model, {folds}-fold by object ({loo[0]} attempts with two or more candidates on the "
-                     f"held-out objects): the detector's order / the model | {loo[1]:.1f} / {loo[2]:.1f} |")
+        lines.append(f"| logistic model, {folds}-fold by object ({loo[0]} sets of an attempt's candidates on one fold's "
+                     f"objects, two or more each): the detector's order / the model | {loo[1]:.1f} / {loo[2]:.1f} |")
     model = fit_hold_model(rows)
     w = np.asarray(model.weights)
     lines += ["", "Logistic weights (standardised features, all data): " +
@@ -262,8 +262,8 @@ def leave_objects_out(rows: list[dict], folds: int = 5, names=FEATURES) -> tuple
     """The model fitted without some objects, ranking those objects' grasps: objects (each candidate's
     ``target``, recorded since 2026-12-18) in ``folds`` folds; per fold a model fitted on the candidates that
     closed on no object of the fold ranks, in each attempt, the candidates that closed on one (two or more).
-    Returns ``(attempts, first held % in the detector's order, first held % by the model)``, or None where
-    the runs record no targets."""
+    Returns ``(sets, first held % in the detector's order, first held % by the model)`` (a set: one attempt's
+    candidates on one fold's objects), or None where the runs record no targets."""
     objects = sorted({c["target"] for a in rows for c in a["candidates"] if c.get("target")})
     if len(objects) < 2:
         return None

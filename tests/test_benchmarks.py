@@ -204,7 +204,7 @@ def test_hold_study_leaves_objects_out(tmp_path):
     rows = _load([str(folder)])
     n, order, model = leave_objects_out(rows, folds=3)
     assert (n, order, model) == (6, 0.0, 100.0)  # learnt on the other objects, it ranks these right
-    assert "fold by object (6 attempts" in analyse([str(folder)], folds=3)
+    assert "fold by object (6 sets" in analyse([str(folder)], folds=3)
     for a in rows:  # runs without targets: no such check
         for c in a["candidates"]:
             c.pop("target")
