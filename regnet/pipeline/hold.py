@@ -11,8 +11,11 @@ the selection's order (the model was fitted on those first grasps only); optiona
 whose probability is below a floor (a robot that would rather stop than try them).
 
 The model is a small JSON file beside the network's weights (``<weights stem>.hold.json``: it is fitted
-for those weights, whose score is one of its features); :func:`load_hold_model` reads it without
-unpickling anything.
+for those weights, whose score is one of its features, and for one gripper); :func:`load_hold_model`
+reads it without unpickling anything. The detector uses one only when asked
+(``GraspDetector.from_pretrained(hold=True)``, ``regnet-infer --hold-model``): the shipped one raised the
+first grasp's executed success on the training objects (60% -> 75%) and not on the novel ones, where it
+learnt which objects hold rather than which grasps do (docs/simulation.md, "The hold model").
 """
 
 from __future__ import annotations
