@@ -69,6 +69,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--give-up-after", type=int_in(0, 1000), default=0, metavar="N",
                    help="skip grasps whose closing centre is within half the gripper's opening of N grasps that "
                         "failed earlier in the round (0: never, the default, as the published protocols)")
+    p.add_argument("--give-up-object", type=int_in(0, 1000), default=0, metavar="N",
+                   help="skip grasps that would close on an object N grasps already failed on in the round (the "
+                        "object whose surface is nearest the closing centre; 0: never, the default)")
     p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0, help="base seed; round r uses SeedSequence([seed, r])")
     p.add_argument("--threads", type=int_in(0, 256), default=0, help="torch threads (0: torch's default; 0 to 256)")
     p.add_argument("--render", metavar="DIR", default=None, help="write one picture per attempt into DIR (created)")
@@ -84,7 +87,8 @@ def _config(args):
     protocol = f"vgn-{args.scene}" if args.protocol == "vgn" else args.protocol
     return ClutterConfig(protocol=protocol, camera=args.camera, placement=args.placement, seed=args.seed,
                          physics=PhysicsConfig(friction=float(args.friction)), avoid_failed=bool(args.avoid_failed),
-                         give_up_after=int(args.give_up_after), stereo_effects=bool(args.stereo_effects))
+                         give_up_after=int(args.give_up_after), give_up_object=int(args.give_up_object),
+                         stereo_effects=bool(args.stereo_effects))
 
 
 def _render(path: Path, img, T_wc: np.ndarray, T_wg, att, end: str | None, gripper) -> None:
@@ -226,7 +230,7 @@ def _main(args) -> int:
     rounds = [done[k] for k in range(n_rounds)]
     s = summarize(rounds)
     s["seconds_per_attempt_total"] = round(sum(r.seconds for r in rounds) / max(1, s["attempts"]), 3)
-    s.update(protocol=cfg.protocol, method=args.method, objects=args.objects, camera=cfg.camera, friction=cfg.physics.friction, avoid_failed=cfg.avoid_failed, give_up_after=cfg.give_up_after,
+    s.update(protocol=cfg.protocol, method=args.method, objects=args.objects, camera=cfg.camera, friction=cfg.physics.friction, avoid_failed=cfg.avoid_failed, give_up_after=cfg.give_up_after, give_up_object=cfg.give_up_object,
              seed=cfg.seed)
     text = json.dumps(s, indent=1)
     write_text_atomic(out / "summary.json", text, "--out")

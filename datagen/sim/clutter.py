@@ -112,10 +112,17 @@ class ClutterConfig:
     closing centres of N grasps that already failed in this round, as a robot that gives up on a spot after N
     failures there (a flat box wider than the hand both ways, tried edge after edge); 0: never (the
     published protocols). Combined with ``avoid_failed`` or alone."""
+    give_up_object: int = 0
+    """With N >= 1: also skip every grasp that would close on an object N grasps already failed on in this
+    round, as a robot that gives up on an object (the object a grasp closes on: the one whose surface is
+    nearest its closing centre, :func:`nearest_objects`, from the simulation's poses, where a real robot
+    would track the object in its segmentation); 0: never (the published protocols)."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.give_up_after, int) and self.give_up_after >= 0):
-            raise ValueError(f"give_up_after must be an integer >= 0, got {self.give_up_after!r}")
+        for name in ("give_up_after", "give_up_object"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
         if self.protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {self.protocol!r}")
         if self.camera not in CAMERAS:
@@ -313,18 +320,21 @@ def _poses(grasps) -> np.ndarray:
 
 
 def first_new_grasp(poses: np.ndarray, failed: list[np.ndarray], same_grasp: bool = True,
-                    spot_failures: int = 0, spot_radius: float = 0.04, center_offset: float = 0.0) -> int | None:
+                    spot_failures: int = 0, spot_radius: float = 0.04, center_offset: float = 0.0,
+                    skip: np.ndarray | None = None) -> int | None:
     """Index of the first of ``(n, 4, 4)`` poses that repeats no failure: with ``same_grasp``, farther than
     :data:`SAME_GRASP_TRANSLATION` or :data:`SAME_GRASP_ROTATION_DEG` (symmetric geodesic angle) from every
     pose of ``failed`` (same frame); with ``spot_failures`` = N >= 1, also not with its closing centre (the
     origin moved ``center_offset`` along the approach, the pose's x) within ``spot_radius`` of the closing
-    centres of N or more failed poses. None when every one repeats a failure."""
+    centres of N or more failed poses; and not marked in ``skip`` ``(n,)`` bool (e.g. on an object given up
+    on). None when every one repeats a failure."""
     if not len(poses):
         return None
+    bad = np.zeros(len(poses), dtype=bool) if skip is None else np.asarray(skip, bool).copy()
     if not failed or (not same_grasp and spot_failures < 1):
-        return 0
+        free = np.flatnonzero(~bad)
+        return int(free[0]) if len(free) else None
     F = np.asarray(failed)
-    bad = np.zeros(len(poses), dtype=bool)
     if same_grasp:
         near = np.linalg.norm(poses[:, None, :3, 3] - F[None, :, :3, 3], axis=-1) < SAME_GRASP_TRANSLATION
         ang = rotation_distance(np.repeat(poses[:, None, :3, :3], len(F), 1), np.repeat(F[None, :, :3, :3], len(poses), 0))
@@ -392,6 +402,16 @@ def scene_meshes(world: SimWorld, assets: list[ObjectAsset]) -> tuple[SceneMeshe
     return SceneMeshes(verts, [assets[i].faces for i in idx], colors, world.table_half[0], 0.05), idx
 
 
+def nearest_objects(points: np.ndarray, meshes: SceneMeshes) -> np.ndarray:
+    """``(n,)`` for each of ``points`` ``(n, 3)`` (world frame), the position in ``meshes``' object list of the
+    object whose surface (its vertices) is nearest; ``(0,)`` where there are no points, -1 where no objects."""
+    n = len(points)
+    if n == 0 or not meshes.vertices:
+        return np.full(n, -1, dtype=np.int64)
+    d = np.stack([np.sqrt(((points[:, None, :] - v[None]) ** 2).sum(-1)).min(axis=1) for v in meshes.vertices], axis=1)
+    return d.argmin(axis=1)
+
+
 def geometric_verdict(meshes: SceneMeshes, T_world_grasp: np.ndarray, gripper: GripperConfig,
                       rng: np.random.Generator) -> bool:
     """The project's geometric test of one grasp against the complete scene (regnet.evaluate's success)."""
@@ -444,6 +464,7 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
     T_wc = sample_camera_poses(PLACEMENTS[cfg.placement], [cam], r_cam, targets=centres)[0]
     attempts: list[Attempt] = []
     failed: list[np.ndarray] = []  # T_world_grasp of this round's failed attempts (with avoid_failed)
+    failed_on: dict[int, int] = {}  # asset index -> failed attempts on it (with give_up_object)
     fails = 0
     end = "clear"
     while True:
@@ -458,8 +479,15 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         t0 = time.perf_counter()
         poses = _poses(method(img.depth, img.intrinsics, img.rgb, gripper))
         n = len(poses)
+        on = None
+        if cfg.give_up_object and n:
+            Tw = T_wc @ poses
+            near = nearest_objects(offset_along_approach(Tw[:, :3, 3], Tw[:, :3, :3], gripper.closing_center_offset),
+                                   meshes)
+            on = np.where(near >= 0, idx[np.maximum(near, 0)], -1)
+        skip = None if on is None else np.array([failed_on.get(int(t), 0) >= cfg.give_up_object for t in on])
         i = first_new_grasp(T_wc @ poses, failed, cfg.avoid_failed, cfg.give_up_after, gripper.width / 2,
-                            gripper.closing_center_offset)  # nothing remembered: the first grasp
+                            gripper.closing_center_offset, skip)  # nothing remembered: the first grasp
         T_cg = None if i is None else poses[i]
         t_detect = time.perf_counter() - t0
         if T_cg is None:
@@ -492,6 +520,8 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         fails = 0 if out.success else fails + 1
         if (cfg.avoid_failed or cfg.give_up_after) and not out.success:
             failed.append(T_wg)
+        if on is not None and not out.success:
+            failed_on[int(on[i])] = failed_on.get(int(on[i]), 0) + 1
         if proto.max_failures_in_a_row and fails >= proto.max_failures_in_a_row:
             end = "failures in a row"
             break
