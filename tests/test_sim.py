@@ -203,6 +203,7 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     (["--method", "random", "--hold-model", "--min-hold", "0.3"], "--hold-model"),
     (["--hold-model", "--min-hold", "1.5"], "--min-hold"),
     (["--min-hold", "0.3"], "--min-hold"),
+    (["--give-up-object", "-1"], "--give-up-object"),
 ])
 def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2
@@ -264,6 +265,50 @@ def test_first_new_grasp_gives_up_on_a_spot_after_n_failures_there():
     assert first_new_grasp(cands[:2], failed, same_grasp=False, spot_failures=1, **kw) is None
     assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=3, **kw) == 0  # only two failed
     assert first_new_grasp(cands, [], same_grasp=False, spot_failures=2, **kw) == 0
+    # grasps marked to skip (on an object given up on) are skipped with or without failures remembered
+    assert first_new_grasp(cands, [], skip=np.array([True, False, False]), **kw) == 1
+    assert first_new_grasp(cands, failed, same_grasp=False, spot_failures=1, skip=np.array([False, False, True]),
+                           **kw) is None
+
+
+def test_nearest_objects_is_the_object_with_the_nearest_vertex():
+    from datagen.sensor import SceneMeshes
+    from datagen.sim.clutter import nearest_objects
+
+    rng = np.random.default_rng(0)
+    verts = [rng.normal(c, 0.01, (50, 3)) for c in ([0, 0, 0.05], [0.1, 0, 0.05], [0, 0.2, 0.02])]
+    meshes = SceneMeshes(verts, [np.zeros((0, 3), np.int32)] * 3, np.zeros((4, 3)), 0.4, 0.05)
+    pts = rng.uniform(-0.1, 0.3, (40, 3))
+    brute = [int(np.argmin([min(np.linalg.norm(v - p, axis=1)) for v in verts])) for p in pts]
+    assert nearest_objects(pts, meshes).tolist() == brute
+    assert nearest_objects(pts[:0], meshes).shape == (0,)
+    empty = SceneMeshes([], [], np.zeros((1, 3)), 0.4, 0.05)
+    assert nearest_objects(pts[:2], empty).tolist() == [-1, -1]
+
+
+@pytest.mark.slow
+def test_a_robot_that_gives_up_on_an_object_stops_after_n_failures_on_it():
+    """A method whose only grasps close in the air beside one box: every attempt is an empty close on it; with
+    --give-up-object 2 the round ends after two, with "only failed grasps"."""
+    from regnet.geometry.frames import invert_pose
+
+    objs = make_object_set("procedural")
+    seen = {}
+
+    def method(depth, intrinsics, rgb, gripper):
+        T_cw = invert_pose(seen["T_wc"])
+        return np.stack([T_cw @ grasp([0, 0, -1], [1, 0, 0], [0.0, 0.0, 0.35])] * 3)  # above the table's middle
+
+    def on_attempt(k, img, T_wc, T_wg, att, end):
+        seen["T_wc"] = T_wc
+
+    run_round(0, objs, lambda *a: np.zeros((0, 4, 4)), G, ClutterConfig(protocol="paper", seed=3), on_attempt)
+    r = run_round(0, objs, method, G, ClutterConfig(protocol="paper", seed=3, give_up_object=2))
+    assert [a.reason for a in r.attempts] == ["empty close"] * 2 and r.end == "only failed grasps"
+    plain = run_round(0, objs, method, G, ClutterConfig(protocol="paper", seed=3))
+    assert len(plain.attempts) == 15 and plain.end == "attempt limit"  # the protocol's limit without the memory
+    with pytest.raises(ValueError, match="give_up_object"):
+        ClutterConfig(give_up_object=-1)
 
 
 def test_single_protocol_writes_real_like_frames_that_benchmarks_real_reads(tmp_path):
