@@ -20,7 +20,6 @@ resumes after the last finished round.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import sys
@@ -227,8 +226,7 @@ def analyse(dirs: list[str], folds: int = 5) -> str:
     if loo is not None:
         lines.append(f"| logistic model, {folds}-fold by object ({loo[0]} sets of an attempt's candidates on one fold's "
                      f"objects, two or more each): the detector's order / the model | {loo[1]:.1f} / {loo[2]:.1f} |")
-    model = fit_hold_model(rows)
-    w = np.asarray(model.weights)
+    w = np.asarray(_fit(X, y).weights)
     lines += ["", "Logistic weights (standardised features, all data): " +
               ", ".join(f"{n} {v:+.2f}" for n, v in zip(FEATURES, w))]
     held = y.mean() * 100
@@ -273,8 +271,7 @@ def leave_objects_out(rows: list[dict], folds: int = 5, names=FEATURES) -> tuple
     n, by_order, by_model = 0, 0.0, 0.0
     for f in range(min(folds, len(objects))):
         test = fold == f
-        mu, sd = X[~test].mean(axis=0), X[~test].std(axis=0) + 1e-9
-        w = _logistic((X[~test] - mu) / sd, y[~test])
+        mu, sd, w = _standardised_logistic(X[~test], y[~test])
         p = ((X[test] - mu) / sd) @ w[:-1] + w[-1]  # the logit orders as the probability does
         for k in np.unique(att[test]):
             m = att[test] == k
@@ -286,18 +283,19 @@ def leave_objects_out(rows: list[dict], folds: int = 5, names=FEATURES) -> tuple
     return (n, 100.0 * by_order / n, 100.0 * by_model / n) if n else None
 
 
-def _fit(X: np.ndarray, y: np.ndarray, rerank: int = 8, fitted_on: dict | None = None) -> HoldModel:
+def _standardised_logistic(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(mean, std, weights with the bias last)`` of :func:`_logistic` on the features ``X`` standardised."""
     mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
-    w = _logistic((X - mu) / sd, y)
+    return mu, sd, _logistic((X - mu) / sd, y)
+
+
+def _fit(X: np.ndarray, y: np.ndarray, rerank: int = 8, gripper: dict | None = None,
+         fitted_on: dict | None = None) -> HoldModel:
+    """The hold model (:class:`~regnet.pipeline.hold.HoldModel`) of the candidates' features ``X`` (all of
+    :data:`FEATURES`) and labels ``y``: an L2-regularised logistic regression on the standardised features."""
+    mu, sd, w = _standardised_logistic(X, y)
     return HoldModel(mean=tuple(mu), std=tuple(sd), weights=tuple(w[:-1]), bias=float(w[-1]), rerank=rerank,
-                     fitted_on=fitted_on or {})
-
-
-def fit_hold_model(rows: list[dict], rerank: int = 8, fitted_on: dict | None = None) -> HoldModel:
-    """The hold model (:class:`~regnet.pipeline.hold.HoldModel`) of every candidate in ``rows``
-    (:func:`_load`'s attempts): an L2-regularised logistic regression of "held" on the standardised features."""
-    X, y, _ = _matrix(rows)
-    return _fit(X, y, rerank, fitted_on)
+                     gripper=gripper, fitted_on=fitted_on or {})
 
 
 def write_fit(dirs: list[str], path: str, folds: int = 5) -> HoldModel:
@@ -323,8 +321,8 @@ def write_fit(dirs: list[str], path: str, folds: int = 5) -> HoldModel:
     from regnet.model.checkpoint import load_checkpoint
 
     w = weights.pop()
-    model, _ = load_checkpoint(Path(w) if w else DEFAULT_WEIGHTS)  # the gripper its grasps were executed with
-    model = dataclasses.replace(fit_hold_model(rows, rerank, info), gripper=model.gripper.to_dict())
+    net, _ = load_checkpoint(Path(w) if w else DEFAULT_WEIGHTS)  # the gripper its grasps were executed with
+    model = _fit(X, y, rerank, net.gripper.to_dict(), info)
     write_text_atomic(Path(path), json.dumps(model.to_dict(), indent=1), "--fit")
     return model
 

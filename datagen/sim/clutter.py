@@ -408,8 +408,8 @@ def nearest_objects(points: np.ndarray, meshes: SceneMeshes) -> np.ndarray:
     n = len(points)
     if n == 0 or not meshes.vertices:
         return np.full(n, -1, dtype=np.int64)
-    d = np.stack([np.sqrt(((points[:, None, :] - v[None]) ** 2).sum(-1)).min(axis=1) for v in meshes.vertices], axis=1)
-    return d.argmin(axis=1)
+    d2 = np.stack([((points[:, None, :] - v[None]) ** 2).sum(-1).min(axis=1) for v in meshes.vertices], axis=1)
+    return d2.argmin(axis=1)  # squared distances: the same order
 
 
 def geometric_verdict(meshes: SceneMeshes, T_world_grasp: np.ndarray, gripper: GripperConfig,
@@ -479,14 +479,14 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         t0 = time.perf_counter()
         poses = _poses(method(img.depth, img.intrinsics, img.rgb, gripper))
         n = len(poses)
+        T_wgs = T_wc @ poses
         on = None
         if cfg.give_up_object and n:
-            Tw = T_wc @ poses
-            near = nearest_objects(offset_along_approach(Tw[:, :3, 3], Tw[:, :3, :3], gripper.closing_center_offset),
-                                   meshes)
+            near = nearest_objects(offset_along_approach(T_wgs[:, :3, 3], T_wgs[:, :3, :3],
+                                                         gripper.closing_center_offset), meshes)
             on = np.where(near >= 0, idx[np.maximum(near, 0)], -1)
         skip = None if on is None else np.array([failed_on.get(int(t), 0) >= cfg.give_up_object for t in on])
-        i = first_new_grasp(T_wc @ poses, failed, cfg.avoid_failed, cfg.give_up_after, gripper.width / 2,
+        i = first_new_grasp(T_wgs, failed, cfg.avoid_failed, cfg.give_up_after, gripper.width / 2,
                             gripper.closing_center_offset, skip)  # nothing remembered: the first grasp
         T_cg = None if i is None else poses[i]
         t_detect = time.perf_counter() - t0

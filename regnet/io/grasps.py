@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -13,7 +12,7 @@ if TYPE_CHECKING:
 def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict, rank_keys=None, hold_probabilities=None) -> dict:
     """The JSON document of ``--output x.json``: grasps grouped by object, best first; each with its
     ``score`` (the network's P(y=1)), where ``rank_keys`` are given its ``rank_key`` (the selection's key,
-    :attr:`regnet.pipeline.detector.Detections.rank_keys`), and where the hold model re-ranked it its
+    :attr:`regnet.pipeline.detector.Detections.rank_keys`), and where a hold model ran its
     ``hold_probability`` (:attr:`~regnet.pipeline.detector.Detections.hold_probabilities`)."""
     from .frame import ros_pose
 
@@ -24,7 +23,7 @@ def grasps_json(gs: GraspSet, gripper: GripperConfig, stages: dict, rank_keys=No
                 "quaternion_xyzw": quaternion[i].tolist(), "width": float(gs.widths[i]), "score": float(gs.scores[i])}
         if rank_keys is not None:
             item["rank_key"] = float(rank_keys[i])
-        if hold_probabilities is not None and math.isfinite(float(hold_probabilities[i])):
+        if hold_probabilities is not None:
             item["hold_probability"] = float(hold_probabilities[i])
         objects.setdefault(str(int(gs.object_ids[i])), []).append(item)
     return {"frame": "input (T_input_grasp, origin at the finger base; position + quaternion_xyzw: the same pose "
