@@ -307,24 +307,27 @@ def test_ycb_split_is_fixed_and_disjoint() -> None:
 
 
 def test_stacked_drop_rests_piled_on_the_table() -> None:
+    # The behaviour, not one engine version's outcome: over twelve drops of six objects, the stacked scene
+    # type leaves objects resting on other objects (their lowest point over 1 cm up, touching another
+    # object), the simple one (almost) never, and no object sinks into the table. Measured on 20 seeds:
+    # stacked raised an object in 7 (MuJoCo 4.2.0) and 9 (3.14.0) scenes, simple in 1 with both.
     names = ["box_cube", "cyl_can", "sq_round", "box_small", "cyl_short", "sq_pillow"]
     assets = [procedural_asset(n) for n in names]
-    lows = {}
-    pairs = {}
+    raised = {}
     for st in ("simple", "stacked"):
-        r = drop_objects(assets, SceneConfig(scene_type=st), np.random.default_rng(0))
-        assert r.settled and r.on_table.sum() >= 5
-        low = []
-        for a, T, on in zip(assets, r.poses, r.on_table):
-            if on:
-                z = (a.hull_vertices @ T[:3, :3].T + T[:3, 3])[:, 2]
-                assert z.min() > -0.004  # no deep penetration of the table
-                low.append(z.min())
-        on = np.flatnonzero(r.on_table)
-        lows[st] = max(low)
-        pairs[st] = contact_pairs([assets[i] for i in on], r.poses[on], SceneConfig())
-    assert lows["stacked"] > 0.01 and len(pairs["stacked"]) >= 2  # something rests on another object
-    assert lows["simple"] < 0.005 and len(pairs["simple"]) < len(pairs["stacked"])
+        raised[st] = 0
+        for seed in range(12):
+            r = drop_objects(assets, SceneConfig(scene_type=st), np.random.default_rng(seed))
+            assert r.settled and r.on_table.sum() >= 5
+            on = np.flatnonzero(r.on_table)
+            low = np.array([(assets[i].hull_vertices @ r.poses[i][:3, :3].T + r.poses[i][:3, 3])[:, 2].min() for i in on])
+            assert low.min() > -0.004  # no deep penetration of the table
+            up = np.flatnonzero(low > 0.01)
+            if len(up):  # a raised object rests on another one: it touches one
+                pairs = contact_pairs([assets[i] for i in on], r.poses[on], SceneConfig())
+                assert all(any(k in pair for pair in pairs) for k in up)
+            raised[st] += len(up)
+    assert raised["stacked"] >= 3 and raised["simple"] <= 1, raised
 
 
 def test_noise_model_on_a_flat_table() -> None:
@@ -774,14 +777,40 @@ def _npz_digest(folder: Path) -> str:
     return h.hexdigest()[:16]
 
 
+# The packages the generator's bits depend on, at the versions the digests below were computed with:
+# those of constraints.txt (tests/test_environment.py keeps the two equal). Other versions give other bits
+# (MuJoCo's drop, the ray caster, fcl), so the digests are only defined for these.
+REFERENCE_VERSIONS = {
+    "numpy": "2.4.6", "scipy": "1.17.1", "mujoco": "4.2.0", "trimesh": "5.2.5", "python-fcl": "0.7.0.11",
+    "open3d-cpu": "0.20.0", "coacd": "1.0.14", "torch": "2.13.0",
+}
+
+
+def installed_versions_differ(reference: dict[str, str]) -> list[str]:
+    """``name installed X, reference Y`` for each package whose installed version is not the reference's."""
+    from importlib.metadata import version
+
+    out = []
+    for name, want in reference.items():
+        have = version(name).split("+")[0]
+        if have != want:
+            out.append(f"{name} installed {have}, reference {want}")
+    return out
+
+
 @pytest.mark.parametrize("extra, digest", [
-    ([], "d1e8fd0909427668"),
-    (["--preset", "real"], "dfde68152a7f3982"),
-    (["--preset", "real", "--camera", "d415", "--bins", "1", "--distractors", "1"], "70450e2411aae14f"),
-    (["--preset", "real", "--camera", "d435", "--placement", "kinect_v2"], "b6ae8045239138a4"),
+    ([], "0f54f7f3c5e4ba32"),
+    (["--preset", "real"], "a10d73578513514b"),
+    (["--preset", "real", "--camera", "d415", "--bins", "1", "--distractors", "1"], "a1f3e80ebd46ffd4"),
+    (["--preset", "real", "--camera", "d435", "--placement", "kinect_v2"], "1d346b2b08d7b516"),
 ])
 def test_old_presets_give_the_files_of_generator_1_2_0(extra: list[str], digest: str, tmp_path: Path) -> None:
-    # digests of every array of scene 0 computed with generator 1.2.0 (commit 417b665) before issue 22's changes
+    # Digests of every array of scene 0 as generator 1.2.0 (commit 417b665, before issue 22's changes) writes
+    # them with REFERENCE_VERSIONS installed: computed on 2026-12-23 by running that commit's `python -m
+    # datagen` and this one's with the same packages, which agreed on all four. (The digests of 2026-12-17
+    # came from an earlier, unrecorded package set.)
+    differ = installed_versions_differ(REFERENCE_VERSIONS)
+    assert not differ, "the digests hold for the tested set only (pip install -c constraints.txt): " + "; ".join(differ)
     args = ["--scenes", "1", "--views", "2", "--objects", "procedural", "--scene-type", "simple", "--seed", "7", "--no-progress"]
     assert main(["--out", str(tmp_path)] + args + extra) == 0
     assert _npz_digest(tmp_path) == digest
