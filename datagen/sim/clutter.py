@@ -501,7 +501,7 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
         if label_candidates > 1 and on_candidates is not None:
             snap = world.snapshot()
             for j in range(min(label_candidates, n)):
-                labels.append(None if j == i else world.execute(T_wc @ poses[j]))
+                labels.append(None if j == i else world.execute(T_wc @ poses[j], settle=False))
                 world.restore(snap)
         t0 = time.perf_counter()
         out: GraspOutcome = world.execute(T_wg)

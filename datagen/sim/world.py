@@ -361,8 +361,10 @@ class SimWorld:
         return [int(i) for i in off]
 
     # ------------------------------------------------------------------ one grasp
-    def execute(self, T_world_grasp: np.ndarray) -> GraspOutcome:
-        """Executes one grasp (module docstring) and settles the scene afterwards."""
+    def execute(self, T_world_grasp: np.ndarray, settle: bool = True) -> GraspOutcome:
+        """Executes one grasp (module docstring) and settles the scene afterwards; ``settle=False`` skips
+        that settling (for a caller that restores a :meth:`snapshot` next: the outcome is the same, its
+        ``knocked_off`` counts only objects already off the table)."""
         import mujoco
 
         cfg, g = self.cfg, self.gripper
@@ -421,7 +423,8 @@ class SimWorld:
             self.remove(lifted)
         self._place_hand(self._park_pose(), 0.0)
         mujoco.mj_forward(self.model, self.data)
-        self.settle()
+        if settle:
+            self.settle()
         off = self.drop_fallen()
         return GraspOutcome(bool(lifted), reason, lifted, width, depth, off, self.time - t0, creep,
                             lifted[0] if lifted else target)
