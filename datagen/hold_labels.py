@@ -26,13 +26,13 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import write_text_atomic
 from regnet.core.inputs import InputError, check_folder, read_json
+from regnet.io.labels import hold_label_lines, shard_lines
 
 from .writer import scene_file_name, view_file_name
 
@@ -163,25 +163,9 @@ def label_scene(scene: SceneGrasps, objects, physics, gripper, cfg: LabelConfig,
     return {"scene": scene.index, "objects": scene.names, "grasps": int(len(scene.grasp_poses)), **body}
 
 
-def _lines(path: Path) -> Iterator[dict]:
-    if not path.is_file():
-        return
-    for line in path.read_text().splitlines():
-        try:
-            d = json.loads(line)
-        except ValueError:
-            continue  # a line cut by an interruption: that scene runs again
-        if isinstance(d, dict) and isinstance(d.get("scene"), int):
-            yield d
-
-
 def load_labels(folder: str | os.PathLike) -> dict[int, dict]:
     """Every finished scene's line of a labels folder (all shards), by scene index."""
-    out: dict[int, dict] = {}
-    for p in sorted(Path(folder).glob("labels-*-of-*.jsonl")):
-        for d in _lines(p):
-            out[d["scene"]] = d
-    return out
+    return hold_label_lines(folder)
 
 
 def build_parser() -> ArgumentParser:
@@ -241,7 +225,7 @@ def _main(args) -> int:
     else:
         write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
     log = out / f"labels-{shard_i}-of-{shard_n}.jsonl"
-    kept = list(_lines(log))
+    kept = list(shard_lines(log))
     if log.is_file() and log.read_text() != "".join(json.dumps(d) + "\n" for d in kept):
         # a line cut by an interruption: keep the finished scenes' lines only (temp file, then rename)
         write_text_atomic(log, "".join(json.dumps(d) + "\n" for d in kept), "--out")

@@ -200,3 +200,46 @@ def test_labels_command_executes_resumes_shards_and_refuses(procedural_views, tm
         assert len(d["margin"]) == len(d["reason"]) == d["grasps"] == lab[i]["grasps"]
         assert all(r in HOLD_REASONS for r in d["reason"])
         assert all((m > 1.0) == (r == "holds") for m, r in zip(d["margin"], d["reason"]))
+
+
+@pytest.mark.slow
+def test_training_targets_are_the_grasps_that_hold(procedural_views, tmp_path, capsys) -> None:
+    from regnet.core.inputs import InputError
+    from regnet.model.dataset import ViewDataset, hold_targets, read_hold_labels, view_files
+    from regnet.model.training import TrainConfig, hold_labels
+
+    data = procedural_views(1, 0)
+    an = tmp_path / "an"
+    assert labels_main(["--data", str(data), "--out", str(an), "--method", "analytic", "--no-progress"]) == 0
+    margins = read_hold_labels(an, data)
+    keep, score = hold_targets(margins[0])
+    assert 0 < keep.sum() < len(keep)  # some grasps of the procedural scene carry their object, some do not
+    assert np.all(score[keep] > 0) and np.all(score[keep] < 1) and np.all(score[~keep] == 0)
+    cfg = TrainConfig(data=(str(data),), out=str(tmp_path / "run"), hold_labels=(str(an),))
+    files = view_files(data)
+    ds = ViewDataset(data, 512, G, files=files, hold=hold_labels(cfg, files))
+    plain = ViewDataset(data, 512, G, files=files)
+    _, _, t = ds[0]
+    _, _, t0 = plain[0]
+    assert t.scores.shape[0] == int(keep.sum()) < t0.scores.shape[0]
+    assert np.allclose(t.scores.numpy(), score[keep])
+    assert np.allclose(t.closing_centers.numpy(), t0.closing_centers.numpy()[keep])
+    # refused: a count that does not match --data, executed labels, labels of another dataset
+    with pytest.raises(InputError, match="hold_labels|hold-labels"):
+        TrainConfig(data=(str(data),), out="x", hold_labels=(str(an), str(an)))
+    sim = tmp_path / "sim"
+    assert labels_main(["--data", str(data), "--out", str(sim), "--method", "sim", "--grasps", "1", "--scenes", "1", "--no-progress"]) == 0
+    with pytest.raises(InputError, match="not analytic"):
+        read_hold_labels(sim, data)
+    other = procedural_views(1, 1)
+    with pytest.raises(InputError, match="another dataset"):
+        read_hold_labels(an, other)
+    # and a training step of regnet.train on them: the labels folder is recorded in the checkpoint
+    from regnet.model.checkpoint import load_checkpoint
+    from regnet.train import main as train_main
+
+    run = tmp_path / "run"
+    assert train_main(["--data", str(data), "--hold-labels", str(an), "--out", str(run), "--epochs", "1", "--max-steps", "1",
+                       "--preset", "small", "--points", "2048", "--batch-size", "2", "--quiet", "--no-augment"]) == 0
+    _, meta = load_checkpoint(run / "last.pt")
+    assert meta["train_config"]["hold_labels"] == [str(an)]

@@ -22,6 +22,7 @@ import torch
 from ..core.inputs import InputError, read_json
 from ..geometry.gripper import GripperConfig
 from ..io.clouds import MAX_EXTENT, array_headers, load_arrays
+from ..io.labels import hold_label_lines
 from .targets import SceneTargets
 
 
@@ -248,6 +249,41 @@ def check_view_files(files: list[str], need_scene: bool = False, progress: bool 
         check_view_file(f, need_scene)
 
 
+def read_hold_labels(folder: str | os.PathLike, data: str | os.PathLike, flag: str = "--hold-labels") -> dict[int, np.ndarray]:
+    """The analytic hold margins (``python -m datagen.hold_labels --method analytic``) of the generator folder
+    ``data``, by scene index: ``(G,)`` float64 per scene, one per grasp of its view files. Refuses a folder of
+    executed labels, of another dataset (its generator settings and seed against ``data``'s manifest) or with
+    a malformed line: :class:`InputError` naming ``flag``."""
+    from ..core.inputs import check_folder
+
+    check_folder(folder, flag)
+    cfg = read_json(os.path.join(os.fspath(folder), "config.json"), flag, what="labels configuration")
+    if not isinstance(cfg, dict) or cfg.get("labels", {}).get("method") != "analytic":
+        raise InputError(f"{flag} {folder}: not analytic hold labels (python -m datagen.hold_labels --method analytic)")
+    man = read_manifest(data)
+    mine = cfg.get("data", {})
+    for key in ("seed", "config"):
+        if json.loads(json.dumps(man.get(key))) != mine.get(key):
+            raise InputError(f"{flag} {folder}: labels of another dataset than --data {data} (its '{key}' differs)")
+    out = {}
+    for k, d in hold_label_lines(folder).items():
+        m = np.asarray(d.get("margin"), dtype=np.float64)
+        if m.ndim != 1 or len(m) != d.get("grasps") or not np.isfinite(m).all() or (m < 0).any():
+            raise InputError(f"{flag} {folder}: scene {k}'s margins are not {d.get('grasps')} finite numbers >= 0")
+        out[k] = m
+    return out
+
+
+def hold_targets(margin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ground truth a physical label gives (a departure from the paper, whose G is every collision-free
+    grasp scored by its antipodal score): ``keep`` the grasps whose margin is above 1 (they carry their
+    object's weight), scored ``1 - 1 / margin``, the share of the grip's friction left over when carrying it
+    (0 at the limit, 0.5 at twice the weight, 0.9 at ten times)."""
+    m = np.asarray(margin, np.float64)
+    keep = m > 1.0
+    return keep, np.where(keep, 1.0 - 1.0 / np.maximum(m, 1.0), 0.0).astype(np.float32)
+
+
 @dataclass
 class ColorAugment:
     """The authors' colour augmentation: table rgb times U[0,1) per channel,
@@ -260,11 +296,14 @@ class ViewDataset(torch.utils.data.Dataset):
     """Generator views as ``(xyz (N,3), rgb (N,3), SceneTargets)`` items."""
 
     def __init__(self, root: str | os.PathLike, num_points: int, gripper: GripperConfig, augment: bool = False,
-                 seed: int = 0, files: list[str] | None = None):
+                 seed: int = 0, files: list[str] | None = None, hold: dict[str, dict[int, np.ndarray]] | None = None):
         self.files = files if files is not None else view_files(root)
         if not self.files:
             raise ValueError(f"no generator view files (*_view_*.npz) under {root}")
         self.num_points, self.gripper, self.augment, self.seed = num_points, gripper, augment, seed
+        self.hold = hold
+        """Physical labels (:func:`read_hold_labels`) by the real path of each view file's folder; with them a
+        view's ground truth is :func:`hold_targets` of its scene's margins."""
         self.epoch = 0
 
     def __len__(self) -> int:
@@ -276,6 +315,13 @@ class ViewDataset(torch.utils.data.Dataset):
             pts, col, obj = d["points"], d["colors"], d["object_id"]
             conf, poses, scores = d["confidence"], d["grasp_poses"], d["grasp_scores"]
             scene_file = str(d["scene_file"]) if "scene_file" in d.files else None
+            scene_index = int(d["scene_index"]) if "scene_index" in d.files else None
+        if self.hold is not None:
+            margin = self.hold[os.path.realpath(os.path.dirname(self.files[i]))][scene_index]
+            if len(margin) != len(poses):
+                raise InputError(f"{self.files[i]}: {len(poses)} grasps, its physical labels {len(margin)}")
+            keep, scores = hold_targets(margin)
+            poses, scores = poses[keep], scores[keep]
         scene_points = None
         if scene_file is not None:  # the complete scene cloud, for the RN's collision label
             sf = os.path.join(os.path.dirname(self.files[i]), scene_file)

@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -92,6 +93,10 @@ class TrainConfig:
 
     data: tuple[str, ...] = _flag((), "generator output folder(s); several are trained on together (same gripper)",
                                   nargs="+", metavar="DIR", required=True)
+    hold_labels: tuple[str, ...] = _flag((), "physical labels (python -m datagen.hold_labels --method analytic), one "
+                                         "folder per --data folder in its order: the ground truth is then the grasps "
+                                         "that carry their object's weight, scored by the friction left over "
+                                         "(regnet.model.dataset.hold_targets)", nargs="+", metavar="DIR")
     out: str = _flag("", "run folder (checkpoints, metrics.jsonl, loss.png)", required=True)
     preset: str = _flag("small", "model size (ModelConfig.preset)", choices=("small", "paper"))
     variant: str = _flag("w_rn", "Table III variant", choices=VARIANTS)
@@ -130,9 +135,12 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", tuple(str(d) for d in self.data))
+        object.__setattr__(self, "hold_labels", tuple(str(d) for d in self.hold_labels))
         problems = [
             (bool(self.data), "data", "give at least one generator output folder"),
             (bool(self.out), "out", "give the run folder"),
+            (not self.hold_labels or len(self.hold_labels) == len(self.data), "hold_labels",
+             f"give one labels folder per --data folder ({len(self.data)}), got {len(self.hold_labels)}"),
             (self.preset in ("small", "paper"), "preset", "must be small or paper"),
             (self.variant in VARIANTS, "variant", f"must be one of {', '.join(VARIANTS)}"),
             (self.assignment in ("min_loss", "nearest"), "assignment", "must be min_loss or nearest"),
@@ -264,6 +272,30 @@ def data_files(cfg: TrainConfig, progress: bool = False) -> tuple[list[str], Gri
     for root in cfg.data:
         check_manifest(root, files)
     return files, grippers[0]
+
+
+def hold_labels(cfg: TrainConfig, files: list[str]) -> dict[str, dict[int, np.ndarray]] | None:
+    """``--hold-labels`` read for the ViewDataset (None without them): each folder's margins by scene, keyed by
+    the real path of its ``--data`` folder; refuses labels that miss a scene of ``files`` or disagree with its
+    grasps."""
+    if not cfg.hold_labels:
+        return None
+    from .dataset import read_hold_labels
+
+    out = {}
+    for root, lab in zip(cfg.data, cfg.hold_labels):
+        out[os.path.realpath(root)] = read_hold_labels(lab, root)
+    for f in files:
+        key = os.path.realpath(os.path.dirname(f))
+        if key not in out:
+            raise InputError(f"--hold-labels: {f} lies in a subfolder of its --data folder; physical labels "
+                             "cover the view files a generator folder holds itself")
+        m = re.search(r"scene_(\d+)_view_\d+\.npz$", f)
+        if m is not None and int(m.group(1)) not in out[key]:
+            lab = cfg.hold_labels[[os.path.realpath(r) for r in cfg.data].index(key)]
+            raise InputError(f"--hold-labels {lab}: no line for scene {int(m.group(1))} of {f}: run its "
+                             "python -m datagen.hold_labels command again to finish it")
+    return out
 
 
 def prepare_out(out: Path, cfg: TrainConfig, model: RegNet) -> None:
@@ -446,7 +478,8 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.resume:
         start_epoch, history = resume_from(out / "last.pt", cfg, model, opt)
     ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
-    ds = ViewDataset(cfg.data[0], mcfg.num_points, gripper, augment=not cfg.no_augment, seed=cfg.seed, files=train_files)
+    ds = ViewDataset(cfg.data[0], mcfg.num_points, gripper, augment=not cfg.no_augment, seed=cfg.seed, files=train_files,
+                     hold=hold_labels(cfg, train_files))
     meta_base = {"data": [os.path.abspath(d) for d in cfg.data], "val_files": len(val_files),
                  "train_files": len(train_files), "train_config": cfg.to_dict(), "precision": precision.to_dict()}
     steps_per_epoch = len(epoch_batches(len(ds), cfg, 0, rank, world))
