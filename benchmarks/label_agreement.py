@@ -120,7 +120,8 @@ def collect(sim_dirs: list[Path], data_dirs: list[Path]) -> dict[str, np.ndarray
             sc = read_scene(data, idx)
             _physics(sc, objects, physics, cache)
             g = np.asarray(line["grasp"], np.int64)
-            m = hold_margins([cache[n] for n in sc.names], sc.poses, sc.grasp_poses[g], gripper, physics, surfaces=surfaces)
+            m = hold_margins([cache[n] for n in sc.names], sc.poses, sc.grasp_poses[g], gripper, physics, surfaces=surfaces,
+                             obstacles=sc.obstacles)
             rows["held"] += [bool(s) for s in line["success"]]
             rows["reason"] += list(line["reason"])
             rows["object"] += [sc.names[int(k) - 1] for k in sc.grasp_object_id[g]]

@@ -150,7 +150,8 @@ def analytic_scene(scene: SceneGrasps, objects, physics, gripper, cache: dict, s
     from .sim.wrench import hold_margins
 
     _physics(scene, objects, physics, cache)
-    m = hold_margins([cache[n] for n in scene.names], scene.poses, scene.grasp_poses, gripper, physics, surfaces=surfaces)
+    m = hold_margins([cache[n] for n in scene.names], scene.poses, scene.grasp_poses, gripper, physics, surfaces=surfaces,
+                     obstacles=scene.obstacles)
     return {"margin": [round(float(min(x, 1000.0)), 3) for x in m.margin], "reason": m.reasons(),
             "target": [int(t) for t in m.target]}
 

@@ -126,11 +126,11 @@ def test_a_steep_wedge_at_the_fingertips_is_squeezed_out() -> None:
         hull = trimesh.convex.convex_hull(v)
         return ObjectPhysics("w", ((np.asarray(hull.vertices), np.asarray(hull.faces, np.int32)),), (float(hull.volume),), 0.05, "test")
 
-    # fingertips at z = -0.01, halfway down the wedge: they meet its faces (tilted by the half angle from the
+    # fingertips at z = 0.02, halfway down the wedge (z 0.01 to 0.03): they meet its faces (tilted by the half angle from the
     # closing axis) with their edge
-    T = grasp([0, 0, -1], [0, 1, 0], [0, 0, 0.05])
-    steep = hold_margins([wedge(60.0)], pose([0, 0, 0.0])[None], T[None], G, CFG)
-    gentle = hold_margins([wedge(20.0)], pose([0, 0, 0.0])[None], T[None], G, CFG)
+    T = grasp([0, 0, -1], [0, 1, 0], [0, 0, 0.08])
+    steep = hold_margins([wedge(60.0)], pose([0, 0, 0.03])[None], T[None], G, CFG)
+    gentle = hold_margins([wedge(20.0)], pose([0, 0, 0.03])[None], T[None], G, CFG)
     assert HOLD_REASONS[steep.reason[0]] == "squeezed out" and steep.margin[0] == 0
     assert HOLD_REASONS[gentle.reason[0]] == "holds"
 
@@ -243,3 +243,20 @@ def test_training_targets_are_the_grasps_that_hold(procedural_views, tmp_path, c
                        "--preset", "small", "--points", "2048", "--batch-size", "2", "--quiet", "--no-augment"]) == 0
     _, meta = load_checkpoint(run / "last.pt")
     assert meta["train_config"]["hold_labels"] == [str(an)]
+
+
+def test_the_swept_hand_stays_out_of_walls_and_the_table() -> None:
+    from datagen.layout import BOX, Obstacles
+
+    ob = box("b", (0.04, 0.04, 0.04), 0.1)
+    top = grasp([0, 0, -1], [0, 1, 0], [0, 0, 0.07])
+    # a wall 1 cm beside the left finger's path (its outer face is at y = 5 cm) and one across it
+    for y, verdict in ((0.065, "holds"), (0.045, "approach collision")):
+        T = pose([0, y, 0.1])
+        wall = Obstacles(np.array([BOX], np.int8), np.array([[0.2, 0.01, 0.2]]), T[None], np.array([-1], np.int16), np.zeros((1, 3)))
+        m = hold_margins([ob], pose([0, 0, 0.02])[None], top[None], G, CFG, obstacles=wall)
+        assert HOLD_REASONS[m.reason[0]] == verdict
+    # a side grasp whose finger slab would sweep 2 mm below the table top
+    low = grasp([1, 0, 0], [0, 0, 1], [-0.021, 0.0, 0.002])  # the closing axis vertical: the lower finger under the table
+    assert HOLD_REASONS[hold_margins([ob], pose([0, 0, 0.02])[None], low[None], G, CFG).reason[0]] == "approach collision"
+    assert HOLD_REASONS[hold_margins([ob], pose([0, 0, 0.02])[None], low[None], G, CFG, table_z=None).reason[0]] != "approach collision"

@@ -10,7 +10,8 @@ validates it against MuJoCo on objects it was not written for (docs/generator.md
 For each grasp (the grasp frame of :mod:`regnet.geometry.gripper`: x approach, y closing axis):
 
 1. **The sweep.** The hand travels ``approach_distance`` along the approach before closing; a surface
-   point of any object inside the swept palm or finger slabs stops it early (``approach collision``).
+   point of any object inside the swept palm or finger slabs stops it early, and the swept hand must stay out
+   of the bin walls and distractors and above the table (``approach collision``).
 2. **The close.** Surface samples of every object (its convex parts, as the simulation collides them)
    inside the closing area are what the fingers can touch. Each finger's plate, closing along y, first meets
    the sample farthest along its direction; its contact patch is the samples within ``patch_depth`` of that
@@ -40,7 +41,7 @@ from regnet.geometry import GripperConfig
 
 from .physics import ObjectPhysics, PhysicsConfig
 
-__all__ = ["HOLD_REASONS", "HoldMargins", "WrenchConfig", "hold_margins", "object_surface"]
+__all__ = ["HOLD_REASONS", "HoldMargins", "WrenchConfig", "hold_margins", "object_surface", "swept_hand_probes"]
 
 HOLD_REASONS = ("holds", "slips", "approach collision", "empty", "two objects", "too thin", "squeezed out")
 """Verdicts of :func:`hold_margins` (``HoldMargins.reason`` indexes this)."""
@@ -125,11 +126,32 @@ def object_surface(physics: ObjectPhysics, spacing: float, max_samples: int, see
     return pts, nrm, com
 
 
+def swept_hand_probes(gripper: GripperConfig, reach: float, step: float = 0.004) -> np.ndarray:
+    """``(M, 3)`` points on the faces of the hand swept ``reach`` back along the approach (the palm box and the
+    two finger slabs, each grown backwards by ``reach``), grasp frame, about ``step`` apart."""
+    g = gripper
+    outer = 0.5 * g.width + g.finger_thickness
+    boxes = [(-g.palm_depth - reach, 0.0, -outer, outer)]
+    boxes += [(-reach, g.depth, lo, hi) for lo, hi in ((0.5 * g.width, outer), (-outer, -0.5 * g.width))]
+    out = []
+    for x0, x1, y0, y1 in boxes:
+        xs = np.linspace(x0, x1, max(2, int(np.ceil((x1 - x0) / step)) + 1))
+        ys = np.linspace(y0, y1, max(2, int(np.ceil((y1 - y0) / step)) + 1))
+        zs = np.linspace(-0.5 * g.height, 0.5 * g.height, max(2, int(np.ceil(g.height / step)) + 1))
+        X, Y, Z = np.meshgrid(xs, ys, zs, indexing="ij")
+        face = (np.isin(X, xs[[0, -1]]) | np.isin(Y, ys[[0, -1]]) | np.isin(Z, zs[[0, -1]]))
+        out.append(np.column_stack([X[face], Y[face], Z[face]]))
+    return np.concatenate(out)
+
+
 def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: np.ndarray, gripper: GripperConfig,
-                 physics: PhysicsConfig, cfg: WrenchConfig = WrenchConfig(), surfaces: dict | None = None) -> HoldMargins:
+                 physics: PhysicsConfig, cfg: WrenchConfig = WrenchConfig(), surfaces: dict | None = None,
+                 obstacles=None, table_z: float | None = 0.0) -> HoldMargins:
     """The analytic hold test (module docstring) of ``grasp_poses (G, 4, 4)`` (T_world_grasp, finger-base
-    origins) on the objects at ``poses (K, 4, 4)`` (T_world_object). ``surfaces`` memoises
-    :func:`object_surface` by object name."""
+    origins) on the objects at ``poses (K, 4, 4)`` (T_world_object), among the static ``obstacles``
+    (:class:`~datagen.layout.Obstacles`: bin walls, distractors) above the table top ``table_z`` (None: no
+    table), which the swept hand must not enter either. ``surfaces`` memoises :func:`object_surface` by
+    object name."""
     from scipy.spatial import cKDTree
 
     G = len(grasp_poses)
@@ -171,8 +193,22 @@ def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: n
     close_r = float(np.linalg.norm([0.5 * g.depth, 0.5 * g.width, 0.5 * g.height])) + 1e-6
     near = cKDTree(P).query_ball_point(t_all + R_all[:, :, 0] * (0.5 * g.depth), close_r)
     down = np.array([0.0, 0.0, -1.0])
+    # the static scene: probes of the swept hand inside an obstacle or more than a millimetre below the table
+    probes = swept_hand_probes(g, reach)
+    blocked = np.zeros(G, bool)
+    for i0 in range(0, G, 256):
+        W = np.einsum("gij,pj->gpi", R_all[i0:i0 + 256], probes) + t_all[i0:i0 + 256, None]
+        hit = np.zeros(W.shape[:2], bool)
+        if table_z is not None:
+            hit |= W[..., 2] < table_z - 0.001
+        if obstacles is not None and len(obstacles):
+            hit |= obstacles.contains(W.reshape(-1, 3)).reshape(W.shape[:2])
+        blocked[i0:i0 + 256] = hit.any(1)
     for i in range(G):
         R, t = R_all[i], t_all[i]
+        if blocked[i]:
+            reason[i] = HOLD_REASONS.index("approach collision")
+            continue
         js = sweep[np.asarray(near_sweep[i], np.int64)]
         if len(js):
             x, y, z = ((P[js] - t) @ R).T
