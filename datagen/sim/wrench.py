@@ -48,8 +48,8 @@ HOLD_REASONS = ("holds", "slips", "approach collision", "empty", "two objects", 
 
 GRAVITY = 9.81
 
-SWEEP_STRIDE = 7
-"""The approach sweep is tested on every 7th surface sample (about 4 mm apart at the default spacing)."""
+SWEEP_STRIDE = 3
+"""The approach sweep is tested on every 3rd surface sample (about 4 mm apart at the default spacing)."""
 
 FACING = 0.25
 """A patch sample faces its finger when its normal's component towards the finger exceeds this (75 degrees)."""
@@ -64,8 +64,9 @@ class WrenchConfig:
     at 20 N: PhysicsConfig.contact_solref)."""
     edge_margin: float = 0.0015
     """A patch centre nearer than this to the plate's edge (finger tip, base or side) is an edge contact."""
-    spacing: float = 0.0015
-    """Mean distance between surface samples."""
+    spacing: float = 0.0025
+    """Mean distance between surface samples (1.5 mm agreed with the executed grasps as well, at 2.5 times the
+    time: ROC AUC 0.868 against 0.870 on 2,594 grasps of the YCB training objects)."""
     max_samples: int = 60000
     """Surface samples per object at most."""
 
@@ -144,6 +145,29 @@ def swept_hand_probes(gripper: GripperConfig, reach: float, step: float = 0.004)
     return np.concatenate(out)
 
 
+def _ragged(lists) -> tuple[np.ndarray, np.ndarray]:
+    """A KD-tree's per-query index lists as ``(index, query)`` arrays, grouped by query in order."""
+    counts = np.fromiter((len(x) for x in lists), np.int64, len(lists))
+    idx = np.concatenate([np.asarray(x, np.int64) for x in lists]) if counts.sum() else np.zeros(0, np.int64)
+    return idx, np.repeat(np.arange(len(lists)), counts)
+
+
+def _to_grasp(points: np.ndarray, gid: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Each row of ``points (n, 3)`` in the frame ``(R[gid], t[gid])`` of its grasp; the rows grouped by
+    ``gid`` in increasing order (as :func:`_ragged` gives them): one small product per grasp."""
+    out = np.empty_like(points)
+    bounds = np.searchsorted(gid, np.arange(len(R) + 1))
+    for k in np.flatnonzero(np.diff(bounds)):
+        a, b = bounds[k], bounds[k + 1]
+        out[a:b] = (points[a:b] - t[k]) @ R[k]
+    return out
+
+
+def _sum_by(group: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """``(n, d)`` sums of the rows of ``values (m, d)`` by ``group (m,)``."""
+    return np.stack([np.bincount(group, values[:, k], n) for k in range(values.shape[1])], axis=1)
+
+
 def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: np.ndarray, gripper: GripperConfig,
                  physics: PhysicsConfig, cfg: WrenchConfig = WrenchConfig(), surfaces: dict | None = None,
                  obstacles=None, table_z: float | None = 0.0) -> HoldMargins:
@@ -151,17 +175,16 @@ def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: n
     origins) on the objects at ``poses (K, 4, 4)`` (T_world_object), among the static ``obstacles``
     (:class:`~datagen.layout.Obstacles`: bin walls, distractors) above the table top ``table_z`` (None: no
     table), which the swept hand must not enter either. ``surfaces`` memoises :func:`object_surface` by
-    object name."""
+    object name. Every grasp at once (ragged neighbourhoods flattened, reductions by grasp)."""
     from scipy.spatial import cKDTree
 
     G = len(grasp_poses)
     margin = np.zeros(G)
-    reason = np.zeros(G, np.int64)
+    reason = np.full(G, HOLD_REASONS.index("empty"), np.int64)
     target = np.zeros(G, np.int64)
     lever = np.full(G, np.nan)
     width = np.full(G, np.nan)
     if G == 0 or not len(objects):
-        reason[:] = HOLD_REASONS.index("empty")
         return HoldMargins(margin, reason, target, lever, width)
     surfaces = {} if surfaces is None else surfaces
     P, N, O, com, mass = [], [], [], [], []
@@ -180,95 +203,115 @@ def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: n
     reach = physics.approach_distance
     outer = 0.5 * g.width + g.finger_thickness
     mu, mu_t, F = physics.friction, physics.torsional_friction, physics.grip_force
-    tilt_max = np.arctan(mu)
     R_all = np.asarray(grasp_poses, np.float64)[:, :3, :3]
     t_all = np.asarray(grasp_poses, np.float64)[:, :3, 3]
-    # the sweep is tested on every SWEEP_STRIDE-th sample (the samples are in random order: a sparser
-    # surface, about 4 mm apart), within the ball around the swept hand's centre that holds it
-    sweep = np.arange(0, len(P), SWEEP_STRIDE)
+    failed = np.zeros(G, bool)
+
+    def fail(mask: np.ndarray, why: str) -> None:
+        new = mask & ~failed
+        reason[new] = HOLD_REASONS.index(why)
+        failed[new] = True
+
+    # 1. the sweep: the static scene (probes of the swept hand inside an obstacle or below the table), then
+    # every SWEEP_STRIDE-th object sample (the samples are in random order: a surface about 4 mm apart)
+    probes = swept_hand_probes(g, reach)
     sweep_x = 0.5 * (g.depth - g.palm_depth - reach)
     sweep_r = float(np.linalg.norm([0.5 * (g.depth + g.palm_depth + reach), outer, 0.5 * g.height])) + 1e-6
-    near_sweep = cKDTree(P[sweep]).query_ball_point(t_all + R_all[:, :, 0] * sweep_x, sweep_r)
-    # the closing area, within the ball around its centre
-    close_r = float(np.linalg.norm([0.5 * g.depth, 0.5 * g.width, 0.5 * g.height])) + 1e-6
-    near = cKDTree(P).query_ball_point(t_all + R_all[:, :, 0] * (0.5 * g.depth), close_r)
-    down = np.array([0.0, 0.0, -1.0])
-    # the static scene: probes of the swept hand inside an obstacle or more than a millimetre below the table
-    probes = swept_hand_probes(g, reach)
-    blocked = np.zeros(G, bool)
-    for i0 in range(0, G, 256):
-        W = np.einsum("gij,pj->gpi", R_all[i0:i0 + 256], probes) + t_all[i0:i0 + 256, None]
+    sweep_c = t_all + R_all[:, :, 0] * sweep_x
+    candidates = np.ones(G, bool) if table_z is None else np.zeros(G, bool)
+    if table_z is not None:
+        candidates |= sweep_c[:, 2] - sweep_r < table_z - 0.001
+    if obstacles is not None and len(obstacles):
+        for kind, size, T in zip(obstacles.kind, obstacles.size, obstacles.pose):
+            local = np.abs((sweep_c - T[:3, 3]) @ T[:3, :3])
+            half = 0.5 * size if kind == 0 else np.array([size[0], size[0], 0.5 * size[2]])
+            candidates |= np.linalg.norm(np.maximum(local - half, 0.0), axis=1) < sweep_r
+    near_static = np.flatnonzero(candidates)
+    for i0 in np.array_split(near_static, max(1, int(np.ceil(len(near_static) / 256)))):
+        if not len(i0):
+            continue
+        W = np.einsum("gij,pj->gpi", R_all[i0], probes) + t_all[i0, None]
         hit = np.zeros(W.shape[:2], bool)
         if table_z is not None:
             hit |= W[..., 2] < table_z - 0.001
         if obstacles is not None and len(obstacles):
             hit |= obstacles.contains(W.reshape(-1, 3)).reshape(W.shape[:2])
-        blocked[i0:i0 + 256] = hit.any(1)
-    for i in range(G):
-        R, t = R_all[i], t_all[i]
-        if blocked[i]:
-            reason[i] = HOLD_REASONS.index("approach collision")
-            continue
-        js = sweep[np.asarray(near_sweep[i], np.int64)]
-        if len(js):
-            x, y, z = ((P[js] - t) @ R).T
-            in_z = np.abs(z) < 0.5 * g.height
-            palm = in_z & (x > -g.palm_depth - reach) & (x < 0.0) & (np.abs(y) < outer)
-            fingers = in_z & (x > -reach) & (x < g.depth) & (np.abs(y) >= 0.5 * g.width) & (np.abs(y) < outer)
-            if (palm | fingers).any():
-                reason[i] = HOLD_REASONS.index("approach collision")
-                continue
-        idx = np.asarray(near[i], np.int64)
-        q = (P[idx] - t) @ R  # grasp frame
-        inside = (np.abs(q[:, 2]) < 0.5 * g.height) & (q[:, 0] >= 0.0) & (q[:, 0] <= g.depth) & (np.abs(q[:, 1]) < 0.5 * g.width)
-        if not inside.any():
-            reason[i] = HOLD_REASONS.index("empty")
-            continue
-        qi, oi, ni = q[inside], O[idx[inside]], N[idx[inside]] @ R
-        yl, yr = qi[:, 1].max(), qi[:, 1].min()
-        pl, pr = qi[:, 1] >= yl - cfg.patch_depth, qi[:, 1] <= yr + cfg.patch_depth
-        # a patch is the surface that faces its finger (not the sides of an edge it presses on)
-        fl, fr = pl & (ni[:, 1] > FACING), pr & (ni[:, 1] < -FACING)
-        pl, pr = (fl if fl.any() else pl), (fr if fr.any() else pr)
-        ol, orr = np.bincount(oi[pl]).argmax(), np.bincount(oi[pr]).argmax()
-        target[i] = ol
-        if ol != orr:
-            reason[i] = HOLD_REASONS.index("two objects")
-            continue
-        if yl - yr < physics.min_width:
-            reason[i] = HOLD_REASONS.index("too thin")
-            continue
-        cl, cr = qi[pl].mean(0), qi[pr].mean(0)
-        squeezed = False
-        for c, sel, push in ((cl, pl, -1.0), (cr, pr, 1.0)):
-            edge = (c[0] < cfg.edge_margin or c[0] > g.depth - cfg.edge_margin
-                    or abs(c[2]) > 0.5 * g.height - cfg.edge_margin)
-            if edge:  # a finger's tip, base or side edge on a slope (along the approach or across the finger)
-                n = ni[sel].mean(0)
-                n = n / max(np.linalg.norm(n), 1e-12)
-                # the finger pushes along ``push * y``; the object's outward normal there should face it
-                if np.arccos(np.clip(-push * n[1], -1.0, 1.0)) > tilt_max:
-                    squeezed = True
-        if squeezed:
-            reason[i] = HOLD_REASONS.index("squeezed out")
-            continue
-        k = ol - 1
-        u = cl - cr
-        d = float(np.linalg.norm(u))
-        u = u / d
-        mid = 0.5 * (cl + cr)
-        w = mass[k] * GRAVITY * (R.T @ down)
-        r = (com[k] - t) @ R - mid
+        blocked = np.zeros(G, bool)
+        blocked[i0[hit.any(1)]] = True
+        fail(blocked, "approach collision")
+    sweep = np.arange(0, len(P), SWEEP_STRIDE)
+    js, jg = _ragged(cKDTree(P[sweep]).query_ball_point(sweep_c, sweep_r))
+    if len(js):
+        x, y, z = _to_grasp(P[sweep[js]], jg, R_all, t_all).T
+        ay = np.abs(y)
+        in_z = np.abs(z) < 0.5 * g.height
+        palm = in_z & (x > -g.palm_depth - reach) & (x < 0.0) & (ay < outer)
+        fingers = in_z & (x > -reach) & (x < g.depth) & (ay >= 0.5 * g.width) & (ay < outer)
+        fail(np.bincount(jg[palm | fingers], minlength=G) > 0, "approach collision")
+    # 2. the close: the samples inside the closing area, each finger's first contact and its patch
+    close_r = float(np.linalg.norm([0.5 * g.depth, 0.5 * g.width, 0.5 * g.height])) + 1e-6
+    idx, gid = _ragged(cKDTree(P).query_ball_point(t_all + R_all[:, :, 0] * (0.5 * g.depth), close_r))
+    keep = ~failed[gid]
+    idx, gid = idx[keep], gid[keep]
+    q = _to_grasp(P[idx], gid, R_all, t_all)
+    inside = (np.abs(q[:, 2]) < 0.5 * g.height) & (q[:, 0] >= 0.0) & (q[:, 0] <= g.depth) & (np.abs(q[:, 1]) < 0.5 * g.width)
+    idx, gid, q = idx[inside], gid[inside], q[inside]
+    n_in = np.bincount(gid, minlength=G)
+    fail(n_in == 0, "empty")
+    if not len(gid):
+        return HoldMargins(margin, reason, target, lever, width)
+    ni = _to_grasp(N[idx], gid, R_all, np.zeros_like(t_all))
+    oi = O[idx]
+    yl = np.full(G, -np.inf)
+    yr = np.full(G, np.inf)
+    np.maximum.at(yl, gid, q[:, 1])
+    np.minimum.at(yr, gid, q[:, 1])
+    patches = []
+    for side, first, face in ((1.0, yl, ni[:, 1] > FACING), (-1.0, yr, ni[:, 1] < -FACING)):
+        near_first = side * (q[:, 1] - first[gid]) >= -cfg.patch_depth
+        faced = near_first & face
+        # a patch is the surface that faces its finger (not the sides of an edge it presses on), where any does
+        use_faced = np.bincount(gid[faced], minlength=G) > 0
+        sel = np.where(use_faced[gid], faced, near_first)
+        cnt = np.bincount(gid[sel], minlength=G)
+        votes = np.zeros((G, len(objects) + 1))
+        np.add.at(votes, (gid[sel], oi[sel]), 1.0)
+        centre = _sum_by(gid[sel], q[sel], G) / np.maximum(cnt, 1)[:, None]
+        normal = _sum_by(gid[sel], ni[sel], G)
+        patches.append((centre, normal, votes.argmax(1)))
+    (cl, nl, ol), (cr, nr, orr) = patches
+    live = ~failed
+    target[live] = ol[live]
+    fail(ol != orr, "two objects")
+    fail(yl - yr < physics.min_width, "too thin")
+    # 3. edge contacts squeezed out: a patch at the plate's tip, base or side edge whose normal is tilted from
+    # the closing axis beyond the friction angle
+    cos_max = np.cos(np.arctan(mu))
+    for c, n, push in ((cl, nl, -1.0), (cr, nr, 1.0)):
+        edge = (c[:, 0] < cfg.edge_margin) | (c[:, 0] > g.depth - cfg.edge_margin) | (np.abs(c[:, 2]) > 0.5 * g.height - cfg.edge_margin)
+        cos = -push * n[:, 1] / np.maximum(np.linalg.norm(n, axis=1), 1e-12)
+        fail(edge & (cos < cos_max), "squeezed out")
+    # 4. the wrench of the weight on the two soft-finger contacts
+    ok = np.flatnonzero(~failed)
+    if len(ok):
+        R, t = R_all[ok], t_all[ok]
+        k = ol[ok] - 1
+        u = cl[ok] - cr[ok]
+        d = np.linalg.norm(u, axis=1)
+        u = u / d[:, None]
+        mid = 0.5 * (cl[ok] + cr[ok])
+        w = (mass[k] * GRAVITY)[:, None] * -R[:, 2, :]  # the weight (0, 0, -m g) in each grasp frame
+        r = np.einsum("nij,ni->nj", R, com[k] - t) - mid
         tau = np.cross(r, w)
-        w_t = w - (w @ u) * u
-        tau_u = tau @ u
-        tau_p = tau - tau_u * u
-        couple = -np.cross(tau_p, u) / d
-        t_l, t_r = -0.5 * w_t + couple, -0.5 * w_t - couple
-        use = max(np.hypot(np.linalg.norm(t_l) / mu, 0.5 * tau_u / mu_t),
-                  np.hypot(np.linalg.norm(t_r) / mu, 0.5 * tau_u / mu_t)) / F
-        margin[i] = 1.0 / max(use, 1e-9)
-        reason[i] = HOLD_REASONS.index("holds" if margin[i] > 1.0 else "slips")
-        lever[i] = float(np.linalg.norm(r - (r @ u) * u))
-        width[i] = d
+        w_t = w - np.sum(w * u, axis=1, keepdims=True) * u
+        tau_u = np.sum(tau * u, axis=1)
+        tau_p = tau - tau_u[:, None] * u
+        couple = -np.cross(tau_p, u) / d[:, None]
+        torsion = 0.5 * np.abs(tau_u) / mu_t
+        use = np.maximum(np.hypot(np.linalg.norm(-0.5 * w_t + couple, axis=1) / mu, torsion),
+                         np.hypot(np.linalg.norm(-0.5 * w_t - couple, axis=1) / mu, torsion)) / F
+        margin[ok] = 1.0 / np.maximum(use, 1e-9)
+        reason[ok] = np.where(margin[ok] > 1.0, HOLD_REASONS.index("holds"), HOLD_REASONS.index("slips"))
+        lever[ok] = np.linalg.norm(r - np.sum(r * u, axis=1, keepdims=True) * u, axis=1)
+        width[ok] = d
     return HoldMargins(margin, reason, target, lever, width)
