@@ -197,8 +197,7 @@ def create_app(service: Service):
 
 
 def build_parser() -> ArgumentParser:
-    from .core.defaults import DEFAULT_VIEWS, PRECISIONS
-    from .pipeline.detector import DEFAULT_BATCH
+    from .core.defaults import DEFAULT_BATCH, DEFAULT_VIEWS, PRECISIONS
 
     p = ArgumentParser(prog="python -m regnet.serve", description="REGNet grasp detection as a long-lived HTTP service.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this computer only)")

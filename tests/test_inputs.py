@@ -331,6 +331,9 @@ torch was imported."""
     ("benchmarks.selection_study", ["--data", "{missing}"], "--data"),
     ("benchmarks.capture", ["--threads", "0"], "--threads"),
     ("datagen.show", ["f.npz", "--png", "a.png", "--grasps", "-1"], "--grasps"),
+    ("regnet.serve", ["--concurrency", "0"], "--concurrency"),
+    ("datagen.hold_labels", ["--data", "{missing}", "--out", "{tmp}/labels"], "--data"),
+    ("benchmarks.label_agreement", ["--sim", "{missing}", "--data", "{missing}"], "--sim"),
 ])
 @pytest.mark.parametrize("case", ["help", "bad"])
 def test_other_commands_answer_before_importing_torch(module, bad, flag, case, tmp_path):

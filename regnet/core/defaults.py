@@ -15,6 +15,9 @@ DEFAULT_VIEWS = 4
 """Network passes per crop (turned about the table normal between passes): with the shipped weights
 about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
 
+DEFAULT_BATCH = 32
+"""Network passes (tiles x views) batched into one forward pass of the network (``--batch``)."""
+
 MAX_VIEWS = 64
 """The most network passes per crop a command accepts (``--views``): each pass costs the network's time."""
 

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ..core.defaults import DEFAULT_KEEP_THRESHOLD, DEFAULT_VIEWS, DEFAULT_WEIGHTS
+from ..core.defaults import DEFAULT_BATCH, DEFAULT_KEEP_THRESHOLD, DEFAULT_VIEWS, DEFAULT_WEIGHTS
 from ..core.inputs import CheckpointError, InputError
 from ..geometry.frames import invert_pose
 from ..geometry.grasp_set import GraspSet
@@ -52,8 +52,6 @@ from .selection import SelectionConfig, SelectionFeatures
 
 _MAX_SEED = 2**63 - 1
 
-DEFAULT_BATCH = 32
-"""Network passes (tiles x views) batched into one forward pass of the network."""
 
 
 class Detections(NamedTuple):
