@@ -52,13 +52,12 @@ FIGURES = [
     # README's status table
     (README, "83.9% collision-free", "eval_novel.json", (), ("collision_free_ratio",), pct1),
     (README, "antipodal 0.615 (paper", "eval_novel.json", (), ("antipodal_score",), f3),
-    (README, "collision-free in 98.1% of views", *_NOVEL, "top1_scene_collision_free", pct1),
-    (README, "a success in 93.1%", *_NOVEL, "top1_success", pct1),
     (README, "462 ms per cloud of 25,600 points", "timing_paper.json", (), (1, "total_ms"), ms0),
     (README, "5.04 ms (2.1x faster than fpsample)", "kernels.json", (), ("rows", 1, "regnet_ms"), ms2),
     # the model card
-    (CARD, "**83.9% collision-free / antipodal 0.615**", "eval_novel.json", (), ("collision_free_ratio",), pct1),
-    (CARD, "**83.9% collision-free / antipodal 0.615**", "eval_novel.json", (), ("antipodal_score",), f3),
+    # the previous weights' paragraph (eval_novel*.json are their runs: the current weights' are not measured yet)
+    (CARD, "on novel objects 83.9%\ncollision-free / antipodal 0.615", "eval_novel.json", (), ("collision_free_ratio",), pct1),
+    (CARD, "on novel objects 83.9%\ncollision-free / antipodal 0.615", "eval_novel.json", (), ("antipodal_score",), f3),
     (CARD, "collision-free in 98.1% of views", *_NOVEL, "top1_scene_collision_free", pct1),
     (CARD, "a success in 93.1%", *_NOVEL, "top1_success", pct1),
     (CARD, "| **83.94%** |", *_NOVEL, "collision_free_ratio", pct2),
@@ -112,7 +111,9 @@ def test_quoted_figure_equals_its_json(doc, quoted, doc_json, prefix, key, fmt):
 
 @pytest.mark.parametrize("doc_json", ["eval_novel.json", "eval_novel_real.json"])
 def test_evaluation_json_top_level_is_the_shipped_weights(doc_json):
-    """regnet.evaluate writes its first --weights' figures at the top level: here, the shipped weights'."""
+    """regnet.evaluate writes its first --weights' figures at the top level: here, those of the weights shipped
+    when the JSON was written (regnet/weights/regnet_small.pt of commit cfb532a, the previous weights since
+    2026-12-23)."""
     d = json.loads((RESULTS / doc_json).read_text())
     first = next(iter(d["methods"]))
     assert first == SHIP
