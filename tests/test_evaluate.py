@@ -144,8 +144,10 @@ def test_evaluate_command_writes_the_top_level_metrics(tmp_path, capsys):
     by_p1 = json.loads(out.read_text())["methods"]["REGNet (xyz_only)"]
     assert evaluate_main(["--data", str(data), "--no-mesh-check", "--rank", "score", "--json", str(out)]) == 0
     by_score = json.loads(out.read_text())["methods"]["REGNet (xyz_only)"]
-    # the paper's order keeps fewer grasps (s > 0.5 and the y-class) than the default P(y=1) > 0.5
-    assert 0 < by_score["predicted"] < by_p1["predicted"]
+    # the paper's order keeps s > 0.5 within the y-class, a subset of the default P(y=1) > 0.5 (with the weights
+    # of 2026-12-23, whose score is the friction left over, 0.5 at twice the weight, every grasp of this view
+    # kept by P(y=1) also has s > 0.5: the two counts are equal; the weights before kept fewer)
+    assert 0 < by_score["predicted"] <= by_p1["predicted"]
     # several checkpoints: one row each on the same views, the first at the JSON's top level
     ck2 = save_checkpoint(tmp_path / "m2.pt", RegNet(ModelConfig.preset("small", "direct_single", num_points=2048)).eval())
     assert evaluate_main(["--data", str(data), "--weights", str(ck), str(ck2), "--no-mesh-check", "--json", str(out)]) == 0
