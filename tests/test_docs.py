@@ -50,8 +50,9 @@ _DROP = ("eval_novel_drop_failed.json", ("methods", "REGNet (xyz_only)"))
 
 FIGURES = [
     # README's status table
-    (README, "83.9% collision-free", "eval_novel.json", (), ("collision_free_ratio",), pct1),
-    (README, "antipodal 0.615 (paper", "eval_novel.json", (), ("antipodal_score",), f3),
+    (README, "81.2% collision-free", "eval_novel_phys1.json", (), ("collision_free_ratio",), pct1),
+    (README, "antipodal 0.616 (previous", "eval_novel_phys1.json", (), ("antipodal_score",), f3),
+    (CARD, "collision-free ratio **81.16%**", "eval_novel_phys1.json", (), ("collision_free_ratio",), pct2),
     (README, "462 ms per cloud of 25,600 points", "timing_paper.json", (), (1, "total_ms"), ms0),
     (README, "5.04 ms (2.1x faster than fpsample)", "kernels.json", (), ("rows", 1, "regnet_ms"), ms2),
     # the model card
