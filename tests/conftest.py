@@ -4,7 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+
+def grasp(approach, closing, origin) -> np.ndarray:
+    """``T_world_grasp`` from the approach and closing directions and the finger-base position."""
+    a = np.asarray(approach, float) / np.linalg.norm(approach)
+    y = np.asarray(closing, float) / np.linalg.norm(closing)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
+    T[:3, 3] = origin
+    return T
 
 
 def pytest_addoption(parser):

@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import grasp
 
 pytest.importorskip("mujoco")
 trimesh = pytest.importorskip("trimesh")
@@ -32,15 +33,6 @@ def box(name: str, size, mass: float) -> ObjectPhysics:
 def pose(xyz) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = xyz
-    return T
-
-
-def grasp(approach, closing, origin) -> np.ndarray:
-    a = np.asarray(approach, float) / np.linalg.norm(approach)
-    y = np.asarray(closing, float) / np.linalg.norm(closing)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
-    T[:3, 3] = origin
     return T
 
 

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import grasp
 
 pytest.importorskip("mujoco")
 
@@ -18,16 +19,6 @@ from regnet.geometry import GripperConfig  # noqa: E402
 
 G = GripperConfig()
 CFG = PhysicsConfig()
-
-
-def grasp(approach, closing, origin) -> np.ndarray:
-    """``T_world_grasp`` from the approach and closing directions and the finger-base position."""
-    a = np.asarray(approach, float) / np.linalg.norm(approach)
-    y = np.asarray(closing, float) / np.linalg.norm(closing)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
-    T[:3, 3] = origin
-    return T
 
 
 def box_world(name="box_small", xy=(0.0, 0.0), cfg=CFG):
