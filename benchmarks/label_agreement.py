@@ -93,12 +93,13 @@ def reliability(p: np.ndarray, y: np.ndarray, bins: int = 5) -> list[dict]:
 def collect(sim_dirs: list[Path], data_dirs: list[Path]) -> dict[str, np.ndarray]:
     """Every executed grasp of ``sim_dirs[i]`` (scenes of ``data_dirs[i]``) with its outcome, object, the
     generator's antipodal score and the analytic test's margin and verdict."""
-    from datagen.hold_labels import _physics, load_labels, read_scene
+    from datagen.hold_labels import _physics, read_scene
     from datagen.objects import make_object_set
     from datagen.sim.physics import PhysicsConfig
     from datagen.sim.wrench import HOLD_REASONS, hold_margins
     from regnet.core.inputs import read_json
     from regnet.geometry import GripperConfig
+    from regnet.io.labels import hold_label_lines
 
     rows: dict[str, list] = {k: [] for k in ("held", "reason", "object", "dataset", "antipodal", "margin", "verdict")}
     for sim, data in zip(sim_dirs, data_dirs):
@@ -114,7 +115,7 @@ def collect(sim_dirs: list[Path], data_dirs: list[Path]) -> dict[str, np.ndarray
         objects = make_object_set(str(spec["kind"]), float(spec.get("scale", 1.0)))
         cache: dict = {}
         surfaces: dict = {}
-        for idx, line in sorted(load_labels(sim).items()):
+        for idx, line in sorted(hold_label_lines(sim).items()):
             if not line["grasp"]:
                 continue
             sc = read_scene(data, idx)

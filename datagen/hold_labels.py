@@ -8,7 +8,7 @@ a compact file beside the generator's command line rather than data:
 ``--method sim``
     executes ``--grasps`` grasps of each scene in MuJoCo (:mod:`datagen.sim.world`, the hand, grip force and
     friction of ``benchmarks.clutter``), each from a snapshot of the settled scene that is then restored
-    exactly: the same verdict the clutter benchmark gives. About a second per grasp on one core.
+    exactly: the same verdict the clutter benchmark gives. About 1.5-4 s per grasp on one core.
 ``--method analytic``
     the analytic hold test of :mod:`datagen.sim.wrench` for every labelled grasp: milliseconds per scene.
 
@@ -32,11 +32,11 @@ import numpy as np
 from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import write_text_atomic
 from regnet.core.inputs import InputError, check_folder, read_json
-from regnet.io.labels import hold_label_lines, shard_lines
+from regnet.io.labels import shard_lines
 
 from .writer import scene_file_name, view_file_name
 
-__all__ = ["LabelConfig", "SceneGrasps", "build_parser", "label_scene", "load_labels", "main", "read_scene"]
+__all__ = ["LabelConfig", "SceneGrasps", "build_parser", "label_scene", "main", "read_scene"]
 
 METHODS = ("sim", "analytic")
 
@@ -110,7 +110,7 @@ def _physics(scene: SceneGrasps, objects, physics, cache: dict) -> None:
 
     for n in scene.names:
         if n not in cache:
-            cache[n] = object_physics(objects.get(n), physics, decompose=objects.kind not in ("procedural", "random", "hollow", "val"),
+            cache[n] = object_physics(objects.get(n), physics, decompose=not objects.built_in,
                                       scale=objects.scale, cache_dir=objects.cache_dir)
 
 
@@ -162,11 +162,6 @@ def label_scene(scene: SceneGrasps, objects, physics, gripper, cfg: LabelConfig,
     body = (execute_scene(scene, objects, physics, gripper, cfg, cache) if cfg.method == "sim"
             else analytic_scene(scene, objects, physics, gripper, cache, {} if surfaces is None else surfaces))
     return {"scene": scene.index, "objects": scene.names, "grasps": int(len(scene.grasp_poses)), **body}
-
-
-def load_labels(folder: str | os.PathLike) -> dict[int, dict]:
-    """Every finished scene's line of a labels folder (all shards), by scene index."""
-    return hold_label_lines(folder)
 
 
 def build_parser() -> ArgumentParser:

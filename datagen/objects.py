@@ -450,13 +450,19 @@ class ObjectSet:
     files: tuple[str, ...] = ()
     """File name per object (same order as ``names``) for file-based sets."""
 
+    @property
+    def built_in(self) -> bool:
+        """The shapes made in code (procedural, random, hollow, val): built by name, convex or exactly
+        decomposed; the file-based sets (YCB, a folder) load meshes and need a convex decomposition to simulate."""
+        return self.kind in ("procedural", "random", "hollow", "val")
+
     def get(self, name: str) -> ObjectAsset:
         """The asset called ``name`` (cached in this process)."""
         key = (self.kind, self.root, self.scale, name)
         hit = _MEMO.get(key)
         if hit is not None:
             return hit
-        if self.kind in ("procedural", "random", "hollow", "val"):
+        if self.built_in:
             asset = procedural_asset(name)
         else:
             fname = self.files[self.names.index(name)]

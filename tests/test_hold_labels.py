@@ -15,7 +15,8 @@ pytest.importorskip("mujoco")
 trimesh = pytest.importorskip("trimesh")
 
 from benchmarks.label_agreement import agreement, auc, fit_logistic, object_fold  # noqa: E402
-from datagen.hold_labels import load_labels, main as labels_main  # noqa: E402
+from datagen.hold_labels import main as labels_main  # noqa: E402
+from regnet.io.labels import hold_label_lines as load_labels  # noqa: E402
 from datagen.sim.physics import ObjectPhysics, PhysicsConfig  # noqa: E402
 from datagen.sim.wrench import GRAVITY, HOLD_REASONS, WrenchConfig, hold_margins, object_surface  # noqa: E402
 from regnet.geometry import GripperConfig  # noqa: E402

@@ -452,7 +452,7 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
     phys: list[ObjectPhysics] = []
     for a in assets:
         if a.name not in cache:
-            cache[a.name] = object_physics(a, cfg.physics, decompose=objects.kind not in ("procedural", "random", "hollow", "val"),
+            cache[a.name] = object_physics(a, cfg.physics, decompose=not objects.built_in,
                                            scale=objects.scale, cache_dir=objects.cache_dir)
         phys.append(cache[a.name])
     world = SimWorld(phys, poses, gripper, cfg.physics, (cfg.table_half, cfg.table_half))

@@ -27,7 +27,6 @@ import dataclasses
 import json
 import math
 import os
-import re
 import shutil
 import tempfile
 import time
@@ -280,7 +279,7 @@ def hold_labels(cfg: TrainConfig, files: list[str]) -> dict[str, dict[int, np.nd
     grasps."""
     if not cfg.hold_labels:
         return None
-    from .dataset import read_hold_labels
+    from .dataset import _VIEW_NAME, read_hold_labels
 
     out = {}
     for root, lab in zip(cfg.data, cfg.hold_labels):
@@ -290,7 +289,7 @@ def hold_labels(cfg: TrainConfig, files: list[str]) -> dict[str, dict[int, np.nd
         if key not in out:
             raise InputError(f"--hold-labels: {f} lies in a subfolder of its --data folder; physical labels "
                              "cover the view files a generator folder holds itself")
-        m = re.search(r"scene_(\d+)_view_\d+\.npz$", f)
+        m = _VIEW_NAME.match(os.path.basename(f))
         if m is not None and int(m.group(1)) not in out[key]:
             lab = cfg.hold_labels[[os.path.realpath(r) for r in cfg.data].index(key)]
             raise InputError(f"--hold-labels {lab}: no line for scene {int(m.group(1))} of {f}: run its "
