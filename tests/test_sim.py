@@ -92,6 +92,48 @@ def test_fingers_do_not_pass_through_a_thin_wall():
     assert out.success or out.reason == "penetration"
 
 
+def _box_asset(name, extents) -> ObjectAsset:
+    import trimesh
+
+    m = trimesh.creation.box(extents=extents)
+    v = np.asarray(m.vertices, float)
+    hv, hf = _hull(v)
+    return ObjectAsset(name, v, np.asarray(m.faces, np.int32), hv, hf)
+
+
+def test_only_the_fingers_inner_faces_hold():
+    # a flat box 12 x 12 x 3 cm (wider than the 8 cm opening): a top-down grasp lands on its top with the
+    # fingertips and closes on nothing between the fingers
+    a = _box_asset("flat_wide", (0.12, 0.12, 0.03))
+    T = np.eye(4)
+    T[2, 3] = 0.0155
+    w = SimWorld([object_physics(a, CFG, decompose=False)], T[None], G, CFG)
+    w.settle()
+    w.trace = []
+    out = w.execute(grasp([0, 0, -1], [1, 0, 0], [0.0, 0.0, 0.03 + G.depth - 0.01]))
+    closed = next(r for r in w.trace if r["phase"] == "closed")
+    assert "flat_wide" not in closed["touching"]  # the tips press on its top: no inner-face contact
+    assert not out.success and out.reason == "empty close"
+    # the same hand on a 4 cm box: both inner faces touch it after the close
+    w, b = box_world()
+    w.trace = []
+    assert w.execute(top_down(b)).success
+    closed = next(r for r in w.trace if r["phase"] == "closed")
+    assert closed["touching"][b.name] == ["left", "right"]
+
+
+def test_penetration_during_the_hold_fails_the_attempt():
+    # an object pressed into a finger after the close (here: reported so from the moment the lift ends) is
+    # no success, however high it rose
+    w, a = box_world()
+    touching, phase = w._touching, []
+    w._record = lambda p: phase.append(p)
+    w._touching = lambda: (touching()[0], 0.02 if "lifted" in phase else touching()[1])
+    out = w.execute(top_down(a))
+    assert not out.success and out.reason == "penetration" and out.penetration == 0.02
+    assert w.active[0]  # not taken out of the scene
+
+
 def _cup() -> ObjectAsset:
     """An open cup 10 cm wide (wider than the gripper opens), 4-5 mm walls: only its rim can be grasped."""
     import trimesh

@@ -19,9 +19,15 @@ Execution (:meth:`SimWorld.execute`), after VGN / GIGA's clutter removal:
 3. the fingers close with a rate-limited target until they stall; nothing between both fingers at the end
    is an ``empty close``; a finger pressed deeper than ``max_penetration`` into an object is a tunnelled
    close and fails (``penetration``), never a success;
-4. lift ``lift_height`` straight up and hold ``hold_time``; success: an object touches both fingers and
-   rose at least ``success_rise`` (else ``slipped during lift``). Held objects are removed, the hand opens
-   and leaves, and the scene settles.
+4. lift ``lift_height`` straight up and hold ``hold_time``; success: an object touches both fingers' inner
+   faces and rose at least ``success_rise`` (else ``slipped during lift``). A finger pressed deeper than
+   ``max_penetration`` at any moment of the lift or hold (watched every ``_WATCH_STEPS`` steps) fails the
+   attempt as ``penetration`` too: an object squeezed into a finger is not held. Held objects are removed,
+   the hand opens and leaves, and the scene settles.
+
+Holding contacts: only contacts on a finger's inner face (the face towards the closing centre, within
+``_INNER_FACE_TOL`` of its plane) count as the finger holding an object. A fingertip or the outer face
+touching an object (an object lifted on a fingertip, leaning on the outside of a finger) does not.
 """
 
 from __future__ import annotations
@@ -41,6 +47,13 @@ __all__ = ["FAILURE_REASONS", "GraspOutcome", "SimWorld"]
 #: Why an executed grasp failed (keys of the benchmark's failure table).
 FAILURE_REASONS = ("pre-grasp collision", "empty close", "penetration", "slipped during lift")
 
+#: A contact counts as on a finger's inner face when its point lies within this of that face's plane,
+#: metres (MuJoCo puts a contact's point midway into the penetration, at most ``max_penetration / 2``).
+_INNER_FACE_TOL = 0.003
+
+#: The lift and the hold are watched for penetration every this many physics steps.
+_WATCH_STEPS = 10
+
 #: Where the hand waits between attempts (far above the table, out of every contact), metres.
 _PARK = np.array([0.0, 0.0, 3.0])
 
@@ -57,7 +70,7 @@ class GraspOutcome:
     width: float = 0.0
     """Finger opening after the close, metres."""
     penetration: float = 0.0
-    """Deepest finger-object penetration after the close, metres."""
+    """Deepest finger-object penetration from the close to the end of the hold, metres."""
     knocked_off: list[int] = field(default_factory=list)
     """Indices of objects that left the table during the attempt and its settling (removed)."""
     sim_time: float = 0.0
@@ -129,6 +142,8 @@ class SimWorld:
         self.finger_body = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "left"),
                             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "right"))
         self._hand_bodies = {self.hand_body, *self.finger_body}
+        self._finger_side = {int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{name}_finger")): side
+                             for name, side in (("left", 1.0), ("right", -1.0))}
         self._mocap = m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand_target")]
         self._hand_qpos = m.jnt_qposadr[m.body_jntadr[self.hand_body]]
         self._hand_dof = m.jnt_dofadr[m.body_jntadr[self.hand_body]]
@@ -252,31 +267,49 @@ class SimWorld:
             d.qvel[da] = 0.0
         d.ctrl[:] = opening
 
-    def _hand_contacts(self) -> list[tuple[int, int, float]]:
-        """(hand body, other body, distance) of every penetrating contact of the hand with anything else."""
+    def _hand_contacts(self) -> list[tuple[int, int, float, bool]]:
+        """(hand body, other body, distance, on a finger's inner face) of every penetrating contact of the hand
+        with anything else (the palm's contacts are never on an inner face)."""
         d, m = self.data, self.model
         out = []
         for c in d.contact[: d.ncon]:
             b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
             h1, h2 = b1 in self._hand_bodies, b2 in self._hand_bodies
             if h1 != h2 and c.dist < 0.0:
-                out.append((b1, b2, float(c.dist)) if h1 else (b2, b1, float(c.dist)))
+                hg, hb, ob = (c.geom1, b1, b2) if h1 else (c.geom2, b2, b1)
+                inner = hb in self.finger_body and self._on_inner_face(hg, c.pos, c.frame[:3])
+                out.append((hb, ob, float(c.dist), inner))
         return out
 
+    def _on_inner_face(self, geom: int, pos: np.ndarray, normal: np.ndarray) -> bool:
+        """Whether a contact at ``pos`` (world) with ``normal`` on finger geom ``geom`` is on its inner face:
+        its point within ``_INNER_FACE_TOL`` of that face's plane and its normal within 60 degrees of the
+        closing axis (a fingertip resting on a surface has its normal along the approach)."""
+        d = self.data
+        R = d.geom_xmat[geom].reshape(3, 3)
+        local = (np.asarray(pos) - d.geom_xpos[geom]) @ R
+        side = self._finger_side[int(geom)]
+        inward = -side * local[1]  # the inner face is at inward = finger_thickness / 2
+        along = abs(float(np.asarray(normal) @ R[:, 1]))
+        return bool(inward >= 0.5 * self.gripper.finger_thickness - _INNER_FACE_TOL and along >= 0.5)
+
     def _touching(self) -> tuple[dict[int, set[int]], float]:
-        """Object index -> the hand bodies it touches, and the deepest finger-object penetration, metres."""
+        """Object index -> the hand bodies it touches (a finger only through its inner face), and the deepest
+        finger-object penetration, metres."""
         body_to_obj = {int(b): i for i, b in enumerate(self.obj_body)}
         touch: dict[int, set[int]] = {}
         depth = 0.0
-        for hb, ob, dist in self._hand_contacts():
+        for hb, ob, dist, inner in self._hand_contacts():
             if ob in body_to_obj:
-                touch.setdefault(body_to_obj[ob], set()).add(hb)
                 if hb in self.finger_body:
                     depth = max(depth, -dist)
+                    if not inner:
+                        continue
+                touch.setdefault(body_to_obj[ob], set()).add(hb)
         return touch, depth
 
     def _held(self) -> tuple[list[int], float]:
-        """Objects touching both fingers, and the deepest finger-object penetration, metres."""
+        """Objects touching both fingers' inner faces, and the deepest finger-object penetration, metres."""
         touch, depth = self._touching()
         return sorted(i for i, s in touch.items() if set(self.finger_body) <= s), depth
 
@@ -320,14 +353,18 @@ class SimWorld:
             mujoco.mj_step(self.model, self.data)
         self.time += n * self.cfg.timestep
 
-    def _move(self, start: np.ndarray, end: np.ndarray, speed: float, stop_on_contact: bool = False) -> bool:
+    def _move(self, start: np.ndarray, end: np.ndarray, speed: float, stop_on_contact: bool = False,
+              watch=None) -> bool:
         """Moves the hand's target from ``start`` to ``end`` (positions) at ``speed``; returns True if it
-        stopped at a contact of the hand."""
+        stopped at a contact of the hand. ``watch`` (a function of nothing) is called every
+        ``_WATCH_STEPS`` steps and at the end."""
         dist = float(np.linalg.norm(end - start))
         n = max(1, int(np.ceil(dist / (speed * self.cfg.timestep))))
         for k in range(1, n + 1):
             self.data.mocap_pos[self._mocap] = start + (end - start) * (k / n)
             self.step()
+            if watch is not None and (k % _WATCH_STEPS == 0 or k == n):
+                watch()
             if stop_on_contact and self._hand_contacts():
                 self.data.mocap_pos[self._mocap] = self.data.xpos[self.hand_body]
                 return True
@@ -407,16 +444,27 @@ class SimWorld:
         lifted: list[int] = []
         creep = 0.0
         if reason is None:
+            deepest = [depth]
+
+            def watch() -> None:
+                deepest.append(self._touching()[1])
+
             top = d.mocap_pos[self._mocap].copy()
-            self._move(top, top + np.array([0.0, 0.0, cfg.lift_height]), cfg.lift_speed)
+            self._move(top, top + np.array([0.0, 0.0, cfg.lift_height]), cfg.lift_speed, watch=watch)
             self._record("lifted")
             before = self._in_hand()
-            self.step(int(round(cfg.hold_time / cfg.timestep)))
+            hold_steps = int(round(cfg.hold_time / cfg.timestep))
+            for k in range(0, hold_steps, _WATCH_STEPS):
+                self.step(min(_WATCH_STEPS, hold_steps - k))
+                watch()
             self._record("held")
             held, _ = self._held()
+            depth = max(deepest)
             z = self.data.xpos[self.obj_body, 2]
             lifted = [i for i in held if z[i] - start_z[i] >= cfg.success_rise]
-            if not lifted:
+            if depth > cfg.max_penetration:
+                reason, lifted = "penetration", []
+            elif not lifted:
                 reason = "slipped during lift"
             creep = float(np.linalg.norm(self._in_hand()[lifted] - before[lifted], axis=1).max(initial=0.0))
         if lifted:
