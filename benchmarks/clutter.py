@@ -72,6 +72,9 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--give-up-object", type=int_in(0, 1000), default=0, metavar="N",
                    help="skip grasps that would close on an object N grasps already failed on in the round (the "
                         "object whose surface is nearest the closing centre; 0: never, the default)")
+    p.add_argument("--oracle", metavar="DIR", default=None,
+                   help="a benchmarks.oracle run of these objects: also report completion over the objects it could "
+                        "hold, and mark them in the per-object table")
     p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0, help="base seed; round r uses SeedSequence([seed, r])")
     p.add_argument("--threads", type=int_in(0, 256), default=0, help="torch threads (0: torch's default; 0 to 256)")
     p.add_argument("--render", metavar="DIR", default=None, help="write one picture per attempt into DIR (created)")
@@ -130,14 +133,24 @@ def _frame(folder: Path, stem: str, img) -> None:
 
 
 def markdown(name: str, s: dict) -> str:
+    """The run's figures as a markdown table, then its per-object table."""
     f = ", ".join(f"{k} {v}" for k, v in s["failures"].items() if v)
     sr, cr = s["success_rate_mean_std"], s["completion_rate_mean_std"]
     gv = s["geometric_vs_physical"]
-    return ("| method | protocol | rounds | attempts | success rate % | completion rate % | per round: SR / CR (mean +- std) "
-            "| failures | geometric good: held / not held; not good: held | s / attempt |\n|---|---|---|---|---|---|---|---|---|---|\n"
-            f"| {name} | {s['protocol']} | {s['rounds']} | {s['attempts']} | {s['success_rate']:.1f} | {s['completion_rate']:.1f} "
-            f"| {sr[0]:.1f} +- {sr[1]:.1f} / {cr[0]:.1f} +- {cr[1]:.1f} | {f or 'none'} "
-            f"| {gv['good_and_held']} / {gv['good_not_held']}; {gv['not_good_but_held']} | {s['seconds_per_attempt_total']:.2f} |")
+    h = s.get("holdable")
+    hc = f"{h['completion_rate']:.1f}" if h else "-"
+    table = ("| method | protocol | rounds | attempts | success rate % | completion rate % | completion of holdable % "
+             "| per round: SR / CR (mean +- std) | failures | geometric good: held / not held; not good: held "
+             "| s / attempt |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+             f"| {name} | {s['protocol']} | {s['rounds']} | {s['attempts']} | {s['success_rate']:.1f} | {s['completion_rate']:.1f} "
+             f"| {hc} | {sr[0]:.1f} +- {sr[1]:.1f} / {cr[0]:.1f} +- {cr[1]:.1f} | {f or 'none'} "
+             f"| {gv['good_and_held']} / {gv['good_not_held']}; {gv['not_good_but_held']} | {s['seconds_per_attempt_total']:.2f} |")
+    rows = ["| object | holdable | placed | removed | attempts | held | top failure |", "|---|---|---|---|---|---|---|"]
+    for n, r in s["per_object"].items():
+        hold = {True: "yes", False: "no", None: "?"}[r.get("holdable")]
+        rows.append(f"| {n} | {hold} | {r['placed']} | {r['removed']} | {r['attempts']} | {r['successes']} "
+                    f"| {r['top_failure'] or '-'} |")
+    return table + "\n\n" + "\n".join(rows)
 
 
 def _main(args) -> int:
@@ -156,10 +169,19 @@ def _main(args) -> int:
             raise InputError(f"{flag} is only used by --method regnet (got --method {args.method})")
     if args.hold_model is False and args.min_hold is not None:
         raise InputError("--min-hold needs --hold-model")
+    holdable = None
+    if args.oracle is not None:
+        from .oracle import read_holdable
+
+        holdable = read_holdable(args.oracle)
     try:
         objects = make_object_set(args.objects, args.scale, args.cache if args.cache else "default")
     except ObjectError as e:
         raise InputError(str(e)) from None
+    if holdable is not None:
+        missing = sorted(set(objects.names) - set(holdable))
+        if missing:
+            raise InputError(f"--oracle {args.oracle}: has no verdict on {len(missing)} of these objects, e.g. {missing[0]}")
     out.mkdir(parents=True, exist_ok=True)
     run_cfg = {"clutter": cfg.to_dict(), "method": args.method, "weights": args.weights, "objects": args.objects,
                "scale": args.scale}
@@ -228,7 +250,7 @@ def _main(args) -> int:
             bar.update(1)
     bar.close()
     rounds = [done[k] for k in range(n_rounds)]
-    s = summarize(rounds)
+    s = summarize(rounds, holdable)
     s["seconds_per_attempt_total"] = round(sum(r.seconds for r in rounds) / max(1, s["attempts"]), 3)
     s.update(protocol=cfg.protocol, method=args.method, objects=args.objects, camera=cfg.camera, friction=cfg.physics.friction, avoid_failed=cfg.avoid_failed, give_up_after=cfg.give_up_after, give_up_object=cfg.give_up_object,
              seed=cfg.seed)

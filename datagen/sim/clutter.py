@@ -157,6 +157,9 @@ class Attempt:
     """The executed grasp, 4 x 4 nested lists."""
     target: str | None = None
     """The object the grasp closed on (:attr:`~datagen.sim.world.GraspOutcome.target`)."""
+    penetration: float = 0.0
+    """Deepest finger-object penetration from the close to the end of the hold, metres
+    (:attr:`~datagen.sim.world.GraspOutcome.penetration`; 0.0 in runs recorded before it was)."""
 
 
 @dataclass
@@ -513,7 +516,7 @@ def run_round(index: int, objects: ObjectSet, method: Method, gripper: GripperCo
                           [None if o.target is None else assets[o.target].name for o in labels])
         att = Attempt(out.success, out.reason, [assets[i].name for i in out.lifted], [assets[i].name for i in out.knocked_off],
                       good, n, round(t_detect, 3), round(t_phys, 3), round(out.width, 5), T_wg.tolist(),
-                      None if out.target is None else assets[out.target].name)
+                      None if out.target is None else assets[out.target].name, round(out.penetration, 5))
         attempts.append(att)
         if on_attempt is not None:
             on_attempt(len(attempts) - 1, img, T_wc, T_wg, att, None)
@@ -537,12 +540,15 @@ def _mean_std(v: list[float]) -> tuple[float, float]:
     return (float(a.mean()), float(a.std())) if len(a) else (0.0, 0.0)
 
 
-def _per_object(rounds: list[RoundResult]) -> dict[str, dict[str, int]]:
-    """Object name -> rounds it was placed in, attempts on it, successes, times knocked off the table."""
-    out: dict[str, dict[str, int]] = {}
+def _per_object(rounds: list[RoundResult], holdable: dict[str, bool] | None = None) -> dict[str, dict]:
+    """Object name -> rounds it was placed in, objects of it removed by a grasp, attempts on it, successes
+    (held), times knocked off the table, its most frequent failure (None: none failed) and, with
+    ``holdable`` (:func:`benchmarks.oracle.read_holdable`), whether the oracle search held it."""
+    out: dict[str, dict] = {}
+    fails: dict[str, dict[str, int]] = {}
 
-    def row(name: str) -> dict[str, int]:
-        return out.setdefault(name, {"placed": 0, "attempts": 0, "successes": 0, "knocked_off": 0})
+    def row(name: str) -> dict:
+        return out.setdefault(name, {"placed": 0, "removed": 0, "attempts": 0, "successes": 0, "knocked_off": 0})
 
     for r in rounds:
         for n in r.objects:
@@ -551,14 +557,28 @@ def _per_object(rounds: list[RoundResult]) -> dict[str, dict[str, int]]:
             if a.target is not None:
                 row(a.target)["attempts"] += 1
                 row(a.target)["successes"] += int(a.success)
+                if not a.success and a.reason:
+                    f = fails.setdefault(a.target, {})
+                    f[a.reason] = f.get(a.reason, 0) + 1
+            if a.success:
+                for n in a.lifted:
+                    row(n)["removed"] += 1
             for n in a.knocked_off:
                 row(n)["knocked_off"] += 1
+    for name, r in out.items():
+        f = fails.get(name, {})
+        r["top_failure"] = max(sorted(f), key=lambda k: f[k]) if f else None
+        if holdable is not None:
+            r["holdable"] = holdable.get(name)
     return dict(sorted(out.items()))
 
 
-def summarize(rounds: list[RoundResult]) -> dict:
+def summarize(rounds: list[RoundResult], holdable: dict[str, bool] | None = None) -> dict:
     """The figures of a run: pooled success and completion rates (%), their mean and std over rounds, attempts,
-    failure reasons, round ends, the geometric judge against the physical one, seconds per attempt."""
+    failure reasons, round ends, the geometric judge against the physical one, the per-object table, seconds
+    per attempt. With ``holdable`` (object name -> the oracle's verdict, :mod:`datagen.sim.oracle`) also
+    ``holdable``: completion over the placements of holdable objects, and the objects the oracle could not
+    hold (an object the oracle did not search counts as holdable)."""
     from .world import FAILURE_REASONS
 
     att = [a for r in rounds for a in r.attempts]
@@ -589,8 +609,15 @@ def summarize(rounds: list[RoundResult]) -> dict:
             "not_good_but_held": int((~geo & held).sum()),
             "neither": int((~geo & ~held).sum()),
         },
-        "per_object": _per_object(rounds),
+        "per_object": _per_object(rounds, holdable),
         "seconds_per_attempt": round(float(np.mean([a.seconds_detect + a.seconds_physics for a in att])), 3) if att else 0.0,
         "seconds_detect_per_attempt": round(float(np.mean([a.seconds_detect for a in att])), 3) if att else 0.0,
     }
+    if holdable is not None:
+        ok = {n for r in rounds for n in r.objects if holdable.get(n, True)}
+        hp = sum(n in ok for r in rounds for n in r.objects)
+        hr = sum(n in ok for a in att if a.success for n in a.lifted)
+        out["holdable"] = {"objects_placed": hp, "removed": hr,
+                           "completion_rate": round(100.0 * hr / hp, 2) if hp else 0.0,
+                           "not_holdable": sorted({n for r in rounds for n in r.objects} - ok)}
     return out

@@ -1,0 +1,154 @@
+"""Which objects this gripper can hold at all: an oracle search of executed grasps in resting poses.
+
+A detector is not to blame for an object no grasp of its gripper holds (a box whose every side is wider
+than the opening, lying flat). For one object, :func:`search_pose` drops it alone on the table from a random
+orientation and lets it come to rest, samples the generator's collision-free grasp set on its complete
+mesh there (:func:`datagen.grasps.generate_grasps`, the training data's candidates), and executes in MuJoCo
+(:meth:`~datagen.sim.world.SimWorld.execute`, the benchmark's hand, force and friction) the
+``OracleConfig.by_margin`` grasps of largest analytic hold margin (:func:`datagen.sim.wrench.hold_margins`)
+and ``OracleConfig.at_random`` others drawn at random, each from a snapshot of the resting scene. The pose
+is holdable when one of them holds. :func:`search_object` repeats that over ``OracleConfig.poses`` seeded
+drops; the object is **holdable** when more than half of its resting poses are (:attr:`ObjectOracle.holdable`).
+
+A search proves holdability (an executed grasp held); "not holdable" means none of the executed grasps of
+a broad search held, not a proof. ``benchmarks.clutter --oracle`` reports completion over the holdable
+objects beside completion over all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from regnet.geometry import GripperConfig
+
+from ..objects import ObjectAsset
+from .physics import ObjectPhysics, PhysicsConfig
+from .world import SimWorld
+
+__all__ = ["ObjectOracle", "OracleConfig", "PoseOracle", "search_object", "search_pose"]
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """Settings of the oracle search."""
+
+    poses: int = 6
+    """Resting poses per object (seeded drops from random orientations)."""
+    by_margin: int = 12
+    """Grasps executed per pose in order of analytic hold margin, largest first."""
+    at_random: int = 6
+    """Other grasps executed per pose, drawn at random from the rest of the grasp set."""
+    drop_height: float = 0.1
+    """The object's lowest point starts this far above the table, metres (high enough that it tumbles as a
+    dropped object does, rather than settling on whichever face was drawn lowest)."""
+    seed: int = 0
+    """Pose ``p`` of object ``name`` draws from ``SeedSequence([seed, crc32(name), p])``."""
+
+    def __post_init__(self) -> None:
+        if self.poses < 1 or self.by_margin < 0 or self.at_random < 0 or self.by_margin + self.at_random < 1:
+            raise ValueError("OracleConfig: poses >= 1 and at least one executed grasp per pose")
+        if not self.drop_height >= 0:
+            raise ValueError("OracleConfig.drop_height must be >= 0")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class PoseOracle:
+    """One resting pose's search."""
+
+    candidates: int
+    """Grasps in the generator's grasp set there."""
+    executed: int
+    held: int
+    """How many of the executed grasps held."""
+    best_margin: float
+    """The largest analytic hold margin of the grasp set (0: none)."""
+    height: float = 0.0
+    """Height of the resting object's highest point above the table, metres (0: it fell off)."""
+
+    @property
+    def holdable(self) -> bool:
+        return self.held > 0
+
+
+@dataclass
+class ObjectOracle:
+    """One object's search over its resting poses."""
+
+    name: str
+    poses: list[PoseOracle]
+
+    @property
+    def holdable_poses(self) -> int:
+        return sum(p.holdable for p in self.poses)
+
+    @property
+    def holdable(self) -> bool:
+        """Holdable in most of its resting poses (more than half)."""
+        return 2 * self.holdable_poses > len(self.poses)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "holdable": self.holdable, "holdable_poses": self.holdable_poses,
+                "poses": [asdict(p) for p in self.poses]}
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig, physics: PhysicsConfig,
+                cfg: OracleConfig, rng: np.random.Generator, surfaces: dict | None = None) -> PoseOracle:
+    """One resting pose of ``asset`` (module docstring), drawn with ``rng``."""
+    from ..config import GraspConfig
+    from ..grasps import generate_grasps
+    from .clutter import scene_meshes
+    from .wrench import hold_margins
+
+    T = np.eye(4)
+    T[:3, :3] = _random_rotation(rng)
+    T[2, 3] = cfg.drop_height - float((asset.vertices @ T[:3, :3].T)[:, 2].min())
+    world = SimWorld([phys], T[None], gripper, physics)
+    world.settle()
+    world.drop_fallen()
+    if not world.active[0]:
+        return PoseOracle(0, 0, 0, 0.0)
+    meshes, _ = scene_meshes(world, [asset])
+    poses = world.object_poses()
+    height = round(float(meshes.vertices[0][:, 2].max()), 4)
+    g = generate_grasps([asset], poses, meshes, GraspConfig(), gripper, rng, world.table_half, meshes.table_thickness)
+    n = len(g.poses)
+    if n == 0:
+        return PoseOracle(0, 0, 0, 0.0, height)
+    m = hold_margins([phys], poses, g.poses, gripper, physics, surfaces=surfaces).margin
+    order = np.lexsort((np.arange(n), -m))
+    first = order[: cfg.by_margin]
+    rest = order[cfg.by_margin:]
+    pick = np.concatenate([first, rng.permutation(rest)[: cfg.at_random]])
+    snap = world.snapshot()
+    held = 0
+    for j in pick:
+        held += int(world.execute(g.poses[j], settle=False).success)
+        world.restore(snap)
+    return PoseOracle(n, len(pick), held, round(float(m.max()), 3), height)
+
+
+def search_object(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig, physics: PhysicsConfig,
+                  cfg: OracleConfig) -> ObjectOracle:
+    """Every resting pose of ``asset``'s search, each seeded by ``cfg.seed``, the object's name and the pose."""
+    import zlib
+
+    surfaces: dict = {}
+    out = []
+    for p in range(cfg.poses):
+        rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), zlib.crc32(asset.name.encode()), p]))
+        out.append(search_pose(asset, phys, gripper, physics, cfg, rng, surfaces))
+    return ObjectOracle(asset.name, out)
