@@ -41,6 +41,33 @@ def test_a_box_narrower_than_the_opening_is_held_a_wide_flat_one_only_on_its_edg
     assert all(p.executed <= p.candidates for p in r.poses)
 
 
+def test_a_thin_rod_lying_flat_is_held_with_the_top_down_grid():
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=0.0095, height=0.12, sections=24)  # a lying marker, 1.9 cm thick
+    v = np.asarray(m.vertices, float)
+    hv, hf = _hull(v)
+    rod = ObjectAsset("rod", v, np.asarray(m.faces, np.int32), hv, hf)
+    ph = object_physics(rod, CFG, decompose=False)
+    r = search_object(rod, ph, G, CFG, OracleConfig(poses=1, by_margin=6, at_random=0))
+    assert r.poses[0].height < 0.021 and r.holdable  # lying, and held
+
+
+def test_top_down_candidates_reach_down_to_the_table_over_the_footprint():
+    from datagen.sim.oracle import top_down_candidates
+
+    v = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.04, 0], [0.1, 0.04, 0.2]], float)  # 20 cm tall
+    T = top_down_candidates(v, G, 0.01, 6)
+    assert np.allclose(T[:, :3, 0], [0, 0, -1])  # straight down
+    assert np.allclose(T[:, 2, 1], 0) and np.allclose(np.linalg.norm(T[:, :3, 1], axis=1), 1)  # closing horizontal
+    assert np.allclose([np.linalg.det(R) for R in T[:, :3, :3]], 1)
+    tips = T[:, 2, 3] - G.depth
+    centres = T[:, 2, 3] - G.closing_center_offset
+    assert np.isclose(tips.min(), 0.002) and np.isclose(centres.max(), 0.1)  # tips by the table; centre at half height
+    assert len(T) == 11 * 5 * 6 * 2
+    assert T[:, 0, 3].min() >= 0 and T[:, 0, 3].max() <= 0.1 + 1e-9 and len(np.unique(T[:, 0, 3].round(4))) == 11
+
+
 def test_a_pose_search_is_seeded():
     small = _box("brick", (0.04, 0.05, 0.06))
     ph = object_physics(small, CFG, decompose=False)

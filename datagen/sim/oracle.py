@@ -3,7 +3,9 @@
 A detector is not to blame for an object no grasp of its gripper holds (a box whose every side is wider
 than the opening, lying flat). For one object, :func:`search_pose` drops it alone on the table from a random
 orientation and lets it come to rest, samples the generator's collision-free grasp set on its complete
-mesh there (:func:`datagen.grasps.generate_grasps`, the training data's candidates), and executes in MuJoCo
+mesh there (:func:`datagen.grasps.generate_grasps`, the training data's candidates) and a grid of
+collision-free straight-down grasps over its footprint (:func:`top_down_candidates`, which the generator's
+sampler rarely finds on a thin object lying flat), and executes in MuJoCo
 (:meth:`~datagen.sim.world.SimWorld.execute`, the benchmark's hand, force and friction) the
 ``OracleConfig.by_margin`` grasps of largest analytic hold margin (:func:`datagen.sim.wrench.hold_margins`)
 and ``OracleConfig.at_random`` others drawn at random, each from a snapshot of the resting scene. The pose
@@ -40,6 +42,10 @@ class OracleConfig:
     """Grasps executed per pose in order of analytic hold margin, largest first."""
     at_random: int = 6
     """Other grasps executed per pose, drawn at random from the rest of the grasp set."""
+    top_down_spacing: float = 0.01
+    """Spacing of the grid of top-down candidates over the object's footprint, metres (0: none)."""
+    top_down_yaws: int = 12
+    """Closing directions of each top-down candidate, evenly over 180 degrees."""
     drop_height: float = 0.1
     """The object's lowest point starts this far above the table, metres (high enough that it tumbles as a
     dropped object does, rather than settling on whichever face was drawn lowest)."""
@@ -61,7 +67,7 @@ class PoseOracle:
     """One resting pose's search."""
 
     candidates: int
-    """Grasps in the generator's grasp set there."""
+    """Collision-free candidates there: the generator's grasp set and the top-down grid's."""
     executed: int
     held: int
     """How many of the executed grasps held."""
@@ -105,6 +111,32 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def top_down_candidates(vertices: np.ndarray, gripper: GripperConfig, spacing: float, yaws: int,
+                        clearance: float = 0.002) -> np.ndarray:
+    """``(n, 4, 4)`` straight-down grasps (T_world_grasp) over the footprint of an object resting on the table
+    (``vertices (V, 3)``, world frame, the table at z = 0): closing centres on a ``spacing`` grid over its
+    points' bounding rectangle, ``yaws`` closing directions each, at two heights: the fingertips ``clearance``
+    above the table (a thin object is held at its widest section only there) and the closing centre at half
+    the object's height (where that keeps the fingertips higher). The generator's sampler seeds grasps at surface points with their normals and rarely finds these
+    on a thin object lying flat (a lying marker, a plate): the oracle adds them before the collision check."""
+    g = gripper
+    lo, hi = vertices[:, :2].min(0), vertices[:, :2].max(0)
+    xs = np.arange(lo[0], hi[0] + 1e-9, spacing)
+    ys = np.arange(lo[1], hi[1] + 1e-9, spacing)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    top = float(vertices[:, 2].max())
+    heights = sorted({clearance + g.depth, max(clearance + g.depth, 0.5 * top + g.closing_center_offset)})
+    out = []
+    for a in np.arange(yaws) * (np.pi / yaws):
+        R = np.column_stack([[0.0, 0.0, -1.0], [np.cos(a), np.sin(a), 0.0], [np.sin(a), -np.cos(a), 0.0]])
+        for z in heights:
+            T = np.tile(np.eye(4), (X.size, 1, 1))
+            T[:, :3, :3] = R
+            T[:, 0, 3], T[:, 1, 3], T[:, 2, 3] = X.ravel(), Y.ravel(), z
+            out.append(T)
+    return np.concatenate(out) if out else np.zeros((0, 4, 4))
+
+
 def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig, physics: PhysicsConfig,
                 cfg: OracleConfig, rng: np.random.Generator, surfaces: dict | None = None) -> PoseOracle:
     """One resting pose of ``asset`` (module docstring), drawn with ``rng``."""
@@ -125,10 +157,21 @@ def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig,
     poses = world.object_poses()
     height = round(float(meshes.vertices[0][:, 2].max()), 4)
     g = generate_grasps([asset], poses, meshes, GraspConfig(), gripper, rng, world.table_half, meshes.table_thickness)
-    n = len(g.poses)
+    cand = [g.poses]
+    if cfg.top_down_spacing > 0:
+        from ..grasps import SceneCollider
+
+        td = top_down_candidates(meshes.vertices[0], gripper, cfg.top_down_spacing, cfg.top_down_yaws)
+        closing = td[:, :3, 3] + td[:, :3, 0] * gripper.closing_center_offset
+        d2 = ((closing[:, None, :2] - meshes.vertices[0][None, :, :2]) ** 2).sum(-1).min(axis=1)
+        td = td[d2 < (0.5 * gripper.width) ** 2]  # the object within reach of the closing centre
+        col = SceneCollider([asset], poses, world.table_half, meshes.table_thickness, gripper)
+        cand.append(td[[not col.collides(T[:3, 3], T[:3, :3]) for T in td]] if len(td) else td)
+    G = np.concatenate(cand)
+    n = len(G)
     if n == 0:
         return PoseOracle(0, 0, 0, 0.0, height)
-    m = hold_margins([phys], poses, g.poses, gripper, physics, surfaces=surfaces).margin
+    m = hold_margins([phys], poses, G, gripper, physics, surfaces=surfaces).margin
     order = np.lexsort((np.arange(n), -m))
     first = order[: cfg.by_margin]
     rest = order[cfg.by_margin:]
@@ -136,7 +179,7 @@ def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig,
     snap = world.snapshot()
     held = 0
     for j in pick:
-        held += int(world.execute(g.poses[j], settle=False).success)
+        held += int(world.execute(G[j], settle=False).success)
         world.restore(snap)
     return PoseOracle(n, len(pick), held, round(float(m.max()), 3), height)
 
