@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from regnet.geometry.wrench import ContactPhysics
+
 from ..objects import ObjectAsset, ObjectError, default_cache_dir
 
 __all__ = ["DECOMPOSITION_VERSION", "ObjectPhysics", "PhysicsConfig", "YCB_MASSES", "convex_parts", "object_physics"]
@@ -59,9 +61,9 @@ class PhysicsConfig:
 
     timestep: float = 0.002
     """Physics step, seconds (contact ``solref`` time constant >= 2 steps)."""
-    friction: float = 1.0
+    friction: float = ContactPhysics.friction
     """Sliding friction of every contact (fingers, objects, table; VGN uses 1.0), ``--friction``."""
-    torsional_friction: float = 0.005
+    torsional_friction: float = ContactPhysics.torsional_friction
     """Torsional friction (condim 4), metres."""
     impratio: float = 10.0
     """Frictional-to-normal impedance ratio (elliptic cones)."""
@@ -70,7 +72,7 @@ class PhysicsConfig:
     contact_solref: tuple[float, float] = (0.004, 1.0)
     """Contact stiffness (time constant s, damping ratio) of every geom: 20 N presses a finger ~1-3 mm
     into an object at 0.004 s, 4-6 mm at MuJoCo's default 0.02 s."""
-    grip_force: float = 20.0
+    grip_force: float = ContactPhysics.grip_force
     """Force limit of each finger's actuator, newtons (VGN / GIGA: 20 N)."""
     finger_kp: float = 4000.0
     """Position gain of the finger actuators, N/m (saturates at ``grip_force`` 5 mm behind the target)."""
@@ -84,7 +86,7 @@ class PhysicsConfig:
     closing_speed: float = 0.1
     """Speed of each finger's position target while closing, m/s (an unlimited target lets fingers
     tunnel through thin walls)."""
-    approach_distance: float = 0.05
+    approach_distance: float = ContactPhysics.approach_distance
     """The pre-grasp pose is this far back along the approach, metres (VGN: 5 cm)."""
     approach_speed: float = 0.1
     """Speed of the straight-line approach, m/s."""
@@ -98,7 +100,7 @@ class PhysicsConfig:
     """A grasp succeeds when a held object rose at least this much, metres, and touches both fingers."""
     max_penetration: float = 0.005
     """A finger pressed deeper than this into an object (a tunnelled or crushed close) fails, metres."""
-    min_width: float = 0.001
+    min_width: float = ContactPhysics.min_width
     """A close that ends with the fingers nearer than this has closed on nothing, metres."""
     density: float = 500.0
     """Density of objects without a published mass, kg/m^3 (on the volume of their convex parts)."""
@@ -118,6 +120,11 @@ class PhysicsConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def contact(self) -> ContactPhysics:
+        """The contact physics of the analytic hold test (:mod:`regnet.geometry.wrench`) for these settings."""
+        return ContactPhysics(self.friction, self.torsional_friction, self.grip_force, self.approach_distance,
+                              self.min_width)
 
 
 @dataclass(frozen=True)
