@@ -46,7 +46,8 @@ from ..model.network import GroupFallback, RegNet
 from ..model.precision import Precision, choose_precision, torch_device
 from . import postprocess as pp
 from .capture import CaptureConfig, PreparedCapture, prepare_capture
-from .hold import HoldModel, hold_model_path, load_hold_model, rerank
+from ..model.holdnet import HoldNet
+from .hold import HoldModel, hold_model_path, load_hold_model, rerank, reranked_count
 from .postprocess import FALLBACK_THRESHOLD, NetworkPass, PostprocessConfig
 from .selection import SelectionConfig, SelectionFeatures
 
@@ -210,8 +211,8 @@ class GraspDetector:
             raise InputError(f"batch must be a positive integer, got {batch!r}")
         self.batch = int(batch)
         self.keep_failed = bool(keep_failed)
-        if hold_model is not None and not isinstance(hold_model, HoldModel):
-            raise InputError(f"hold_model must be a HoldModel or None, got {type(hold_model).__name__}")
+        if hold_model is not None and not isinstance(hold_model, (HoldModel, HoldNet)):
+            raise InputError(f"hold_model must be a HoldModel, a HoldNet or None, got {type(hold_model).__name__}")
         self.hold_model = hold_model
         if min_hold is not None:
             if isinstance(min_hold, bool) or not isinstance(min_hold, (int, float)) or not 0.0 <= min_hold < 1.0:
@@ -352,7 +353,7 @@ class GraspDetector:
             st["hold"] = "the hold model was fitted for another gripper: not used"
         elif hm is not None and not c.no_table:
             n = len(ranked.grasps)
-            st["hold_reranked"] = int(min(n, self.hold_model.rerank))
+            st["hold_reranked"] = reranked_count(self.hold_model, n)
             ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model, self.min_hold)
             if self.min_hold is not None:
                 st["hold_dropped"] = n - len(ranked.grasps)

@@ -30,10 +30,12 @@ import numpy as np
 from ..core.inputs import CheckpointError
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
+from ..model.holdnet import HoldNet
 from .capture import PreparedCapture
 from .selection import Ranked, gravity_levers, view_antipodal
 
-__all__ = ["HOLD_FEATURES", "HoldModel", "hold_features", "hold_model_path", "load_hold_model", "rerank"]
+__all__ = ["HOLD_FEATURES", "HoldModel", "hold_features", "hold_model_path", "hold_probabilities", "load_hold_model",
+           "rerank", "reranked_count"]
 
 HOLD_FEATURES = ("score", "rank_key", "view_antipodal", "lever", "offset", "height", "length", "volume",
                  "closing_points", "object_width", "grip_height", "approach_down", "object_depth")
@@ -160,25 +162,49 @@ class HoldModel:
 
 
 def hold_model_path(weights: str | os.PathLike) -> Path:
-    """The hold model's file for the network weights ``weights``: ``<stem>.hold.json`` beside them."""
+    """The hold model's file for the network weights ``weights``, beside them: ``<stem>.holdnet.pt`` (a
+    :class:`~regnet.model.holdnet.HoldNet`) where there is one, else ``<stem>.hold.json`` (a :class:`HoldModel`)."""
     p = Path(weights)
-    return p.with_name(p.stem + ".hold.json")
+    net = p.with_name(p.stem + ".holdnet.pt")
+    return net if net.exists() else p.with_name(p.stem + ".hold.json")
 
 
-def load_hold_model(path: str | os.PathLike) -> HoldModel:
-    """Reads a :class:`HoldModel` JSON file (CheckpointError naming it if it is unreadable or malformed)."""
+def load_hold_model(path: str | os.PathLike) -> "HoldModel | HoldNet":
+    """Reads a hold model: a :class:`~regnet.model.holdnet.HoldNet` file (``.pt``) or a :class:`HoldModel`
+    JSON file (CheckpointError naming it if it is unreadable or malformed)."""
     p = Path(path)
+    if p.suffix == ".pt":
+        from ..model.holdnet import load_hold_net
+
+        return load_hold_net(p)
     try:
         return HoldModel.from_dict(json.loads(p.read_text()))
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{p}: not a hold model ({e})") from None
 
 
-def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig, model: HoldModel,
+def reranked_count(model: "HoldModel | HoldNet", n: int) -> int:
+    """How many of ``n`` grasps ``model`` re-orders: a HoldModel its first ``rerank`` (those it was fitted
+    on), a HoldNet all of them (it was trained on grasps anywhere on the objects)."""
+    return min(n, model.rerank) if isinstance(model, HoldModel) else n
+
+
+def hold_probabilities(model: "HoldModel | HoldNet", grasps: GraspSet, rank_keys: np.ndarray,
+                       capture: PreparedCapture, gripper: GripperConfig) -> np.ndarray:
+    """``(n,)`` P(held) of ``grasps`` (world frame, with ``object_ids``) by ``model``."""
+    if isinstance(model, HoldModel):
+        return model.probability(hold_features(grasps, rank_keys, capture, gripper))
+    return model.probabilities(capture.points, grasps.poses)
+
+
+def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig, model: "HoldModel | HoldNet",
            min_probability: float | None = None) -> tuple[Ranked, np.ndarray]:
-    """Every grasp's P(held); the first ``model.rerank`` grasps of ``ranked`` (world frame, with
-    ``object_ids``) ordered by it, best first (ties: the selection's order), the rest as they were; then,
-    with ``min_probability``, only the grasps whose P(held) is at least that.
+    """Every grasp's P(held), and the grasps re-ordered by it, then, with ``min_probability``, only those whose
+    P(held) is at least that. A :class:`HoldModel` orders the first ``model.rerank`` grasps of ``ranked`` (world
+    frame, with ``object_ids``) by it, best first (ties: the selection's order), the rest as they were; a
+    :class:`~regnet.model.holdnet.HoldNet` orders them all: those that passed the selection's checks first
+    (seen-free hand, antipodal contacts in view: its input shows neither what the camera did not see nor
+    the normals), each group by P(held).
 
     Returns:
         ``(ranked, p_hold)``: the re-ordered grasps, keys and checks' flags, and ``(n,)`` their P(held).
@@ -186,9 +212,13 @@ def rerank(ranked: Ranked, capture: PreparedCapture, gripper: GripperConfig, mod
     n = len(ranked.grasps)
     if n == 0:
         return ranked, np.zeros(0)
-    k = min(n, model.rerank)
-    p = model.probability(hold_features(ranked.grasps, ranked.rank_keys, capture, gripper))
-    order = np.concatenate([np.lexsort((np.arange(k), -p[:k])), np.arange(k, n)])
+    k = reranked_count(model, n)
+    p = hold_probabilities(model, ranked.grasps, ranked.rank_keys, capture, gripper)
+    if isinstance(model, HoldModel):
+        order = np.concatenate([np.lexsort((np.arange(k), -p[:k])), np.arange(k, n)])
+    else:
+        passed = np.ones(n, bool) if ranked.passed is None else np.asarray(ranked.passed, bool)
+        order = np.lexsort((np.arange(n), -p, ~passed))
     if min_probability is not None:
         order = order[p[order] >= min_probability]
     passed = None if ranked.passed is None else ranked.passed[order]

@@ -1,0 +1,160 @@
+"""HoldNet (regnet.model.holdnet): its input against its definition, its file, the detector re-ranking with it,
+and its training command (regnet.train_hold) on a tiny generated dataset, resumed to the same weights."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from regnet import GraspSet, GripperConfig, ModelConfig, RegNet, save_checkpoint
+from regnet.core.inputs import CheckpointError
+from regnet.model.holdnet import HoldNet, HoldNetConfig, hold_net_inputs, load_hold_net, save_hold_net
+from regnet.pipeline.hold import hold_model_path, load_hold_model, rerank
+from regnet.pipeline.selection import Ranked
+
+G = GripperConfig()
+
+
+def _top_down(x, y, z, yaw=0.0):
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([[0, 0, -1.0], [np.cos(yaw), np.sin(yaw), 0.0], [np.sin(yaw), -np.cos(yaw), 0.0]])
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def test_inputs_are_the_neighbourhood_in_the_grasp_frame_with_the_table_flagged():
+    rng = np.random.default_rng(0)
+    obj = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.05], (300, 3))
+    table = np.column_stack([rng.uniform(-0.3, 0.3, (500, 2)), np.zeros(500)])
+    far = np.array([[1.0, 1.0, 0.0]])
+    pts = np.concatenate([obj, table, far])
+    cfg = HoldNetConfig(radius=0.1, points=64)
+    T = np.stack([_top_down(0, 0, 0.03 + G.depth, 0.3), _top_down(5, 5, 0.5)])
+    x, grav = hold_net_inputs(pts, T, G, cfg, seed=1)
+    assert x.shape == (2, 64, 4) and grav.shape == (2, 3)
+    np.testing.assert_allclose(grav[0], T[0, :3, :3].T @ [0, 0, -1], atol=1e-6)  # gravity along the approach
+    np.testing.assert_allclose(grav[0], [1, 0, 0], atol=1e-6)
+    # every input point is a capture point within the radius of the closing centre, in the grasp frame
+    back = x[0, :, :3].astype(np.float64) * cfg.scale @ T[0, :3, :3].T + T[0, :3, 3]
+    d = np.linalg.norm(back[:, None] - pts[None], axis=2).min(axis=1)
+    assert d.max() < 1e-5
+    centre = T[0, :3, 3] + T[0, :3, 0] * G.closing_center_offset
+    assert np.linalg.norm(back - centre, axis=1).max() <= cfg.radius + 1e-6
+    np.testing.assert_array_equal(x[0, :, 3], (back[:, 2] < cfg.table_height).astype(np.float32))
+    assert 0 < x[0, :, 3].sum() < 64  # both table and object points
+    assert not x[1].any()  # nothing within reach: zeros
+    x2, _ = hold_net_inputs(pts, T, G, cfg, seed=1)
+    np.testing.assert_array_equal(x, x2)  # seeded
+
+
+def test_the_file_round_trips_and_foreign_files_are_refused(tmp_path):
+    torch.manual_seed(0)
+    net = HoldNet(HoldNetConfig(points=32, width=(8, 16), head=(8,)), G, {"note": "test"})
+    pts = np.random.default_rng(0).uniform(-0.05, 0.05, (200, 3)) + [0, 0, 0.05]
+    T = np.stack([_top_down(0, 0, 0.1, a) for a in (0.0, 0.5, 1.0)])
+    p = net.probabilities(pts, T)
+    path = save_hold_net(tmp_path / "m.holdnet.pt", net)
+    back = load_hold_net(path)
+    assert back.config == net.config and back.meta == {"note": "test"} and back.fits(G) and not back.fits(GripperConfig(width=0.1))
+    np.testing.assert_allclose(back.probabilities(pts, T), p, rtol=1e-6)
+    assert ((p > 0) & (p < 1)).all()
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="other.pt"):
+        load_hold_net(tmp_path / "other.pt")
+    (tmp_path / "torn.pt").write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="torn.pt"):
+        load_hold_net(tmp_path / "torn.pt")
+    with pytest.raises(CheckpointError, match="no_such"):
+        load_hold_net(tmp_path / "no_such.pt")
+    assert isinstance(load_hold_model(path), HoldNet)  # the hold-model loader reads both kinds
+
+
+def test_rerank_puts_grasps_that_passed_the_checks_first_each_by_hold_probability():
+    from regnet.pipeline.capture import TABLE, PreparedCapture
+
+    class Fixed(HoldNet):
+        def probabilities(self, points, grasp_poses, seed=0, batch=256):
+            return np.array([0.2, 0.9, 0.6, 0.8, 0.1])[: len(grasp_poses)]
+
+    T = np.stack([_top_down(0.01 * i, 0, 0.1) for i in range(5)])
+    g = GraspSet.from_poses(T, scores=np.linspace(0.9, 0.5, 5), gripper=G)
+    cap = PreparedCapture(np.eye(4), np.zeros((1, 3)), None, np.array([TABLE]), [], np.array([TABLE]))
+    passed = np.array([True, False, True, True, False])
+    out, p = rerank(Ranked(g, np.linspace(1, 0.5, 5), passed), cap, G, Fixed())
+    np.testing.assert_allclose(p, [0.8, 0.6, 0.2, 0.9, 0.1])  # passed: 3, 2, 0; then failed: 1, 4
+    np.testing.assert_array_equal(out.passed, [True, True, True, False, False])
+    np.testing.assert_allclose(out.grasps.origins[:, 0], [0.03, 0.02, 0.0, 0.01, 0.04])
+    kept, pk = rerank(Ranked(g, np.linspace(1, 0.5, 5), passed), cap, G, Fixed(), min_probability=0.5)
+    np.testing.assert_allclose(pk, [0.8, 0.6, 0.9])
+
+
+def test_the_detector_uses_a_holdnet_beside_its_weights(tmp_path):
+    from test_infer import camera_cloud
+
+    from regnet.pipeline.detector import GraspDetector
+
+    torch.manual_seed(0)
+    weights = save_checkpoint(tmp_path / "m.pt", RegNet(ModelConfig.preset("small", num_points=2048)).eval())
+    save_hold_net(tmp_path / "m.holdnet.pt", HoldNet(HoldNetConfig(points=64), G))
+    assert hold_model_path(weights) == tmp_path / "m.holdnet.pt"  # preferred to a .hold.json
+    pc, _, T_wc = camera_cloud()
+    det = GraspDetector.from_pretrained(weights, views=1, hold=True)
+    assert isinstance(det.hold_model, HoldNet)
+    res = det(pc, T_world_input=T_wc, score_threshold=0.0)
+    base = GraspDetector.from_pretrained(weights, views=1)(pc, T_world_input=T_wc, score_threshold=0.0)
+    n = len(res.grasps)
+    assert n == len(base.grasps) and res.stages["hold_reranked"] == n
+    p = res.hold_probabilities
+    np.testing.assert_allclose(p, det.hold_model.probabilities(res.capture.points, res.grasps.transform(res.T_world_input).poses),
+                               rtol=1e-5)
+    np.testing.assert_allclose(np.sort(res.grasps.array, axis=0), np.sort(base.grasps.array, axis=0))
+
+
+@pytest.mark.slow
+def test_train_hold_learns_the_labels_and_resumes_to_the_same_weights(procedural_views, tmp_path, capsys, monkeypatch):
+    from conftest import assert_exit_2
+
+    from datagen.hold_labels import main as labels_main
+    from regnet.train_hold import HoldTrainConfig, main, train_hold
+
+    data = procedural_views(1, 0)
+    an = tmp_path / "an"
+    assert labels_main(["--data", str(data), "--out", str(an), "--method", "analytic", "--no-progress"]) == 0
+    args = ["--data", data, "--hold-labels", an, "--epochs", "2", "--batch", "16", "--per-view", "64",
+            "--holdout", "0.5", "--no-progress"]
+    assert main([str(a) for a in args] + ["--out", str(tmp_path / "a")]) == 0
+    net = load_hold_net(tmp_path / "a" / "holdnet.pt")
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [0, 1] and net.meta["metrics"] == rows
+    assert not (tmp_path / "a" / "last.holdnet.pt").exists()  # the resume state goes when the run ends
+    assert net.meta["train"]["epochs"] == 2 and net.meta["samples"] > 0
+    # interrupted after its first epoch, then resumed: the same weights
+    import regnet.model.holdnet as hn
+
+    real, calls = hn.save_hold_net, []
+
+    def stop_after_first(path, net, extra_state=None):
+        out = real(path, net, extra_state)
+        calls.append(path)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(hn, "save_hold_net", stop_after_first)
+    cfg = HoldTrainConfig((str(data),), (str(an),), str(tmp_path / "b"), epochs=2, batch=16, per_view=64, holdout=0.5)
+    with pytest.raises(KeyboardInterrupt):
+        train_hold(cfg, progress=False)
+    monkeypatch.setattr(hn, "save_hold_net", real)
+    assert (tmp_path / "b" / "last.holdnet.pt").exists()
+    train_hold(cfg, resume=True, progress=False)
+    b = load_hold_net(tmp_path / "b" / "holdnet.pt")
+    for k, v in net.state_dict().items():
+        torch.testing.assert_close(b.state_dict()[k], v)
+    # bad input: one line, exit 2
+    capsys.readouterr()
+    assert_exit_2(main, [*args[:4], an, "--out", tmp_path / "c"], capsys, "--hold-labels")
+    assert_exit_2(main, [*args, "--out", tmp_path / "a"], capsys, "--out", "--resume")
+    assert_exit_2(main, [*args, "--out", tmp_path / "d", "--resume"], capsys, "--resume")
