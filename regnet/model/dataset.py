@@ -14,7 +14,6 @@ import glob
 import json
 import os
 import re
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -282,14 +281,6 @@ def hold_targets(margin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     m = np.asarray(margin, np.float64)
     keep = m > 1.0
     return keep, np.where(keep, 1.0 - 1.0 / np.maximum(m, 1.0), 0.0).astype(np.float32)
-
-
-@dataclass
-class ColorAugment:
-    """The authors' colour augmentation: table rgb times U[0,1) per channel,
-    object rgb times (1 - U[0,1)/5) per channel, drawn per sample."""
-
-    enabled: bool = True
 
 
 class ViewDataset(torch.utils.data.Dataset):
