@@ -12,7 +12,7 @@ that layer may use. The layers, bottom to top::
     model     regnet/model/: the network, its data, training, checkpoints and precision
     pipeline  regnet/pipeline/: capture -> network passes -> post-processing -> selection
     eval      regnet/eval/: the evaluation protocol and the baseline
-    cli       regnet/cli.py and the commands regnet/{infer,train,evaluate,serve}.py
+    cli       regnet/cli.py and the commands regnet/{infer,train,train_hold,evaluate,serve}.py
     datagen   datagen/: the generator, a user of regnet's public layers
 
 The README's ``## Layout`` section names every folder (with its modules) and every top-level module.
@@ -44,7 +44,7 @@ ALLOWED = {
 }
 """The layers each layer may import: its own and those below it."""
 
-COMMANDS = {"regnet.infer", "regnet.train", "regnet.evaluate", "regnet.serve"}
+COMMANDS = {"regnet.infer", "regnet.train", "regnet.train_hold", "regnet.evaluate", "regnet.serve"}
 """The command modules (argparse and main, ``python -m regnet.<name>``): the top; nothing imports them."""
 
 DATAGEN_USERS = {"regnet.evaluate"}
