@@ -25,7 +25,7 @@ import sys
 from .cli import ArgumentParser, int_in, number_in, run
 from .core.atomic import check_writable, write_atomic, write_text_atomic
 from .core.defaults import DEFAULT_VIEWS, MAX_VIEWS, PRECISIONS
-from .core.inputs import InputError, input_file, read_json
+from .core.inputs import InputError, check_checkpoint_file, input_file, read_json
 from .io.grasps import grasps_json
 
 # numpy, torch and the detector are imported when the arguments and the input files have passed their checks
@@ -115,9 +115,9 @@ def build_parser() -> ArgumentParser:
                    help="also return the grasps that fail the selection's checks, after the others (default: an "
                         "object with a grasp that passes them gets only such grasps, one with none its best grasp)")
     p.add_argument("--hold-model", nargs="?", const=True, default=False, metavar="FILE",
-                   help="re-rank the first grasps by a hold model fitted on grasps executed in simulation "
-                        "(regnet.pipeline.hold): FILE, or without one the model beside the weights "
-                        "(<weights stem>.hold.json; default: none, the selection's order)")
+                   help="re-rank the grasps by a hold model (regnet.pipeline.hold): FILE (a HoldNet .pt or a "
+                        "logistic .json), or without one the model beside the weights (<weights stem>.holdnet.pt, "
+                        "else <weights stem>.hold.json; default: none, the selection's order)")
     p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), metavar="P",
                    help="with --hold-model: drop the grasps it gives a probability of holding below P, in [0, 1) "
                         "(default: keep every grasp; an object may then get none)")
@@ -223,7 +223,10 @@ def check_args(args) -> dict | None:
     if args.min_hold is not None and args.hold_model is False:
         raise InputError("--min-hold needs --hold-model (it is a floor on the hold model's probability)")
     if isinstance(args.hold_model, str):
-        read_json(args.hold_model, "--hold-model")  # a readable JSON file; its fields are checked when it loads
+        if args.hold_model.endswith(".pt"):  # a HoldNet file; its contents are checked when it loads
+            check_checkpoint_file(args.hold_model, "--hold-model")
+        else:
+            read_json(args.hold_model, "--hold-model")  # a readable JSON file; its fields are checked when it loads
     if args.depth is not None and (args.pixel or args.box):
         from .io.clouds import image_size
 

@@ -158,3 +158,13 @@ def test_train_hold_learns_the_labels_and_resumes_to_the_same_weights(procedural
     assert_exit_2(main, [*args[:4], an, "--out", tmp_path / "c"], capsys, "--hold-labels")
     assert_exit_2(main, [*args, "--out", tmp_path / "a"], capsys, "--out", "--resume")
     assert_exit_2(main, [*args, "--out", tmp_path / "d", "--resume"], capsys, "--resume")
+
+
+def test_infer_refuses_a_holdnet_file_that_is_not_there(tmp_path, capsys):
+    from conftest import assert_exit_2
+
+    from regnet.infer import main
+
+    cloud = tmp_path / "c.npy"
+    np.save(cloud, np.zeros((10, 3)))
+    assert_exit_2(main, [cloud, "--hold-model", tmp_path / "none.holdnet.pt"], capsys, "--hold-model", "none.holdnet.pt")
