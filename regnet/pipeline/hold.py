@@ -10,7 +10,12 @@ detector's first :attr:`HoldModel.rerank` grasps by its probability, best first,
 the selection's order (the model was fitted on those first grasps only); optionally it drops the grasps
 whose probability is below a floor (a robot that would rather stop than try them).
 
-The model is a small JSON file beside the network's weights (``<weights stem>.hold.json``: it is fitted
+A second kind of hold model is :class:`~regnet.model.holdnet.HoldNet`, a point network trained on the
+analytic hold label (``python -m regnet.train_hold``), which :func:`rerank` uses to order every grasp, those
+that passed the selection's checks first; beside the weights it is ``<weights stem>.holdnet.pt`` and
+:func:`hold_model_path` prefers it.
+
+The logistic model is a small JSON file beside the network's weights (``<weights stem>.hold.json``: it is fitted
 for those weights, whose score is one of its features, and for one gripper); :func:`load_hold_model`
 reads it without unpickling anything. The detector uses one only when asked
 (``GraspDetector.from_pretrained(hold=True)``, ``regnet-infer --hold-model``): the shipped one raised the
