@@ -60,3 +60,15 @@ def assert_exit_2(main, argv, capsys, *words) -> str:
     for w in words:
         assert w in err, err
     return err
+
+
+def box_asset(name: str, extents):
+    """A box mesh of ``extents`` (metres) centred at the origin, as the generator's ObjectAsset."""
+    import trimesh
+
+    from datagen.objects import ObjectAsset, _hull
+
+    m = trimesh.creation.box(extents=extents)
+    v = np.asarray(m.vertices, float)
+    hv, hf = _hull(v)
+    return ObjectAsset(name, v, np.asarray(m.faces, np.int32), hv, hf)

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import box_asset
 
 pytest.importorskip("mujoco")
 
@@ -19,18 +20,9 @@ G = GripperConfig()
 CFG = PhysicsConfig()
 
 
-def _box(name, extents) -> ObjectAsset:
-    import trimesh
-
-    m = trimesh.creation.box(extents=extents)
-    v = np.asarray(m.vertices, float)
-    hv, hf = _hull(v)
-    return ObjectAsset(name, v, np.asarray(m.faces, np.int32), hv, hf)
-
-
 def test_a_box_narrower_than_the_opening_is_held_a_wide_flat_one_only_on_its_edge():
-    small = _box("brick", (0.04, 0.05, 0.06))
-    wide = _box("tray", (0.13, 0.11, 0.02))  # both long sides wider than the 8 cm opening
+    small = box_asset("brick", (0.04, 0.05, 0.06))
+    wide = box_asset("tray", (0.13, 0.11, 0.02))  # both long sides wider than the 8 cm opening
     cfg = OracleConfig(poses=4, by_margin=6, at_random=3)
     r = search_object(small, object_physics(small, CFG, decompose=False), G, CFG, cfg)
     assert r.holdable and all(p.held > 0 for p in r.poses)
@@ -69,7 +61,7 @@ def test_top_down_candidates_reach_down_to_the_table_over_the_footprint():
 
 
 def test_a_pose_search_is_seeded():
-    small = _box("brick", (0.04, 0.05, 0.06))
+    small = box_asset("brick", (0.04, 0.05, 0.06))
     ph = object_physics(small, CFG, decompose=False)
     cfg = OracleConfig(by_margin=3, at_random=2)
     a, b = (search_pose(small, ph, G, CFG, cfg, np.random.default_rng(5)) for _ in range(2))

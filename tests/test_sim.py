@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import grasp
+from conftest import box_asset, grasp
 
 pytest.importorskip("mujoco")
 
@@ -92,19 +92,10 @@ def test_fingers_do_not_pass_through_a_thin_wall():
     assert out.success or out.reason == "penetration"
 
 
-def _box_asset(name, extents) -> ObjectAsset:
-    import trimesh
-
-    m = trimesh.creation.box(extents=extents)
-    v = np.asarray(m.vertices, float)
-    hv, hf = _hull(v)
-    return ObjectAsset(name, v, np.asarray(m.faces, np.int32), hv, hf)
-
-
 def test_only_the_fingers_inner_faces_hold():
     # a flat box 12 x 12 x 3 cm (wider than the 8 cm opening): a top-down grasp lands on its top with the
     # fingertips and closes on nothing between the fingers
-    a = _box_asset("flat_wide", (0.12, 0.12, 0.03))
+    a = box_asset("flat_wide", (0.12, 0.12, 0.03))
     T = np.eye(4)
     T[2, 3] = 0.0155
     w = SimWorld([object_physics(a, CFG, decompose=False)], T[None], G, CFG)

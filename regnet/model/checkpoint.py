@@ -44,6 +44,13 @@ def save_checkpoint(path: str | os.PathLike, model: RegNet, meta: dict[str, Any]
     }
     if extra_state is not None:
         blob["extra_state"] = extra_state
+    return save_atomic(path, blob)
+
+
+def save_atomic(path: str | os.PathLike, blob: dict[str, Any]) -> Path:
+    """``torch.save(blob)`` to a temporary file beside ``path``, then renamed onto it (never a torn file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from torch import nn
 
 from ..core.inputs import CheckpointError, check_checkpoint_file
 from ..geometry.gripper import GripperConfig
+from .checkpoint import save_atomic
 
 __all__ = ["HoldNet", "HoldNetConfig", "hold_net_inputs", "load_hold_net", "save_hold_net"]
 
@@ -160,23 +160,12 @@ class HoldNet(nn.Module):
 
 def save_hold_net(path: str | os.PathLike, net: HoldNet, extra_state: dict[str, Any] | None = None) -> Path:
     """Writes ``net`` (weights, config, gripper, meta) atomically; ``extra_state``: tensors for resuming."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": VERSION, "config": json.dumps(net.config.to_dict(), sort_keys=True),
             "gripper": json.dumps(net.gripper.to_dict(), sort_keys=True), "meta": json.dumps(net.meta, sort_keys=True),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}
     if extra_state is not None:
         blob["extra_state"] = extra_state
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(blob, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return save_atomic(path, blob)
 
 
 def load_hold_net(path: str | os.PathLike, with_extra: bool = False):
