@@ -27,27 +27,7 @@ import numpy as np
 from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import write_text_atomic
 from regnet.core.inputs import InputError, check_folder
-
-
-def auc(score: np.ndarray, y: np.ndarray) -> float:
-    """ROC AUC of ``score`` for the binary ``y`` (Mann-Whitney, ties counted half); NaN with one class."""
-    y = np.asarray(y, bool)
-    npos, nneg = int(y.sum()), int((~y).sum())
-    if not npos or not nneg:
-        return float("nan")
-    order = np.argsort(score, kind="mergesort")
-    s = np.asarray(score, np.float64)[order]
-    ranks = np.empty(len(s))
-    i = 0
-    while i < len(s):  # average ranks of ties
-        j = i
-        while j + 1 < len(s) and s[j + 1] == s[i]:
-            j += 1
-        ranks[i:j + 1] = 0.5 * (i + j) + 1.0
-        i = j + 1
-    r = np.empty(len(s))
-    r[order] = ranks
-    return float((r[y].sum() - npos * (npos + 1) / 2.0) / (npos * nneg))
+from regnet.eval.protocol import roc_auc
 
 
 def object_fold(name: str, folds: int) -> int:
@@ -148,7 +128,7 @@ def agreement(rows: dict[str, np.ndarray], folds: int) -> dict:
         p[te] = 1.0 / (1.0 + np.exp(-(a + b * lm[te])))
         per_fold.append({"fold": f, "grasps": int(te.sum()), "objects": int(len(set(rows["object"][te]))),
                          "held": round(float(y[te].mean()), 3),
-                         "auc_analytic": round(auc(lm[te], y[te]), 3), "auc_antipodal": round(auc(rows["antipodal"][te], y[te]), 3),
+                         "auc_analytic": round(roc_auc(lm[te], y[te]), 3), "auc_antipodal": round(roc_auc(rows["antipodal"][te], y[te]), 3),
                          "accuracy_margin_above_1": round(float(((rows["margin"][te] > 1.0) == y[te]).mean()), 3),
                          "accuracy_calibrated": round(float(((p[te] > 0.5) == y[te]).mean()), 3)})
 
@@ -163,7 +143,7 @@ def agreement(rows: dict[str, np.ndarray], folds: int) -> dict:
         s = rows["object"] == o
         per_object.append({"object": o, "grasps": int(s.sum()), "held": round(float(y[s].mean()), 3),
                            "analytic_holds": round(float((rows["margin"][s] > 1.0).mean()), 3),
-                           "auc_analytic": round(auc(lm[s], y[s]), 3)})
+                           "auc_analytic": round(roc_auc(lm[s], y[s]), 3)})
     verdicts = {}
     for v in sorted(set(rows["verdict"])):
         s = rows["verdict"] == v
@@ -172,8 +152,8 @@ def agreement(rows: dict[str, np.ndarray], folds: int) -> dict:
     return {
         "grasps": int(len(y)), "objects": len(objects), "datasets": sorted(set(rows["dataset"])), "held": round(float(y.mean()), 4),
         "folds": folds,
-        "auc_analytic": {"pooled": round(auc(lm, y), 4), **spread("auc_analytic")},
-        "auc_antipodal": {"pooled": round(auc(rows["antipodal"], y), 4), **spread("auc_antipodal")},
+        "auc_analytic": {"pooled": round(roc_auc(lm, y), 4), **spread("auc_analytic")},
+        "auc_antipodal": {"pooled": round(roc_auc(rows["antipodal"], y), 4), **spread("auc_antipodal")},
         "accuracy_margin_above_1": {"pooled": round(float(((rows["margin"] > 1.0) == y).mean()), 4), **spread("accuracy_margin_above_1")},
         "accuracy_calibrated": {"pooled": round(float(((p > 0.5) == y).mean()), 4), **spread("accuracy_calibrated")},
         "reliability_calibrated": reliability(p, y),

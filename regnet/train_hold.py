@@ -47,28 +47,18 @@ class HoldTrainConfig:
         return asdict(self)
 
 
-def _auc(p: np.ndarray, y: np.ndarray) -> float:
-    from scipy.stats import rankdata
-
-    pos = int(y.sum())
-    neg = len(y) - pos
-    if pos == 0 or neg == 0:
-        return float("nan")
-    r = rankdata(p)
-    return float((r[y].sum() - pos * (pos + 1) / 2) / (pos * neg))
-
-
 def hold_samples(data: tuple[str, ...], labels: tuple[str, ...], net_cfg, gripper, per_view: int, seed: int,
                  voxel: float, progress: bool = True) -> dict[str, np.ndarray]:
-    """The training samples of every view (module docstring): ``x``, ``gravity``, ``y`` (margin > 1),
-    ``margin`` and ``scene`` (``folder index * 10**6 + scene index``)."""
+    """The training samples of every view (module docstring): ``x``, ``gravity``, ``y`` (margin > 1) and
+    ``scene`` (``folder index * 10**6 + scene index``)."""
+    from scipy.spatial import cKDTree
     from tqdm import tqdm
 
     from .model.dataset import read_hold_labels, view_files
     from .model.holdnet import hold_net_inputs
     from .pipeline.capture import voxel_downsample
 
-    X, G, Y, M, S = [], [], [], [], []
+    X, G, Y, S = [], [], [], []
     for k, (d, lab) in enumerate(zip(data, labels)):
         margins = read_hold_labels(lab, d)
         files = view_files(d)
@@ -87,8 +77,6 @@ def hold_samples(data: tuple[str, ...], labels: tuple[str, ...], net_cfg, grippe
                 centres = np.asarray(v["grasp_closing_centers"], np.float64)
             if not len(T) or not len(pts):
                 continue
-            from scipy.spatial import cKDTree
-
             seen = np.array([len(q) for q in cKDTree(pts).query_ball_point(centres, 0.02)]) >= 8
             rng = np.random.default_rng([seed, k, scene, len(X)])
             neg = rng.permutation(np.flatnonzero(seen & (m <= 1.0)))[: per_view // 2]
@@ -100,12 +88,10 @@ def hold_samples(data: tuple[str, ...], labels: tuple[str, ...], net_cfg, grippe
             X.append(x.astype(np.float16))
             G.append(g)
             Y.append(m[idx] > 1.0)
-            M.append(m[idx])
             S.append(np.full(len(idx), k * 10**6 + scene, np.int64))
     if not X:
         raise InputError("--data: no labelled grasp seen in any view")
-    return {"x": np.concatenate(X), "gravity": np.concatenate(G), "y": np.concatenate(Y), "margin": np.concatenate(M),
-            "scene": np.concatenate(S)}
+    return {"x": np.concatenate(X), "gravity": np.concatenate(G), "y": np.concatenate(Y), "scene": np.concatenate(S)}
 
 
 def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True) -> Path:
@@ -114,6 +100,7 @@ def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True
     from torch import nn
 
     from .core.atomic import write_text_atomic
+    from .eval.protocol import roc_auc
     from .model.dataset import dataset_gripper
     from .model.holdnet import HoldNet, HoldNetConfig, load_hold_net, save_hold_net
     from .pipeline.capture import CaptureConfig
@@ -190,7 +177,7 @@ def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True
             p = torch.cat([torch.sigmoid(net(X[va[j:j + 512]], Gv[va[j:j + 512]])) for j in range(0, len(va), 512)]).numpy()
         yv = samples["y"][va]
         row = {"epoch": epoch, "seconds": round(time.perf_counter() - t0, 1), "loss": round(total / steps_per_epoch, 4),
-               "held_out_auc": round(_auc(p, yv), 4), "held_out_accuracy": round(float(((p > 0.5) == yv).mean()), 4)}
+               "held_out_auc": round(roc_auc(p, yv), 4), "held_out_accuracy": round(float(((p > 0.5) == yv).mean()), 4)}
         save_hold_net(last, net, {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch})
         with open(metrics, "a") as fh:
             fh.write(json.dumps(row) + "\n")

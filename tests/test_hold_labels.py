@@ -14,7 +14,8 @@ from conftest import grasp
 pytest.importorskip("mujoco")
 trimesh = pytest.importorskip("trimesh")
 
-from benchmarks.label_agreement import agreement, auc, fit_logistic, object_fold  # noqa: E402
+from benchmarks.label_agreement import agreement, fit_logistic, object_fold  # noqa: E402
+from regnet.eval.protocol import roc_auc  # noqa: E402
 from datagen.hold_labels import main as labels_main  # noqa: E402
 from regnet.io.labels import hold_label_lines as load_labels  # noqa: E402
 from datagen.sim.physics import ObjectPhysics, PhysicsConfig  # noqa: E402
@@ -134,8 +135,8 @@ def test_auc_and_logistic_against_their_definitions() -> None:
     y = rng.random(60) < 1 / (1 + np.exp(-2 * s))
     pairs = [(a, b) for a, b in itertools.product(s[y], s[~y])]
     brute = np.mean([1.0 if a > b else 0.5 if a == b else 0.0 for a, b in pairs])
-    assert auc(s, y) == pytest.approx(brute, abs=1e-12)
-    assert np.isnan(auc(s, np.ones(60, bool)))
+    assert roc_auc(s, y) == pytest.approx(brute, abs=1e-12)
+    assert np.isnan(roc_auc(s, np.ones(60, bool)))
     x = rng.normal(size=20000)
     y = rng.random(20000) < 1 / (1 + np.exp(-(0.5 + 2.0 * x)))
     a, b = fit_logistic(x, y.astype(float))
@@ -154,7 +155,7 @@ def test_agreement_folds_keep_every_object_in_one_fold() -> None:
     s = agreement(rows, 4)
     assert sum(f["grasps"] for f in s["per_fold"]) == 600
     assert sum(f["objects"] for f in s["per_fold"]) == 12  # no object in two folds
-    assert s["auc_analytic"]["pooled"] == pytest.approx(auc(np.log(margin), held), abs=1e-3)
+    assert s["auc_analytic"]["pooled"] == pytest.approx(roc_auc(np.log(margin), held), abs=1e-3)
     assert s["auc_analytic"]["pooled"] > 0.75 > s["auc_antipodal"]["pooled"]
     assert sum(r["n"] for r in s["reliability_calibrated"]) == 600
 

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from regnet.geometry import GripperConfig
+from regnet.geometry.frames import random_rotations
 
 from ..objects import ObjectAsset
 from .physics import ObjectPhysics, PhysicsConfig
@@ -102,23 +103,15 @@ class ObjectOracle:
                 "poses": [asdict(p) for p in self.poses]}
 
 
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def top_down_candidates(vertices: np.ndarray, gripper: GripperConfig, spacing: float, yaws: int,
                         clearance: float = 0.002) -> np.ndarray:
     """``(n, 4, 4)`` straight-down grasps (T_world_grasp) over the footprint of an object resting on the table
     (``vertices (V, 3)``, world frame, the table at z = 0): closing centres on a ``spacing`` grid over its
     points' bounding rectangle, ``yaws`` closing directions each, at two heights: the fingertips ``clearance``
     above the table (a thin object is held at its widest section only there) and the closing centre at half
-    the object's height (where that keeps the fingertips higher). The generator's sampler seeds grasps at surface points with their normals and rarely finds these
-    on a thin object lying flat (a lying marker, a plate): the oracle adds them before the collision check."""
+    the object's height (where that keeps the fingertips higher). The generator's sampler seeds grasps at
+    surface points with their normals and rarely finds these on a thin object lying flat (a lying marker, a
+    plate): the oracle adds them before the collision check."""
     g = gripper
     lo, hi = vertices[:, :2].min(0), vertices[:, :2].max(0)
     xs = np.arange(lo[0], hi[0] + 1e-9, spacing)
@@ -146,7 +139,7 @@ def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig,
     from .wrench import hold_margins
 
     T = np.eye(4)
-    T[:3, :3] = _random_rotation(rng)
+    T[:3, :3] = random_rotations(1, rng)[0]
     T[2, 3] = cfg.drop_height - float((asset.vertices @ T[:3, :3].T)[:, 2].min())
     world = SimWorld([phys], T[None], gripper, physics)
     world.settle()
@@ -159,12 +152,14 @@ def search_pose(asset: ObjectAsset, phys: ObjectPhysics, gripper: GripperConfig,
     g = generate_grasps([asset], poses, meshes, GraspConfig(), gripper, rng, world.table_half, meshes.table_thickness)
     cand = [g.poses]
     if cfg.top_down_spacing > 0:
+        from scipy.spatial import cKDTree
+
         from ..grasps import SceneCollider
 
         td = top_down_candidates(meshes.vertices[0], gripper, cfg.top_down_spacing, cfg.top_down_yaws)
-        closing = td[:, :3, 3] + td[:, :3, 0] * gripper.closing_center_offset
-        d2 = ((closing[:, None, :2] - meshes.vertices[0][None, :, :2]) ** 2).sum(-1).min(axis=1)
-        td = td[d2 < (0.5 * gripper.width) ** 2]  # the object within reach of the closing centre
+        # the object within reach of the closing centre (in the table plane: straight down, it is above the origin)
+        near = cKDTree(meshes.vertices[0][:, :2]).query(td[:, :2, 3])[0] < 0.5 * gripper.width
+        td = td[near]
         col = SceneCollider([asset], poses, world.table_half, meshes.table_thickness, gripper)
         cand.append(td[[not col.collides(T[:3, 3], T[:3, :3]) for T in td]] if len(td) else td)
     G = np.concatenate(cand)

@@ -142,6 +142,7 @@ class SimWorld:
         self.finger_body = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "left"),
                             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "right"))
         self._hand_bodies = {self.hand_body, *self.finger_body}
+        self._body_to_obj = {int(b): i for i, b in enumerate(self.obj_body)}
         self._finger_side = {int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{name}_finger")): side
                              for name, side in (("left", 1.0), ("right", -1.0))}
         self._mocap = m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "hand_target")]
@@ -267,18 +268,16 @@ class SimWorld:
             d.qvel[da] = 0.0
         d.ctrl[:] = opening
 
-    def _hand_contacts(self) -> list[tuple[int, int, float, bool]]:
-        """(hand body, other body, distance, on a finger's inner face) of every penetrating contact of the hand
-        with anything else (the palm's contacts are never on an inner face)."""
+    def _hand_contacts(self) -> list[tuple[int, int, float, int, int]]:
+        """(hand body, other body, distance, hand geom, contact index) of every penetrating contact of the hand
+        with anything else."""
         d, m = self.data, self.model
         out = []
-        for c in d.contact[: d.ncon]:
+        for i, c in enumerate(d.contact[: d.ncon]):
             b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
             h1, h2 = b1 in self._hand_bodies, b2 in self._hand_bodies
             if h1 != h2 and c.dist < 0.0:
-                hg, hb, ob = (c.geom1, b1, b2) if h1 else (c.geom2, b2, b1)
-                inner = hb in self.finger_body and self._on_inner_face(hg, c.pos, c.frame[:3])
-                out.append((hb, ob, float(c.dist), inner))
+                out.append((b1, b2, float(c.dist), int(c.geom1), i) if h1 else (b2, b1, float(c.dist), int(c.geom2), i))
         return out
 
     def _on_inner_face(self, geom: int, pos: np.ndarray, normal: np.ndarray) -> bool:
@@ -296,16 +295,16 @@ class SimWorld:
     def _touching(self) -> tuple[dict[int, set[int]], float]:
         """Object index -> the hand bodies it touches (a finger only through its inner face), and the deepest
         finger-object penetration, metres."""
-        body_to_obj = {int(b): i for i, b in enumerate(self.obj_body)}
         touch: dict[int, set[int]] = {}
         depth = 0.0
-        for hb, ob, dist, inner in self._hand_contacts():
-            if ob in body_to_obj:
+        for hb, ob, dist, hg, i in self._hand_contacts():
+            if ob in self._body_to_obj:
                 if hb in self.finger_body:
                     depth = max(depth, -dist)
-                    if not inner:
+                    c = self.data.contact[i]
+                    if not self._on_inner_face(hg, c.pos, c.frame[:3]):
                         continue
-                touch.setdefault(body_to_obj[ob], set()).add(hb)
+                touch.setdefault(self._body_to_obj[ob], set()).add(hb)
         return touch, depth
 
     def _held(self) -> tuple[list[int], float]:

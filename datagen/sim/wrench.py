@@ -14,6 +14,7 @@ from regnet.geometry import GripperConfig
 from regnet.geometry.wrench import (GRAVITY, HOLD_REASONS, HoldMargins, WrenchConfig, hold_margins as _margins,
                                     swept_bounds, swept_hand_hits)
 
+from ..layout import BOX
 from .physics import ObjectPhysics, PhysicsConfig
 
 __all__ = ["GRAVITY", "HOLD_REASONS", "HoldMargins", "WrenchConfig", "hold_margins", "object_surface"]
@@ -62,10 +63,9 @@ def hold_margins(objects: list[ObjectPhysics], poses: np.ndarray, grasp_poses: n
     (:class:`~datagen.layout.Obstacles`: bin walls, distractors) above the table top ``table_z`` (None: no
     table), which the swept hand must not enter either. ``surfaces`` memoises :func:`object_surface` by
     object name."""
-    G = len(grasp_poses)
-    if G == 0 or not len(objects):
+    if not len(grasp_poses) or not len(objects):  # no grasp or no object: every grasp "empty"
         return _margins(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0),
-                        np.zeros((G, 4, 4)), gripper, physics.contact(), cfg, table_z)
+                        grasp_poses, gripper, physics.contact(), cfg, table_z)
     surfaces = {} if surfaces is None else surfaces
     P, N, O, com, mass = [], [], [], [], []
     for k, (ob, T) in enumerate(zip(objects, np.asarray(poses, np.float64).reshape(-1, 4, 4))):
@@ -90,6 +90,6 @@ def _in_obstacles(grasp_poses: np.ndarray, gripper: GripperConfig, reach: float,
     near = np.zeros(len(centres), bool)
     for kind, size, T in zip(obstacles.kind, obstacles.size, obstacles.pose):
         local = np.abs((centres - T[:3, 3]) @ T[:3, :3])
-        half = 0.5 * size if kind == 0 else np.array([size[0], size[0], 0.5 * size[2]])
+        half = 0.5 * size if kind == BOX else np.array([size[0], size[0], 0.5 * size[2]])
         near |= np.linalg.norm(np.maximum(local - half, 0.0), axis=1) < radius
     return swept_hand_hits(grasp_poses, np.flatnonzero(near), gripper, reach, obstacles.contains)

@@ -329,3 +329,26 @@ def markdown(results: dict[str, dict]) -> str:
                  pct(r, f"top{k}_mesh_collision_free"), f"{r[f'top{k}_antipodal_score']:.3f}", pct(r, f"top{k}_success")]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def roc_auc(score: "np.ndarray", y: "np.ndarray") -> float:
+    """ROC AUC of ``score`` for the binary ``y`` (Mann-Whitney, ties counted half); NaN with one class."""
+    import numpy as np
+
+    y = np.asarray(y, bool)
+    npos, nneg = int(y.sum()), int((~y).sum())
+    if not npos or not nneg:
+        return float("nan")
+    order = np.argsort(score, kind="mergesort")
+    s = np.asarray(score, np.float64)[order]
+    ranks = np.empty(len(s))
+    i = 0
+    while i < len(s):  # average ranks of ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[i:j + 1] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    r = np.empty(len(s))
+    r[order] = ranks
+    return float((r[y].sum() - npos * (npos + 1) / 2.0) / (npos * nneg))

@@ -42,11 +42,11 @@ from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from ..io.clouds import check_cloud, check_colors, check_rigid
 from ..model.checkpoint import load_checkpoint
+from ..model.holdnet import HoldNet
 from ..model.network import GroupFallback, RegNet
 from ..model.precision import Precision, choose_precision, torch_device
 from . import postprocess as pp
 from .capture import CaptureConfig, PreparedCapture, prepare_capture
-from ..model.holdnet import HoldNet
 from .hold import HoldModel, hold_model_path, load_hold_model, rerank, reranked_count
 from .postprocess import FALLBACK_THRESHOLD, NetworkPass, PostprocessConfig
 from .selection import SelectionConfig, SelectionFeatures

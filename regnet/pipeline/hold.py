@@ -35,7 +35,7 @@ import numpy as np
 from ..core.inputs import CheckpointError
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
-from ..model.holdnet import HoldNet
+from ..model.holdnet import HoldNet, load_hold_net
 from .capture import PreparedCapture
 from .selection import Ranked, gravity_levers, view_antipodal
 
@@ -179,8 +179,6 @@ def load_hold_model(path: str | os.PathLike) -> "HoldModel | HoldNet":
     JSON file (CheckpointError naming it if it is unreadable or malformed)."""
     p = Path(path)
     if p.suffix == ".pt":
-        from ..model.holdnet import load_hold_net
-
         return load_hold_net(p)
     try:
         return HoldModel.from_dict(json.loads(p.read_text()))
