@@ -9,13 +9,20 @@ capture (:func:`candidate_features`): the network's score, the ranking key, the 
 where the grasp sits on its object's observed points (the lever of the object's estimated centre of mass
 about the closing axis, the object's size, how much of it is between the fingers).
 
+``--analyse DIR ... --hold-net FILE ...`` scores HoldNet files on the saved views of such runs instead
+(:func:`hold_net_report`): ROC AUC against the outcomes, the first grasp held when each attempt's candidates
+are re-ranked by the network, and a reliability table of its probabilities (calibration).
+
 ``--analyse DIR [DIR ...]`` reads such runs and prints, per object set, the first-grasp success of the
 detector's order, of the best candidate (the oracle), and of re-rankings of the first K by a feature, and
 fits a logistic model of "held" on the features with cross-validation by round. Collect on training objects
 (``--objects ycb``) to choose a rule, and measure it on ``ycb-novel`` with ``benchmarks.clutter``.
 
 Writes ``--out DIR``: ``candidates.jsonl`` (one line per attempt, as it ends) and ``rounds.jsonl``; a rerun
-resumes after the last finished round.
+resumes after the last finished round. With ``--save-views`` also ``views/r<round>_a<attempt>.npz`` per attempt
+(:mod:`regnet.io.executed`): what HoldNet (:mod:`regnet.model.holdnet`) is given at inference, the capture's
+points, and the executed candidates' poses and outcomes: labels from execution for ``python -m
+regnet.train_hold --executed DIR``.
 """
 
 from __future__ import annotations
@@ -45,10 +52,22 @@ def candidate_features(det, gripper, first: int | None = None) -> dict[str, np.n
     return {name: X[:, k] for k, name in enumerate(FEATURES)}
 
 
+def save_view(path: Path, det, outcomes: list, targets: list) -> None:
+    """One attempt's saved view (:mod:`regnet.io.executed`) of the detections ``det`` and its executed
+    candidates' outcomes and targets."""
+    from regnet.io.executed import write_executed_view
+
+    k = len(outcomes)
+    write_executed_view(path, det.capture.points, det.grasps.transform(det.T_world_input).poses[:k],
+                        [o.success for o in outcomes], targets, det.grasps.object_ids[:k])
+
+
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m benchmarks.hold_study", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", help="run folder (created; a rerun with the same arguments resumes)")
     p.add_argument("--analyse", nargs="+", metavar="DIR", help="analyse these run folders instead of running")
+    p.add_argument("--hold-net", nargs="+", metavar="FILE", help="with --analyse: score these HoldNet files on the runs' "
+                   "saved views (AUC, re-ranked first grasp, reliability table)")
     p.add_argument("--fit", metavar="FILE", help="with --analyse: also fit the hold model on all their candidates and "
                    "write it to FILE (regnet.pipeline.hold; the shipped one is <weights stem>.hold.json)")
     p.add_argument("--protocol", choices=("paper", "vgn", "single"), default="paper")
@@ -59,6 +78,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
     p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=1000)
     p.add_argument("--threads", type=int_in(0, 256), default=1)
+    p.add_argument("--save-views", action="store_true",
+                   help="also write each attempt's capture points and executed candidates (views/, for regnet.train_hold --executed)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -81,6 +102,8 @@ def _collect(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     run_cfg = {"clutter": cfg.to_dict(), "objects": args.objects, "weights": args.weights, "candidates": args.candidates}
+    if args.save_views:  # (runs without it keep their config.json as it was)
+        run_cfg["save_views"] = True
     cfg_path = out / "config.json"
     if cfg_path.exists() and json.loads(cfg_path.read_text()) != json.loads(json.dumps(run_cfg)):
         raise InputError(f"--out {out}: holds a run with other settings; use another folder")
@@ -120,6 +143,8 @@ def _collect(args) -> int:
                                object=int(last["det"].grasps.object_ids[j]), target=targets[j])
                     rows.append(row)
                 lines.append(json.dumps({"round": i, "attempt": k, "candidates": rows}))
+                if args.save_views:
+                    save_view(out / "views" / f"r{i:05d}_a{k:03d}.npz", last["det"], outcomes, targets)
 
             r = run_round(i, objects, predict, gripper, cfg, None, cache, args.candidates, on_candidates)
             for line in lines:
@@ -327,7 +352,58 @@ def write_fit(dirs: list[str], path: str, folds: int = 5) -> HoldModel:
     return model
 
 
+def reliability_table(p: np.ndarray, y: np.ndarray, bins: int = 10) -> tuple[list[tuple[float, float, int, float, float]], float]:
+    """Calibration of probabilities ``p`` against outcomes ``y``: per bin of equal width ``(low, high, count,
+    mean p, share held)`` (empty bins left out) and the expected calibration error (the count-weighted mean
+    of ``|mean p - share held|``)."""
+    p, y = np.asarray(p, float), np.asarray(y, float)
+    k = np.minimum((p * bins).astype(int), bins - 1)
+    rows, ece = [], 0.0
+    for b in range(bins):
+        m = k == b
+        if m.any():
+            rows.append((b / bins, (b + 1) / bins, int(m.sum()), float(p[m].mean()), float(y[m].mean())))
+            ece += m.sum() * abs(p[m].mean() - y[m].mean())
+    return rows, float(ece / max(1, len(p)))
+
+
+def hold_net_report(dirs: list[str], files: list[str]) -> str:
+    """Each HoldNet file scored on the saved views of the hold_study runs ``dirs`` (module docstring)."""
+    from regnet.eval.protocol import roc_auc
+    from regnet.model.holdnet import load_hold_net
+    from regnet.io.executed import executed_view_files, read_executed_view
+
+    views = [read_executed_view(f) for f, *_ in executed_view_files(dirs, "--analyse")]
+    views = [v for v in views if len(v["poses"])]
+    if not views:
+        raise InputError("--analyse: the runs hold no saved view of a finished round (--save-views)")
+    y = np.concatenate([v["success"] for v in views]).astype(float)
+    first = np.mean([v["success"][0] for v in views])
+    oracle = np.mean([v["success"].any() for v in views])
+    lines = [f"{len(views)} attempts, {len(y)} executed candidates ({100 * y.mean():.1f}% held); first grasp held: "
+             f"the detector's order {100 * first:.1f}%, oracle {100 * oracle:.1f}%", ""]
+    for f in files:
+        try:
+            net = load_hold_net(f)
+        except Exception as e:  # CheckpointError names the file
+            raise InputError(f"--hold-net {f}: {e}") from None
+        ps = [net.probabilities(v["points"].astype(np.float64), v["poses"].astype(np.float64)) for v in views]
+        p = np.concatenate(ps)
+        reranked = np.mean([v["success"][np.lexsort((np.arange(len(q)), -q))[0]] for v, q in zip(views, ps)])
+        rows, ece = reliability_table(p, y)
+        lines += [f"{f}: ROC AUC {roc_auc(p, y):.3f}, first grasp held re-ranked by it {100 * reranked:.1f}%, "
+                  f"expected calibration error {ece:.3f}", "", "| P(hold) | candidates | mean P | held |", "|---|---|---|---|"]
+        lines += [f"| {lo:.1f}-{hi:.1f} | {n} | {mp:.2f} | {100 * h:.1f}% |" for lo, hi, n, mp, h in rows]
+        lines.append("")
+    return "\n".join(lines)
+
+
 def _main(args) -> int:
+    if args.analyse and args.hold_net:
+        print(hold_net_report(args.analyse, args.hold_net))
+        return 0
+    if args.hold_net:
+        raise InputError("--hold-net needs --analyse DIR ...")
     if args.analyse:
         print(analyse(args.analyse))
         if args.fit:

@@ -241,3 +241,32 @@ def test_hold_study_fits_the_hold_model_the_detector_loads(tmp_path, capsys):
     assert p[0] > 0.5 > 0.1 > p[1]
     assert main(["--fit", str(out)]) == 2  # --fit needs runs to fit on
     assert "--fit" in capsys.readouterr().err
+
+
+def test_reliability_table_bins_probabilities_against_outcomes():
+    from benchmarks.hold_study import reliability_table
+
+    p = np.array([0.05, 0.07, 0.55, 0.95, 1.0, 0.91])
+    y = np.array([0, 1, 1, 1, 1, 0])
+    rows, ece = reliability_table(p, y)
+    assert [(lo, n) for lo, _, n, _, _ in rows] == [(0.0, 2), (0.5, 1), (0.9, 3)]  # 1.0 falls in the last bin
+    assert rows[0][3] == pytest.approx(0.06) and rows[0][4] == 0.5
+    assert ece == pytest.approx((2 * 0.44 + 1 * 0.45 + 3 * abs(2.86 / 3 - 2 / 3)) / 6)
+
+
+def test_hold_study_scores_a_holdnet_on_saved_views(tmp_path, capsys):
+    from conftest import assert_exit_2
+    from test_holdnet import _executed_run
+
+    from benchmarks.hold_study import main
+    from regnet.model.holdnet import HoldNet, HoldNetConfig, save_hold_net
+
+    run = _executed_run(tmp_path / "hs", 2, [0, 1])
+    net = tmp_path / "n.holdnet.pt"
+    save_hold_net(net, HoldNet(HoldNetConfig(points=32)))
+    assert main(["--analyse", str(run), "--hold-net", str(net)]) == 0
+    out = capsys.readouterr().out
+    assert "6 attempts, 48 executed candidates" in out and "ROC AUC" in out and "| P(hold) |" in out
+    assert_exit_2(main, ["--analyse", tmp_path, "--hold-net", net], capsys, "--analyse", "--save-views")
+    assert_exit_2(main, ["--analyse", run, "--hold-net", tmp_path / "none.pt"], capsys, "--hold-net")
+    assert_exit_2(main, ["--out", tmp_path / "x", "--hold-net", net], capsys, "--hold-net")

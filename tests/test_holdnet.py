@@ -168,3 +168,116 @@ def test_infer_refuses_a_holdnet_file_that_is_not_there(tmp_path, capsys):
     cloud = tmp_path / "c.npy"
     np.save(cloud, np.zeros((10, 3)))
     assert_exit_2(main, [cloud, "--hold-model", tmp_path / "none.holdnet.pt"], capsys, "--hold-model", "none.holdnet.pt")
+
+
+def _executed_run(root, rounds, finished):
+    """A hold_study run folder with saved views: in each attempt a 4 cm box on the table at a random place
+    and 8 top-down candidates on it, held where they close within 1 cm of its centre (shifted ones slip);
+    ``finished`` rounds are in rounds.jsonl (the others were cut)."""
+    from benchmarks.hold_study import save_view
+
+    class Det:  # what save_view reads of a Detections
+        pass
+
+    rng = np.random.default_rng(0)
+    for r in range(rounds):
+        for a in range(3):
+            c = rng.uniform(-0.2, 0.2, 2)
+            box = np.column_stack([rng.uniform(-0.02, 0.02, (400, 2)) + c, rng.uniform(0, 0.04, 400)])
+            table = np.column_stack([rng.uniform(-0.1, 0.1, (300, 2)) + c, np.zeros(300)])
+            shift = rng.choice([0.0, 0.0, 0.035, -0.035], 8) * np.array([1, -1] * 4)
+            poses = np.stack([_top_down(c[0] + s, c[1], 0.02 + G.closing_center_offset, rng.uniform(0, np.pi))
+                              for s in shift])
+            det = Det()
+            det.grasps = GraspSet.from_poses(poses, scores=np.ones(8), object_ids=np.zeros(8, np.int64))
+            det.T_world_input = np.eye(4)
+            det.capture = Det()
+            det.capture.points = np.concatenate([box, table])
+            held = np.abs(shift) < 0.01
+            outcomes = [type("O", (), {"success": bool(h)}) for h in held]
+            targets = [f"box{(r * 3 + a) % 5}" if h else None for h in held]
+            save_view(root / "views" / f"r{r:05d}_a{a:03d}.npz", det, outcomes, targets)
+    (root / "rounds.jsonl").write_text("".join(json.dumps({"index": r}) + "\n" for r in finished))
+    return root
+
+
+def test_executed_views_are_read_for_finished_rounds_and_grouped_by_object(tmp_path):
+    from regnet.io.executed import executed_view_files, read_executed_view, view_objects
+
+    run = _executed_run(tmp_path / "hs", 3, [0, 2])
+    files = executed_view_files([str(run)])
+    assert [(r, a) for _, _, r, a in files] == [(0, 0), (0, 1), (0, 2), (2, 0), (2, 1), (2, 2)]  # round 1 was cut
+    v = read_executed_view(files[0][0])
+    assert v["points"].dtype == np.float32 and v["poses"].shape == (8, 4, 4)
+    assert not list((run / "views").glob("*.tmp*"))  # written through a temporary file
+    bad = run / "views" / "r00000_a009.npz"
+    bad.write_bytes(b"PK\x03\x04 torn")
+    from regnet.core.inputs import InputError
+
+    with pytest.raises(InputError, match="r00000_a009.npz"):
+        read_executed_view(bad)
+    # an empty close belongs to the object another candidate on its capture segment closed on
+    g = view_objects({"targets": np.array(["a", "", "", "b"]), "objects": np.array([1, 1, 2, 3])})
+    assert g.tolist() == ["a", "a", "", "b"]
+
+
+def test_train_hold_learns_executed_outcomes_from_an_init(tmp_path, capsys):
+    from conftest import assert_exit_2
+
+    from regnet.train_hold import main
+
+    run = _executed_run(tmp_path / "hs", 12, list(range(12)))
+    init = tmp_path / "init.holdnet.pt"
+    save_hold_net(init, HoldNet(HoldNetConfig(points=64), G))
+    args = ["--executed", run, "--init", init, "--epochs", "6", "--batch", "16", "--lr", "3e-3", "--holdout", "0.2",
+            "--no-progress"]
+    assert main([str(a) for a in args] + ["--out", str(tmp_path / "a")]) == 0
+    net = load_hold_net(tmp_path / "a" / "holdnet.pt")
+    assert net.config.points == 64  # the init's input settings are kept
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert "executed_auc" in rows[-1] and "held_out_auc" not in rows[-1]
+    assert net.meta["executed_samples"] == 12 * 3 * 8
+    assert net.meta["calibration"]["fitted_on"] > 0 and net.calibration[0] > 0  # fitted on the held-out objects
+    # centred grasps (held) against shifted ones (slipped), on fresh boxes
+    fresh = _executed_run(tmp_path / "fresh", 2, [0, 1])
+    from regnet.io.executed import executed_view_files, read_executed_view
+
+    p, y = [], []
+    for f, *_ in executed_view_files([str(fresh)]):
+        v = read_executed_view(f)
+        p.append(net.probabilities(v["points"], v["poses"]))
+        y.append(v["success"])
+    from regnet.eval.protocol import roc_auc
+
+    assert roc_auc(np.concatenate(p), np.concatenate(y)) > 0.9
+    capsys.readouterr()
+    assert_exit_2(main, ["--executed", run, "--out", tmp_path / "b"], capsys, "--init")
+    assert_exit_2(main, ["--executed", tmp_path, "--init", init, "--out", tmp_path / "c"], capsys, "--executed")
+    assert_exit_2(main, ["--out", tmp_path / "d"], capsys, "--data", "--executed")
+
+
+def test_calibration_is_fitted_stored_and_applied(tmp_path):
+    from regnet.model.holdnet import fit_calibration
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(0, 3, 20000)
+    y = rng.random(20000) < 1 / (1 + np.exp(-(0.5 * z - 1.0)))  # outcomes of an over-confident, biased logit
+    a, b = fit_calibration(z, y)
+    assert abs(a - 0.5) < 0.05 and abs(b + 1.0) < 0.08
+    assert fit_calibration(z, np.ones_like(z)) == (1.0, 0.0)  # one class: nothing to fit
+    assert fit_calibration(z, z < 0) == (1.0, 0.0)  # it would reverse the order: kept as it is
+    net = HoldNet(HoldNetConfig(points=32), G)
+    pts = rng.uniform(-0.05, 0.05, (500, 3)) + [0, 0, 0.05]
+    T = np.stack([_top_down(0, 0, 0.1), _top_down(0.02, 0, 0.1, 1.0)])
+    p0 = net.probabilities(pts, T)
+    net.calibration = (0.5, -1.0)
+    save_hold_net(tmp_path / "c.holdnet.pt", net)
+    back = load_hold_net(tmp_path / "c.holdnet.pt")
+    assert back.calibration == (0.5, -1.0)
+    logit = np.log(p0 / (1 - p0))
+    np.testing.assert_allclose(back.probabilities(pts, T), 1 / (1 + np.exp(-(0.5 * logit - 1.0))), rtol=1e-5)
+    blob = torch.load(tmp_path / "c.holdnet.pt", weights_only=True)
+    blob["calibration"] = "[-1.0, 0.0]"
+    torch.save(blob, tmp_path / "bad.holdnet.pt")
+    with pytest.raises(CheckpointError, match="bad.holdnet.pt.*slope"):
+        load_hold_net(tmp_path / "bad.holdnet.pt")

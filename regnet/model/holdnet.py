@@ -12,6 +12,10 @@ logit of "margin > 1". It is trained on the generator's views with the analytic 
 their scenes (``python -m regnet.train_hold``), and the detector re-ranks its first grasps by its
 probability (:mod:`regnet.pipeline.hold`).
 
+Its probabilities are the logit's sigmoid after an affine calibration (:attr:`HoldNet.calibration`, Platt
+scaling), fitted by the training command on executed grasps of held-out objects where it has them; files
+without one use the identity.
+
 A HoldNet file (``<weights stem>.holdnet.pt`` beside the network's weights) is a ``torch.save`` of tensors
 and JSON strings, read with ``weights_only=True`` (nothing unpickled), written atomically.
 """
@@ -33,7 +37,7 @@ from ..core.inputs import CheckpointError, check_checkpoint_file
 from ..geometry.gripper import GripperConfig
 from .checkpoint import save_atomic
 
-__all__ = ["HoldNet", "HoldNetConfig", "hold_net_inputs", "load_hold_net", "save_hold_net"]
+__all__ = ["HoldNet", "HoldNetConfig", "fit_calibration", "hold_net_inputs", "load_hold_net", "save_hold_net"]
 
 FORMAT = "regnet-holdnet"
 VERSION = 1
@@ -119,6 +123,8 @@ class HoldNet(nn.Module):
         self.config = config or HoldNetConfig()
         self.gripper = gripper or GripperConfig()
         self.meta = dict(meta or {})
+        self.calibration: tuple[float, float] = (1.0, 0.0)
+        """``(a, b)``: P(holds) = sigmoid(a * logit + b) (Platt scaling; the identity until fitted)."""
         layers: list[nn.Module] = []
         c = 4
         for w in self.config.width:
@@ -148,20 +154,53 @@ class HoldNet(nn.Module):
             return np.zeros(0)
         was = self.training
         self.eval()
-        out = [torch.sigmoid(self(torch.from_numpy(x[i:i + batch]), torch.from_numpy(g[i:i + batch])))
-               for i in range(0, len(x), batch)]
+        z = torch.cat([self(torch.from_numpy(x[i:i + batch]), torch.from_numpy(g[i:i + batch]))
+                       for i in range(0, len(x), batch)])
         self.train(was)
-        return torch.cat(out).double().numpy()
+        if self.calibration == (1.0, 0.0):
+            return torch.sigmoid(z).double().numpy()
+        a, b = self.calibration
+        return torch.sigmoid(a * z.double() + b).numpy()
 
     def fits(self, gripper: GripperConfig) -> bool:
         """Whether it was trained for ``gripper``."""
         return self.gripper == gripper
 
 
+def fit_calibration(logits: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -> tuple[float, float]:
+    """Platt scaling: ``(a, b)`` maximising the likelihood of outcomes ``y`` under sigmoid(a * logit + b)
+    (Newton's method, a little L2 towards the identity); the identity where ``y`` holds one class only or the
+    fit would reverse the order (a <= 0)."""
+    z, y = np.asarray(logits, float), np.asarray(y, float)
+    if len(z) < 2 or y.min() == y.max():
+        return 1.0, 0.0
+    A = np.column_stack([z, np.ones_like(z)])
+    prior = np.array([1.0, 0.0])
+
+    def loss(w):  # the negative log-likelihood and the L2 term
+        t = A @ w
+        return float(np.sum(np.logaddexp(0.0, t) - y * t) + 0.5 * l2 * np.sum((w - prior) ** 2))
+
+    w = prior.copy()
+    for _ in range(iters):
+        p = 1.0 / (1.0 + np.exp(-np.clip(A @ w, -30, 30)))
+        grad = A.T @ (p - y) + l2 * (w - prior)
+        H = A.T @ (A * (p * (1 - p))[:, None]) + l2 * np.eye(2)
+        step, f0 = np.linalg.solve(H, grad), loss(w)
+        t = 1.0
+        while loss(w - t * step) > f0 and t > 1e-6:  # damped: a full Newton step overshoots from far
+            t *= 0.5
+        w = w - t * step
+        if np.abs(t * step).max() < 1e-9:
+            break
+    return (float(w[0]), float(w[1])) if w[0] > 0 and np.all(np.isfinite(w)) else (1.0, 0.0)
+
+
 def save_hold_net(path: str | os.PathLike, net: HoldNet, extra_state: dict[str, Any] | None = None) -> Path:
     """Writes ``net`` (weights, config, gripper, meta) atomically; ``extra_state``: tensors for resuming."""
     blob = {"format": FORMAT, "version": VERSION, "config": json.dumps(net.config.to_dict(), sort_keys=True),
             "gripper": json.dumps(net.gripper.to_dict(), sort_keys=True), "meta": json.dumps(net.meta, sort_keys=True),
+            "calibration": json.dumps([float(v) for v in net.calibration]),
             "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}
     if extra_state is not None:
         blob["extra_state"] = extra_state
@@ -185,6 +224,11 @@ def load_hold_net(path: str | os.PathLike, with_extra: bool = False):
         net = HoldNet(HoldNetConfig.from_dict(json.loads(blob["config"])),
                       GripperConfig.from_dict(json.loads(blob["gripper"])), json.loads(blob["meta"]))
         net.load_state_dict(blob["state_dict"])
+        if "calibration" in blob:  # (files of 2026-12-24 have none: the identity)
+            a, b = (float(v) for v in json.loads(blob["calibration"]))
+            if not (np.isfinite(a) and np.isfinite(b) and a > 0):
+                raise ValueError(f"calibration {a}, {b}: the slope must be a finite positive number")
+            net.calibration = (a, b)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"{p}: malformed HoldNet file ({type(e).__name__}: {str(e)[:120]})") from None
     net.eval()
