@@ -34,7 +34,7 @@ from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import check_writable, write_text_atomic
 from regnet.core.defaults import DEFAULT_VIEWS, DEFAULT_WEIGHTS, MAX_VIEWS
 from regnet.eval.protocol import Tally, check_data_folder, check_top, load_view, view_inputs, views_to_evaluate
-from regnet.evaluate import mesh_collider_factory
+from datagen.grasps import mesh_collider_factory
 from regnet.core.inputs import InputError
 
 # numpy, torch, the detector and the selection rules are imported after the command line's checks.

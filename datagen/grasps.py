@@ -57,6 +57,7 @@ __all__ = [
     "candidate_frames",
     "darboux_frames",
     "generate_grasps",
+    "mesh_collider_factory",
     "sample_centers",
 ]
 
@@ -415,3 +416,28 @@ def generate_grasps(
     T[:, :3, 3] = origins[gi]
     closing_centers = origins[gi] + R[gi][:, :, 0] * gripper.closing_center_offset
     return GraspResult(T, closing_centers, s[sel], oid[sel], stats)
+
+
+def mesh_collider_factory(data_root: str, gripper: GripperConfig):
+    """``scene dict -> SceneCollider`` of a generator folder's scenes (its named object set's meshes,
+    python-fcl; for ``python -m regnet.evaluate``), or None where its manifest names no such set."""
+    from regnet.model.dataset import read_manifest
+
+    from .objects import NAMED_SETS, make_object_set
+
+    m = read_manifest(data_root)
+    if not m:
+        return None
+    objs = m.get("objects", {})
+    kind = objs.get("kind")
+    if kind not in NAMED_SETS:
+        return None
+    oset = make_object_set(kind, float(objs.get("scale", 1.0)))
+    ws = m.get("config", {}).get("scene", {})
+
+    def build(scene: dict):
+        assets = [oset.get(str(n)) for n in scene["object_names"]]
+        return SceneCollider(assets, scene["object_poses"].astype(np.float64), float(ws.get("table_half_extent", 0.4)),
+                             float(ws.get("table_thickness", 0.05)), gripper)
+
+    return build

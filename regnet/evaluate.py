@@ -2,8 +2,8 @@
 
 The protocol, its metrics and the top-k figures are :mod:`regnet.eval.protocol`; this module parses the
 arguments, loads the checkpoints and hands the protocol the mesh collider of the generator
-(:func:`mesh_collider_factory`, ``datagen``'s python-fcl scene, the one import of ``datagen`` in regnet:
-a command may use the generator, the library below it does not). Markdown on stdout, ``--json`` writes
+(:func:`datagen.grasps.mesh_collider_factory`, the generator's python-fcl scene, the one import of ``datagen``
+in regnet: a command may use the generator, the library below it does not). Markdown on stdout, ``--json`` writes
 the same figures.
 """
 
@@ -26,35 +26,6 @@ if TYPE_CHECKING:
 
 # numpy, torch and the network are imported where they are used, after the command line's checks:
 # a wrong command answers without them (~0.2 s instead of ~3 s).
-
-
-def mesh_collider_factory(data_root: str, gripper: GripperConfig):
-    """``scene dict -> collider`` using the generator's meshes (python-fcl), or None when unavailable."""
-    import numpy as np
-
-    from .model.dataset import read_manifest
-
-    try:
-        from datagen.grasps import SceneCollider
-        from datagen.objects import NAMED_SETS, make_object_set
-    except ImportError:
-        return None
-    m = read_manifest(data_root)
-    if not m:
-        return None
-    objs = m.get("objects", {})
-    kind = objs.get("kind")
-    if kind not in NAMED_SETS:
-        return None
-    oset = make_object_set(kind, float(objs.get("scale", 1.0)))
-    ws = m.get("config", {}).get("scene", {})
-
-    def build(scene: dict):
-        assets = [oset.get(str(n)) for n in scene["object_names"]]
-        return SceneCollider(assets, scene["object_poses"].astype(np.float64), float(ws.get("table_half_extent", 0.4)),
-                             float(ws.get("table_thickness", 0.05)), gripper)
-
-    return build
 
 
 PROG = "python -m regnet.evaluate"
@@ -110,7 +81,13 @@ def _main(argv: list[str]) -> int:
     precision = choose_precision(args.precision, device)
     models = [(w, load_checkpoint(w)[0].to(device)) for w in args.weights]  # a CheckpointError: one line, exit 2
     model = models[0][1]
-    coll = None if args.no_mesh_check else mesh_collider_factory(args.data, model.gripper)
+    coll = None
+    if not args.no_mesh_check:
+        try:
+            from datagen.grasps import mesh_collider_factory
+        except ImportError:  # an install without the generator's packages: the kernels' check only
+            mesh_collider_factory = None
+        coll = mesh_collider_factory(args.data, model.gripper) if mesh_collider_factory else None
     selection = None if args.no_selection else SelectionConfig()
     results = {}
     for w, m in models:

@@ -14,8 +14,14 @@ that layer may use. The layers, bottom to top::
     eval      regnet/eval/: the evaluation protocol and the baseline
     cli       regnet/cli.py and the commands regnet/{infer,train,train_hold,evaluate,serve}.py
     datagen   datagen/: the generator, a user of regnet's public layers
+    benchmarks benchmarks/: the measurements, on top of everything but the commands
 
-The README's ``## Layout`` section names every folder (with its modules) and every top-level module.
+A name imported from the package facade (``from regnet import GraspSet``) counts as an import of the module
+that defines it (``regnet/__init__.py``'s ``_LAZY``), and a name starting with ``_`` imported by ``datagen`` or
+``benchmarks`` from regnet is a private one.
+
+The README's ``## Layout`` section names every folder (with its modules) and every top-level module, the
+generator's and the benchmarks' modules included.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-LAYERS = ("core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval", "cli", "datagen")
+LAYERS = ("core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval", "cli", "datagen", "benchmarks")
 
 ALLOWED = {
     "core": {"core"},
@@ -41,6 +47,7 @@ ALLOWED = {
     "eval": {"core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval"},
     "cli": {"core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval", "cli"},
     "datagen": {"core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval", "cli", "datagen"},
+    "benchmarks": {"core", "ops", "geometry", "io", "viz", "model", "pipeline", "eval", "cli", "datagen", "benchmarks"},
 }
 """The layers each layer may import: its own and those below it."""
 
@@ -64,14 +71,23 @@ def module_name(path: Path) -> str:
 
 
 def modules() -> dict[str, Path]:
-    return {module_name(p): p for d in ("regnet", "datagen") for p in sorted((ROOT / d).rglob("*.py"))}
+    return {module_name(p): p for d in ("regnet", "datagen", "benchmarks") for p in sorted((ROOT / d).rglob("*.py"))}
+
+
+def facade() -> dict[str, str]:
+    """``name -> module`` of the names the package facade ``regnet`` serves (its ``_LAZY``, read with ast)."""
+    tree = ast.parse((ROOT / "regnet" / "__init__.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_LAZY" for t in node.targets):
+            return {k: v[0] for k, v in ast.literal_eval(node.value).items()}
+    raise AssertionError("regnet/__init__.py: no _LAZY table")
 
 
 def layer_of(name: str) -> str | None:
     """The layer of a module of regnet or datagen; None for the package facade ``regnet`` (lazy, by name)."""
     parts = name.split(".")
-    if parts[0] == "datagen":
-        return "datagen"
+    if parts[0] in ("datagen", "benchmarks"):
+        return parts[0]
     if name == "regnet":
         return None
     if name == "regnet._ext":
@@ -83,15 +99,17 @@ def layer_of(name: str) -> str | None:
     raise AssertionError(f"{name}: in no layer; give it a folder (and a line in README's Layout)")
 
 
-def imports(path: Path, name: str, all_modules: set[str]):
-    """``(line, imported module, at module level)`` for every import of regnet or datagen in the file."""
+def imports(path: Path, name: str, all_modules: set[str], lazy: dict[str, str] | None = None, names: bool = False):
+    """``(line, imported module, at module level)`` for every import in the file (with ``names`` also the
+    imported name, or None); a facade name is its module's import."""
+    lazy = facade() if lazy is None else lazy
     tree = ast.parse(path.read_text(), str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     top = set(map(id, tree.body))
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
-                yield node.lineno, a.name, id(node) in top
+                yield (node.lineno, a.name, id(node) in top) + ((None,) if names else ())
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 parts = package.split(".")
@@ -100,15 +118,16 @@ def imports(path: Path, name: str, all_modules: set[str]):
                 base = node.module or ""
             for a in node.names:
                 sub = f"{base}.{a.name}"
-                yield node.lineno, sub if sub in all_modules else base, id(node) in top
+                target = sub if sub in all_modules else lazy.get(a.name, base) if base == "regnet" else base
+                yield (node.lineno, target, id(node) in top) + ((a.name,) if names else ())
 
 
-def edges():
-    mods = modules()
+def edges(names: bool = False):
+    mods, lazy = modules(), facade()
     for name, path in mods.items():
-        for line, target, top in imports(path, name, set(mods)):
-            if target.split(".")[0] in ("regnet", "datagen", "torch"):
-                yield name, f"{path.relative_to(ROOT)}:{line}", target, top
+        for line, target, top, *imported in imports(path, name, set(mods), lazy, names=True):
+            if target.split(".")[0] in ("regnet", "datagen", "benchmarks", "torch"):
+                yield (name, f"{path.relative_to(ROOT)}:{line}", target, top) + (tuple(imported) if names else ())
 
 
 def test_every_module_is_in_a_layer():
@@ -122,11 +141,14 @@ def test_imports_flow_down():
         if target.split(".")[0] == "torch":
             continue
         src, dst = layer_of(name), layer_of(target) if target != "regnet" else None
-        if target.split(".")[0] == "datagen" and src != "datagen":
+        if target.split(".")[0] == "benchmarks" and src != "benchmarks":
+            bad.append(f"{where}: {name} imports {target} (nothing imports the benchmarks)")
+            continue
+        if target.split(".")[0] == "datagen" and src not in ("datagen", "benchmarks"):
             if name not in DATAGEN_USERS:
                 bad.append(f"{where}: {name} imports {target} (regnet imports datagen only in {DATAGEN_USERS})")
             continue
-        if src is None or dst is None:  # the facade imports lazily by name; `from regnet import X` is public
+        if src is None or dst is None:  # the facade itself (lazy, by name), or `import regnet`
             continue
         if dst not in ALLOWED[src]:
             bad.append(f"{where}: {name} ({src}) imports {target} ({dst}), which is above it")
@@ -135,10 +157,11 @@ def test_imports_flow_down():
     assert not bad, "\n".join(bad)
 
 
-def test_datagen_uses_public_names_only():
-    bad = [f"{where}: {name} imports {target}" for name, where, target, _ in edges()
-           if name.startswith("datagen") and target.startswith("regnet")
-           and any(p.startswith("_") for p in target.split("."))]
+def test_datagen_and_benchmarks_use_public_names_only():
+    bad = [f"{where}: {name} imports {target}" + (f" {imported}" if imported else "")
+           for name, where, target, _, imported in edges(names=True)
+           if name.split(".")[0] in ("datagen", "benchmarks") and target.startswith("regnet")
+           and (any(p.startswith("_") for p in target.split(".")) or (imported or "").startswith("_"))]
     assert not bad, "\n".join(bad)
 
 
@@ -201,6 +224,14 @@ def test_readme_layout_names_every_folder_and_module():
     for mod in sorted(pkg.glob("*.py")):
         if mod.stem != "__init__" and not re.search(rf"\b{re.escape(mod.name)}", section):
             missing.append(f"regnet/{mod.name}")
+    for folder in ("datagen", "datagen/sim", "benchmarks"):  # one line each, naming every module
+        own = [ln for ln in lines if ln.startswith(f"{folder}/ ")]
+        if len(own) != 1:
+            missing.append(f"{folder}/: {len(own)} lines (want one)")
+            continue
+        for mod in sorted((ROOT / folder).glob("*.py")):
+            if mod.stem not in ("__init__", "__main__") and not re.search(rf"\b{re.escape(mod.stem)}\b", own[0]):
+                missing.append(f"{folder}/{mod.name}: not on {folder}/'s line")
     assert not missing, "README.md ## Layout does not name: " + ", ".join(missing)
 
 
