@@ -84,6 +84,8 @@ _seed = int_in(0, 2**63 - 1)
 def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m regnet.infer", description="6-DoF grasps for a point cloud or depth image (REGNet).")
     p.add_argument("cloud", nargs="?", help=".ply/.pcd/.xyz/.npy/.npz point cloud (metres, or see --scale)")
+    p.add_argument("--example", action="store_true",
+                   help="run on the shipped example capture (regnet/examples/tabletop.ply: a generated tabletop, 24k points)")
     p.add_argument("--depth", help="depth image instead of a cloud: 16-bit PNG or .npy (with --intrinsics); an 8-bit "
                                    "PNG is refused (it holds no depth)")
     p.add_argument("--intrinsics", nargs=4, type=number_in(-1e6, 1e6), metavar=("FX", "FY", "CX", "CY"),
@@ -177,6 +179,12 @@ def check_args(args) -> dict | None:
     (:func:`regnet.core.inputs.input_file`: no FIFO, device or folder); ``--pixel`` / ``--box`` inside the depth
     image where its header tells its size; ``--device`` spelled right. Fills in the defaults of ``--scale``
     and ``--depth-scale``; returns the ``--gripper`` JSON (None without one). Raises :class:`InputError`."""
+    if args.example:
+        if args.cloud is not None or args.depth is not None:
+            raise InputError("--example is the input: give no cloud file, --depth or --bag with it")
+        from .core.defaults import EXAMPLE_CLOUD
+
+        args.cloud = str(EXAMPLE_CLOUD)
     if (args.cloud is None) == (args.depth is None):
         raise InputError("give either a cloud file or --depth with --intrinsics" if args.cloud is None else
                          f"give either the cloud file {args.cloud} or --depth {args.depth}, not both")
@@ -348,6 +356,8 @@ def _detector(args) -> "GraspDetector":
 
 
 def _body(args, p: ArgumentParser) -> int:
+    if args.bag and args.example:
+        raise InputError("--example is the input: give no cloud file, --depth or --bag with it")
     if args.bag:
 
         args.depth_scale = 1000.0 if args.depth_scale is None else args.depth_scale

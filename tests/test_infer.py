@@ -623,3 +623,27 @@ def test_benchmarks_real_first_grasp_test_passes_a_known_grasp_and_fails_it_move
     both = GraspSet.from_poses(np.concatenate([s["grasp_poses"][:1], low]), widths=g.width, gripper=g)
     np.testing.assert_array_equal(hand_collides(both, cap, s["points"], g), [False, True])
     np.testing.assert_array_equal(hand_collides(both, cap, s["points"], g, no_table=True), [False, False])
+
+
+def test_example_is_an_input_of_its_own(tmp_path, capsys):
+    from conftest import assert_exit_2
+
+    from regnet.core.defaults import EXAMPLE_CLOUD
+    from regnet.infer import main
+
+    assert EXAMPLE_CLOUD.is_file() and EXAMPLE_CLOUD.stat().st_size < 500_000  # shipped, and small
+    cloud = tmp_path / "c.npy"
+    np.save(cloud, np.zeros((10, 3)))
+    assert_exit_2(main, ["--example", cloud], capsys, "--example")
+    assert_exit_2(main, ["--example", "--depth", cloud, "--intrinsics", "1", "1", "1", "1"], capsys, "--example")
+    assert_exit_2(main, ["--example", "--bag", cloud], capsys, "--example")
+
+
+@pytest.mark.slow
+def test_example_gets_grasps_on_most_of_its_objects_with_the_shipped_weights(tmp_path):
+    from regnet.infer import main
+
+    out = tmp_path / "g.json"
+    assert main(["--example", "--per-object", "2", "--output", str(out), "--quiet"]) == 0
+    objects = json.loads(out.read_text())["objects"]
+    assert len(objects) >= 6 and all(1 <= len(g) <= 2 for g in objects.values())  # the README's picture: 7 of 8

@@ -11,6 +11,9 @@ from pathlib import Path
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "regnet_small.pt"
 """The shipped weights, loaded when no path is given."""
 
+EXAMPLE_CLOUD = Path(__file__).resolve().parents[1] / "examples" / "tabletop.ply"
+"""The capture ``regnet-infer --example`` runs on: a generated tabletop (``regnet/examples/README.md``)."""
+
 DEFAULT_VIEWS = 4
 """Network passes per crop (turned about the table normal between passes): with the shipped weights
 about 0.85 s per 1280 x 720 capture on 2 cores; more views give more distinct grasps (6: ~1.0 s)."""
