@@ -148,7 +148,7 @@ def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True
         raise InputError(f"--hold-labels: {len(cfg.hold_labels)} folders for {len(cfg.data)} --data folders")
     if not cfg.data and not cfg.executed:
         raise InputError("--data or --executed: nothing to train on")
-    init = load_hold_net(cfg.init) if cfg.init else None
+    init = load_hold_net(cfg.init, flag="--init") if cfg.init else None
     grippers = [dataset_gripper(d) for d in cfg.data]
     for d, g in zip(cfg.data, grippers):
         if g is None:
@@ -224,7 +224,7 @@ def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=0.05)
     start = 0
     if resume:
-        old, extra = load_hold_net(last, with_extra=True)
+        old, extra = load_hold_net(last, with_extra=True, flag="--resume")
         if json.loads(json.dumps(old.meta.get("train"))) != json.loads(json.dumps(cfg.to_dict())):
             raise InputError(f"--resume: {last} is a run with other settings")
         net.load_state_dict(old.state_dict())

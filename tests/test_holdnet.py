@@ -281,3 +281,19 @@ def test_calibration_is_fitted_stored_and_applied(tmp_path):
     torch.save(blob, tmp_path / "bad.holdnet.pt")
     with pytest.raises(CheckpointError, match="bad.holdnet.pt.*slope"):
         load_hold_net(tmp_path / "bad.holdnet.pt")
+
+
+def test_a_hold_model_file_that_is_a_fifo_a_device_or_deep_json_is_refused_at_once(tmp_path):
+    import os
+
+    fifo = tmp_path / "m.hold.json"
+    os.mkfifo(fifo)
+    deep = tmp_path / "deep.hold.json"
+    deep.write_text("[" * 100000 + "]" * 100000)
+    for bad, words in ((fifo, "FIFO"), (deep, "deep"), ("/dev/zero", "device"), (tmp_path / "none.hold.json", "no such"),
+                       (tmp_path / "fifo.holdnet.pt", "no such")):
+        with pytest.raises(CheckpointError, match=words):
+            load_hold_model(bad)
+    os.mkfifo(tmp_path / "f.holdnet.pt")
+    with pytest.raises(CheckpointError, match="FIFO"):
+        load_hold_model(tmp_path / "f.holdnet.pt")

@@ -207,10 +207,10 @@ def save_hold_net(path: str | os.PathLike, net: HoldNet, extra_state: dict[str, 
     return save_atomic(path, blob)
 
 
-def load_hold_net(path: str | os.PathLike, with_extra: bool = False):
-    """Reads a HoldNet file (CheckpointError naming it and what is wrong); with ``with_extra`` also returns its
-    ``extra_state`` (or None)."""
-    check_checkpoint_file(path)
+def load_hold_net(path: str | os.PathLike, with_extra: bool = False, flag: str = "--hold-model"):
+    """Reads a HoldNet file (CheckpointError naming ``flag``, the file and what is wrong); with ``with_extra``
+    also returns its ``extra_state`` (or None)."""
+    check_checkpoint_file(path, flag)
     p = Path(path)
     try:
         blob = torch.load(p, map_location="cpu", weights_only=True)

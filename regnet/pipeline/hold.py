@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.inputs import CheckpointError
+from ..core.inputs import CheckpointError, InputError, read_json
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from ..model.holdnet import HoldNet, load_hold_net
@@ -180,10 +180,14 @@ def load_hold_model(path: str | os.PathLike) -> "HoldModel | HoldNet":
     p = Path(path)
     if p.suffix == ".pt":
         return load_hold_net(p)
+    try:  # a regular file of at most 1 MiB and bounded nesting (no FIFO, /dev/zero or 100,000-deep JSON)
+        d = read_json(p, "--hold-model", what="hold model")
+    except InputError as e:
+        raise CheckpointError(f"{e} (not a hold model)") from None
     try:
-        return HoldModel.from_dict(json.loads(p.read_text()))
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise CheckpointError(f"{p}: not a hold model ({e})") from None
+        return HoldModel.from_dict(d)
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise CheckpointError(f"{p}: not a hold model ({type(e).__name__}: {str(e)[:120]})") from None
 
 
 def reranked_count(model: "HoldModel | HoldNet", n: int) -> int:
