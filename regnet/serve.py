@@ -36,7 +36,7 @@ import zipfile
 
 import numpy as np
 
-from .cli import ArgumentParser, number_in, run
+from .cli import ArgumentParser, int_in, number_in, run
 from .core.inputs import InputError
 
 MAX_BODY = 512 * 1024 * 1024
@@ -197,19 +197,20 @@ def create_app(service: Service):
 
 
 def build_parser() -> ArgumentParser:
-    from .core.defaults import DEFAULT_BATCH, DEFAULT_VIEWS, PRECISIONS
+    from .core.defaults import DEFAULT_BATCH, DEFAULT_VIEWS, MAX_VIEWS, PRECISIONS
 
     p = ArgumentParser(prog="python -m regnet.serve", description="REGNet grasp detection as a long-lived HTTP service.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this computer only)")
-    p.add_argument("--port", type=int, default=8023, help="TCP port (default 8023; 0: a free port, printed)")
+    p.add_argument("--port", type=int_in(0, 65535), default=8023, help="TCP port (default 8023; 0: a free port, printed)")
     p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="the network's precision: auto (default: bf16 only where it is native), fp32 or bf16")
-    p.add_argument("--views", type=int, default=DEFAULT_VIEWS, help=f"network passes per tile (default {DEFAULT_VIEWS})")
-    p.add_argument("--batch", type=int, default=DEFAULT_BATCH,
-                   help=f"network passes per batched forward pass (default {DEFAULT_BATCH})")
-    p.add_argument("--per-object", type=int, default=0, help="grasps kept per object after NMS (0 = all)")
+    p.add_argument("--views", type=int_in(1, MAX_VIEWS), default=DEFAULT_VIEWS,
+                   help=f"network passes per tile, 1 to {MAX_VIEWS} (default {DEFAULT_VIEWS})")
+    p.add_argument("--batch", type=int_in(1, 4096), default=DEFAULT_BATCH,
+                   help=f"network passes per batched forward pass, 1 to 4096 (default {DEFAULT_BATCH})")
+    p.add_argument("--per-object", type=int_in(0, 100_000), default=0, help="grasps kept per object after NMS (0 = all)")
     p.add_argument("--no-selection", action="store_true", help="the network's order (regnet-infer --no-selection)")
     p.add_argument("--keep-failed", action="store_true",
                    help="also return the grasps that fail the selection's checks (regnet-infer --keep-failed)")
@@ -218,8 +219,8 @@ def build_parser() -> ArgumentParser:
                         "(regnet-infer --hold-model)")
     p.add_argument("--min-hold", type=number_in(0, 1, hi_open=True), default=None, metavar="P",
                    help="with --hold-model: drop grasps whose hold probability is below P (regnet-infer --min-hold)")
-    p.add_argument("--concurrency", type=int, default=2, help="detector calls served at once (default 2)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--concurrency", type=int_in(1, 256), default=2, help="detector calls served at once, 1 to 256 (default 2)")
+    p.add_argument("--threads", type=int_in(1, 1024), default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
     return p
 
@@ -263,14 +264,6 @@ def _warmup(service: "Service") -> float:
 
 
 def _body(args) -> int:
-    for flag, v, lo in (("--views", args.views, 1), ("--batch", args.batch, 1), ("--concurrency", args.concurrency, 1),
-                        ("--per-object", args.per_object, 0), ("--port", args.port, 0)):
-        if v < lo:
-            raise InputError(f"{flag} {v}: must be >= {lo}")
-    if args.port > 65535:
-        raise InputError(f"--port {args.port}: must be <= 65535")
-    if args.threads is not None and args.threads < 1:
-        raise InputError(f"--threads {args.threads}: must be >= 1")
     for mod in ("fastapi", "uvicorn"):
         try:
             __import__(mod)

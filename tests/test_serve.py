@@ -170,8 +170,8 @@ def test_client_raises_the_servers_one_line(server):
 
 @pytest.mark.slow
 def test_serve_refuses_bad_arguments_in_one_line(weights):
-    for argv, words in ((["--port", "70000"], "--port 70000"), (["--views", "0"], "--views 0"),
-                        (["--precision", "half"], "--precision")):
+    for argv in (["--port", "70000"], ["--views", "0"], ["--views", "100000000000000000000"], ["--batch", "0"],
+                 ["--concurrency", "100000"], ["--threads", "0"], ["--per-object", "-1"], ["--precision", "half"]):
         r = subprocess.run([sys.executable, "-m", "regnet.serve", "--weights", str(weights), *argv], cwd=ROOT,
                            capture_output=True, text=True, timeout=120)
-        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert r.returncode == 2 and argv[0] in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
