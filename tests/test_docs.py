@@ -139,3 +139,10 @@ def test_ci_runs_the_readmes_test_command_verbatim():
     command = [line for line in block.strip().splitlines() if "pytest" in line]
     ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if "pytest" in line and not line.startswith("#")]
     assert command == ci and command[0].endswith("--slow")  # CI runs every test, slow ones included
+
+
+def test_every_clutter_run_folder_is_in_the_index():
+    index = (RESULTS / "clutter" / "README.md").read_text()
+    folders = sorted(p.name for p in (RESULTS / "clutter").iterdir() if p.is_dir())
+    missing = [f for f in folders if f"| [{f}]({f}/) |" not in index]
+    assert folders and not missing, f"benchmarks/results/clutter/README.md does not list {missing}"
