@@ -28,7 +28,7 @@ import numpy as np
 
 from regnet.cli import ArgumentParser, int_in, number_in, run
 from regnet.core.atomic import check_writable, write_text_atomic
-from regnet.core.inputs import InputError
+from regnet.core.inputs import InputError, read_json
 
 PROTOCOL_NAMES = ("paper", "vgn", "single")
 MAX_ROUNDS = 100000
@@ -44,7 +44,9 @@ def build_parser() -> ArgumentParser:
                         "single: one object, one attempt")
     p.add_argument("--scene", choices=("pile", "packed"), default="pile", help="with --protocol vgn: pile or packed")
     p.add_argument("--rounds", type=int_in(1, MAX_ROUNDS), default=10, help=f"rounds (1 to {MAX_ROUNDS:,}, default 10)")
-    p.add_argument("--method", default="regnet", help="regnet, baseline, random, or module:function (default regnet)")
+    p.add_argument("--method", default="regnet",
+                   help="regnet, baseline, random, or module:function (default regnet); module:function IMPORTS AND RUNS "
+                        "that Python code: give only code you trust")
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
     p.add_argument("--hold-model", nargs="?", const=True, default=False, metavar="FILE",
                    help="regnet with a hold model re-ranking its first grasps: FILE, or the one beside the weights "
@@ -182,7 +184,6 @@ def _main(args) -> int:
         missing = sorted(set(objects.names) - set(holdable))
         if missing:
             raise InputError(f"--oracle {args.oracle}: has no verdict on {len(missing)} of these objects, e.g. {missing[0]}")
-    out.mkdir(parents=True, exist_ok=True)
     run_cfg = {"clutter": cfg.to_dict(), "method": args.method, "weights": args.weights, "objects": args.objects,
                "scale": args.scale}
     if args.method == "regnet":
@@ -190,26 +191,36 @@ def _main(args) -> int:
             run_cfg["hold_model"] = args.hold_model
         if args.min_hold is not None:
             run_cfg["min_hold"] = args.min_hold
-    cfg_path = out / "config.json"
-    if cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
+    cfg_path, log = out / "config.json", out / "rounds.jsonl"
+    old = None
+    if cfg_path.exists():  # a damaged folder is one line, not a traceback
+        try:
+            old = read_json(cfg_path, "--out", what="run configuration")
+        except InputError as e:
+            raise InputError(f"{e} (a damaged run folder: use another --out)") from None
         if old != json.loads(json.dumps(run_cfg)):
             raise InputError(f"--out {out}: holds a run with other settings ({cfg_path}); use another folder")
-    else:
-        write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
+    if log.exists() and not log.is_file():
+        raise InputError(f"--out {out}: {log.name} is not a file (a damaged run folder: use another --out)")
     if threads:
         import torch
 
         torch.set_num_threads(threads)
-    from datagen.sim.clutter import RoundResult, make_method, run_round, summarize
+    from datagen.sim.clutter import MethodError, RoundResult, make_method, run_round, summarize
     from regnet.geometry import GripperConfig
 
-    try:
+    try:  # before anything is written: a mistyped --method leaves no run folder behind
         method = make_method(args.method, args.weights, cfg.seed, args.hold_model, args.min_hold)
     except ValueError as e:
         raise InputError(str(e)) from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot create it ({e.strerror or e})") from None
+    check_writable(cfg_path, "--out")
+    if old is None:
+        write_text_atomic(cfg_path, json.dumps(run_cfg, indent=1), "--out")
     gripper = getattr(method, "gripper", None) or GripperConfig()
-    log = out / "rounds.jsonl"
     done: dict[int, RoundResult] = {}
     if log.exists():
         for line in log.read_text().splitlines():
@@ -225,7 +236,11 @@ def _main(args) -> int:
         if d is not None:
             if d.exists() and not d.is_dir():
                 raise InputError(f"{flag} {d}: exists and is not a folder")
-            d.mkdir(parents=True, exist_ok=True)
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise InputError(f"{flag} {d}: cannot create it ({e.strerror or e})") from None
+            check_writable(d / "probe.png", flag)  # a read-only folder fails now, not after the first attempt
     from tqdm import tqdm
 
     bar = tqdm(total=n_rounds, initial=n_rounds - len(todo), disable=args.no_progress, unit="round", file=sys.stderr)
@@ -239,10 +254,18 @@ def _main(args) -> int:
                         _frame(frames_dir, f"{i:04d}_{k:02d}", img)
                     if render_dir is not None:
                         _render(render_dir / f"round_{i:04d}_attempt_{k:02d}.png", img, T_wc, T_wg, att, end, gripper)
-            r = run_round(i, objects, method, gripper, cfg, hook, cache)
-            fh.write(json.dumps(r.to_dict()) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+            try:
+                r = run_round(i, objects, method, gripper, cfg, hook, cache)
+            except MethodError as e:  # the rounds before this one are kept
+                raise InputError(f"--method {args.method}: {e}") from None
+            except ObjectError as e:
+                raise InputError(f"--objects {args.objects}: {e}") from None
+            try:
+                fh.write(json.dumps(r.to_dict()) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            except OSError as e:  # a full disk: the finished rounds stay, a cut line is run again on resume
+                raise InputError(f"--out {out}: cannot write {log.name} ({e.strerror or e})") from None
             done[i] = r
             rr = [done[k] for k in sorted(done) if k < n_rounds]
             s = summarize(rr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -233,6 +234,69 @@ def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], lines
+
+
+def test_a_mistyped_method_leaves_no_run_folder_and_a_damaged_one_is_one_line(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert _cli("--out", str(out), "--method", "nope", "--objects", "procedural") == 2
+    assert not out.exists()  # the corrected rerun is not refused as "another run"
+    capsys.readouterr()
+    for damage, needle in (("config_cut", "config.json"), ("config_folder", "config.json"), ("rounds_folder", "rounds.jsonl")):
+        d = tmp_path / damage
+        d.mkdir()
+        if damage == "config_cut":
+            (d / "config.json").write_text('{"clutter": {"protocol": "pa')
+        elif damage == "config_folder":
+            (d / "config.json").mkdir()
+        else:
+            (d / "rounds.jsonl").mkdir()
+        assert _cli("--out", str(d), "--method", "random", "--objects", "procedural", "--no-progress") == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "--out" in lines[0] and needle in lines[0], lines
+
+
+def test_a_folder_of_broken_or_tiny_meshes_is_one_line(tmp_path, capsys):
+    import trimesh
+
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "bad.stl").write_text("solid garbage")
+    (tmp_path / "tiny").mkdir()
+    trimesh.creation.box(extents=(1e-5, 1e-5, 1e-5)).export(tmp_path / "tiny" / "cube.stl")
+    for folder, needle in (("broken", "cannot read mesh"), ("tiny", "too small")):
+        assert _cli("--out", str(tmp_path / f"o_{folder}"), "--objects", str(tmp_path / folder), "--method", "random",
+                    "--rounds", "1", "--no-progress", "--cache", str(tmp_path / "cache")) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "--objects" in lines[0] and needle in lines[0], lines
+
+
+@pytest.mark.parametrize("output, needle", [
+    (None, "NoneType"),
+    ("grasps", "str"),
+    (np.zeros((5, 3)), "shape (5, 3)"),
+    (np.full((1, 4, 4), np.nan), "NaN"),
+    (np.diag([2.0, 1.0, 1.0, 1.0])[None], "not rigid"),
+    (np.diag([1.0, 1.0, -1.0, 1.0])[None], "not rigid"),
+    ([["a"] * 4] * 4, "not an array of numbers"),
+])
+def test_a_method_that_returns_no_grasps_is_named(output, needle):
+    from datagen.sim.clutter import MethodError, _poses
+
+    with pytest.raises(MethodError, match=re.escape(needle)):
+        _poses(output if not isinstance(output, list) else [output])
+    assert _poses(np.eye(4)[None]).shape == (1, 4, 4) and _poses([]).shape == (0, 4, 4)
+
+
+def reflected_poses(depth, intrinsics, rgb, gripper):
+    """A --method module:function for the test below: one reflected 'pose'."""
+    return np.diag([1.0, 1.0, -1.0, 1.0])[None]
+
+
+@pytest.mark.slow
+def test_cli_names_the_method_whose_output_is_not_grasps(tmp_path, capsys):
+    assert _cli("--out", str(tmp_path / "o"), "--method", "test_sim:reflected_poses", "--objects", "procedural",
+                "--protocol", "single", "--rounds", "1", "--no-progress") == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--method test_sim:reflected_poses" in lines[0] and "not rigid" in lines[0], lines
 
 
 def test_objects_from_a_folder_of_meshes(tmp_path):

@@ -310,15 +310,34 @@ SAME_GRASP_TRANSLATION = 0.03
 SAME_GRASP_ROTATION_DEG = 30.0
 
 
+class MethodError(ValueError):
+    """A method returned something that is not grasps (the message says what)."""
+
+
 def _poses(grasps) -> np.ndarray:
-    """``(n, 4, 4)`` poses of a method's output (a GraspSet or an array); ValueError on a malformed array."""
+    """``(n, 4, 4)`` poses of a method's output (a GraspSet or an array of rigid transforms); :class:`MethodError`
+    on anything else: not numbers, another shape, NaN or infinite values, a rotation part that is scaled,
+    sheared or reflected (|R^T R - I| or |det R - 1| above 1e-3), a last row other than (0, 0, 0, 1)."""
     if isinstance(grasps, GraspSet):
         return grasps.poses
-    poses = np.asarray(grasps, np.float64)
+    if grasps is None or isinstance(grasps, (str, bytes)):
+        raise MethodError(f"the method returned {type(grasps).__name__}; expected a GraspSet or (n, 4, 4) poses")
+    try:
+        poses = np.asarray(grasps, np.float64)
+    except (TypeError, ValueError) as e:
+        raise MethodError(f"the method returned {type(grasps).__name__} that is not an array of numbers ({e})") from None
     if poses.size == 0:
         return np.zeros((0, 4, 4))
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all():
-        raise ValueError(f"the method returned an array of shape {poses.shape}; expected (n, 4, 4) finite poses")
+        what = "NaN or infinite values" if poses.ndim == 3 and poses.shape[1:] == (4, 4) else f"an array of shape {poses.shape}"
+        raise MethodError(f"the method returned {what}; expected (n, 4, 4) finite poses")
+    R = poses[:, :3, :3]
+    bad = (np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > 1e-3) | (np.abs(np.linalg.det(R) - 1.0) > 1e-3)
+    bad |= np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-9
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise MethodError(f"the method returned {int(bad.sum())} poses that are not rigid transforms (the first: pose {k}: "
+                          "a scaled, sheared or reflected rotation, or a last row other than 0 0 0 1)")
     return poses
 
 
