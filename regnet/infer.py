@@ -432,21 +432,27 @@ def infer_bag(args, make_detector) -> int:
 
     from .io.bag import parse_stamp, read_frames
 
-    for flag in ("cloud", "depth", "rgb", "segmentation", "mask", "pixel", "box", "render", "export", "camera_pose"):
+    for flag in ("cloud", "depth", "rgb", "segmentation", "mask", "pixel", "box", "render", "export", "camera_pose",
+                 "intrinsics", "object"):
         if getattr(args, flag, None) is not None:
             raise InputError(f"--{flag.replace('_', '-')} does not go with --bag (the bag holds the captures)")
+    if args.gripper is not None:
+        raise InputError("--gripper does not go with --bag (its frames are checked with the weights' gripper)")
+    if os.path.exists(args.bag) and not os.path.isdir(args.bag):
+        input_file(args.bag, "--bag", what="bag")  # no FIFO, device or unreadable file (a ROS 2 bag may be a folder)
     out = None
     if args.output:
         out = Path(args.output)
         if out.exists() and not out.is_dir():
             raise InputError(f"--output {out}: with --bag, --output names a folder (one JSON per frame)")
+        if out.suffix.lower() in (".json", ".npz", ".npy"):
+            raise InputError(f"--output {out}: with --bag, --output names a folder (one JSON per frame), not a {out.suffix} file")
         if not out.parent.is_dir():
             raise InputError(f"--output {out}: the folder {out.parent} does not exist")
-        try:
-            out.mkdir(exist_ok=True)
-        except OSError as e:
-            raise InputError(f"--output {out}: cannot make the folder ({e.strerror or e})") from None
-        check_writable(out / "probe.json", "--output")
+        if out.is_dir():
+            check_writable(out / "probe.json", "--output")
+        else:  # made at the first frame's answer: a refused run leaves no empty folder
+            check_writable(out, "--output")
     stamp = parse_stamp(args.stamp) if args.stamp is not None else None
     det = make_detector()
     from .io.clouds import read_extrinsics
@@ -461,6 +467,10 @@ def infer_bag(args, make_detector) -> int:
         doc["bag"] = {"file": str(args.bag), "topic": fr.topic, "index": fr.index, "stamp_ns": fr.stamp_ns,
                       "frame_id": fr.frame_id}
         if out is not None:
+            try:
+                out.mkdir(exist_ok=True)
+            except OSError as e:
+                raise InputError(f"--output {out}: cannot make the folder ({e.strerror or e})") from None
             write_text_atomic(out / f"{fr.index:06d}_{fr.stamp_ns}.json", json.dumps(doc, indent=1), "--output")
         if not args.quiet:
             print(f"frame {fr.index} ({fr.topic}, stamp {fr.stamp_ns}): {len(gs)} grasps on "

@@ -163,6 +163,10 @@ def test_infer_bag_writes_one_result_per_frame_with_ros_poses(depths, weights, t
     (["/camera/depth"], [], "no CameraInfo"),
     (["/camera/depth", "/camera/info"], ["--stamp", "5"], "--stamp 5: no frame has this header stamp"),
     (["/camera/depth", "/camera/info"], ["--render", "x.png"], "--render does not go with --bag"),
+    (["/camera/depth", "/camera/info"], ["--intrinsics", "1", "1", "1", "1"], "--intrinsics does not go with --bag"),
+    (["/camera/depth", "/camera/info"], ["--object", "1"], "--object does not go with --bag"),
+    (["/camera/depth", "/camera/info"], ["--gripper", "g.json"], "--gripper does not go with --bag"),
+    (["/camera/depth", "/camera/info"], ["--output", "out.json"], "names a folder"),
 ])
 def test_infer_bag_refuses_bad_topics_in_one_line(topics, extra, words, depths, weights, tmp_path, capsys):
     bag = write_bag(tmp_path / "b", 2, depths[:1])
@@ -170,6 +174,30 @@ def test_infer_bag_refuses_bad_topics_in_one_line(topics, extra, words, depths, 
     assert infer_main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert words in err and len(err.splitlines()) == 1, err
+
+
+def test_a_fifo_or_device_as_bag_is_refused_at_once_and_a_refused_run_leaves_no_output_folder(depths, weights, tmp_path, capsys):
+    import os
+
+    os.mkfifo(tmp_path / "pipe.bag")
+    for bag, words in ((tmp_path / "pipe.bag", "FIFO"), ("/dev/zero", "device")):
+        assert infer_main(["--bag", str(bag), "--topic", "/a"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "--bag" in err and words in err and len(err.splitlines()) == 1, err
+    bag = write_bag(tmp_path / "b", 2, depths[:1])
+    out = tmp_path / "results"
+    assert infer_main(["--bag", str(bag), "--topic", "/nope", "--weights", str(weights), "--output", str(out)]) == 2
+    assert not out.exists()
+    capsys.readouterr()
+
+
+def test_a_pointcloud2_whose_point_step_does_not_hold_its_fields_is_named():
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msg = _cloud(ts, 2, T0, np.zeros((2, 3)), np.zeros((2, 3)))
+    for step in (0, 8):
+        msg.point_step = step
+        with pytest.raises(InputError, match=f"point_step {step} does not hold its fields"):
+            cloud_arrays(msg, "--topic /points")
 
 
 def test_a_file_that_is_not_a_bag_is_named(tmp_path, capsys):

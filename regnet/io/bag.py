@@ -106,6 +106,12 @@ def cloud_arrays(msg, what: str) -> tuple[np.ndarray, np.ndarray | None]:
         raise InputError(f"{what}: a PointCloud2 needs float x, y, z fields, has {', '.join(fields) or 'none'}")
     n = int(msg.width) * int(msg.height)
     step = int(msg.point_step)
+    ends = {a: int(fields[a].offset) + np.dtype(types[int(fields[a].datatype)]).itemsize for a in "xyz"}
+    for name in ("rgb", "rgba"):
+        if name in fields:
+            ends[name] = int(fields[name].offset) + 4
+    if step < max(ends.values()) or min(int(f.offset) for f in fields.values()) < 0:
+        raise InputError(f"{what}: point_step {step} does not hold its fields (they end at byte {max(ends.values())})")
     data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
     if n == 0 or len(data) < n * step:
         raise InputError(f"{what}: {len(data)} bytes do not hold {n} points of {step} bytes")
