@@ -40,6 +40,7 @@ from .cli import ArgumentParser, int_in, number_in, run
 from .core.inputs import InputError
 
 MAX_BODY = 512 * 1024 * 1024
+"""The default limit of a request body, bytes (``--max-request-mb``); enforced while the body is read."""
 """The largest request body, bytes (a 1280 x 720 uint16 depth with its rgb is about 4.6 MB)."""
 
 ARRAYS = ("depth", "intrinsics", "rgb", "mask", "segmentation", "points", "colors", "camera_pose", "extrinsics")
@@ -143,7 +144,7 @@ class Service:
         return grasps_json(res.grasps, self.detector.gripper, st, res.rank_keys, res.hold_probabilities)
 
 
-def create_app(service: Service):
+def create_app(service: Service, max_body: int = MAX_BODY):
     """The FastAPI application of ``service``: ``POST /detect``, ``GET /health``; every error a 4xx (or
     500) with ``{"error": one line}``."""
     from fastapi import FastAPI, Request
@@ -180,11 +181,15 @@ def create_app(service: Service):
     @app.post("/detect")
     async def detect(request: Request):
         size = request.headers.get("content-length")
-        if size is not None and size.isdigit() and int(size) > MAX_BODY:
-            return error(413, f"the request body is {int(size)} bytes; at most {MAX_BODY}")
-        body = await request.body()
-        if len(body) > MAX_BODY:
-            return error(413, f"the request body is {len(body)} bytes; at most {MAX_BODY}")
+        if size is not None and size.isdigit() and int(size) > max_body:
+            return error(413, f"the request body is {int(size)} bytes; at most {max_body}")
+        chunks, n = [], 0
+        async for chunk in request.stream():  # a chunked body (no Content-Length) is held to the limit as it arrives
+            n += len(chunk)
+            if n > max_body:
+                return error(413, f"the request body exceeds {max_body} bytes")
+            chunks.append(chunk)
+        body = b"".join(chunks)
         try:
             doc = await run_in_threadpool(service.detect, body, dict(request.query_params))
         except (InputError, CheckpointError) as e:
@@ -221,6 +226,9 @@ def build_parser() -> ArgumentParser:
                    help="with --hold-model: drop grasps whose hold probability is below P (regnet-infer --min-hold)")
     p.add_argument("--concurrency", type=int_in(1, 256), default=2, help="detector calls served at once, 1 to 256 (default 2)")
     p.add_argument("--threads", type=int_in(1, 1024), default=None, help="torch threads (default: torch's)")
+    p.add_argument("--max-request-mb", type=int_in(1, 4096), default=MAX_BODY // 2**20,
+                   help=f"the largest request body accepted, MiB (default {MAX_BODY // 2**20}; larger ones get 413 "
+                        "while they are read)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
     return p
 
@@ -289,11 +297,17 @@ def _body(args) -> int:
     weights = str(args.weights or DEFAULT_WEIGHTS)
     service = Service(det, weights, args.concurrency)
     warm = None if args.no_warmup else _warmup(service)
-    service.info = {"status": "ok", "weights": weights, "device": str(det._device()), "views": det.views,
+    import hashlib
+    from pathlib import Path
+
+    digest = hashlib.sha256(Path(weights).read_bytes()).hexdigest()
+    # the weights by name and digest: /health answers anyone who can reach the port, so no absolute path
+    service.info = {"status": "ok", "weights": Path(weights).name, "weights_sha256": digest,
+                    "device": str(det._device()), "views": det.views,
                     "batch": det.batch, "precision": det.precision.to_dict(), "seconds_load": load,
                     "seconds_warmup": warm, "torch_threads": torch.get_num_threads()}
     host, port = sock.getsockname()[:2]
-    server = uvicorn.Server(uvicorn.Config(create_app(service), log_level="warning", access_log=False))
+    server = uvicorn.Server(uvicorn.Config(create_app(service, args.max_request_mb * 2**20), log_level="warning", access_log=False))
     shown = f"[{host}]" if ":" in host else host
     print(f"regnet-serve: listening on http://{shown}:{port} (weights {weights}, precision "
           f"{det.precision.name}, load {load} s, warm-up {warm} s)", flush=True)

@@ -45,7 +45,8 @@ def weights(tmp_path_factory) -> Path:
 def server(weights):
     """The real server on a free loopback port: ``(url, process)``."""
     proc = subprocess.Popen([sys.executable, "-m", "regnet.serve", "--host", "127.0.0.1", "--port", "0", "--weights",
-                             str(weights), "--views", "1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             str(weights), "--views", "1", "--max-request-mb", "8"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE,
                             text=True)
     first: list[str] = []
     reader = threading.Thread(target=lambda: first.append(proc.stdout.readline()), daemon=True)
@@ -73,7 +74,11 @@ def _without_seconds(doc: dict) -> dict:
 
 def test_health_names_the_weights_and_this_machines_precision(server, weights):
     h = Client(server[0], timeout=60).health()
-    assert h["status"] == "ok" and h["weights"] == str(weights) and h["views"] == 1
+    import hashlib
+
+    assert h["status"] == "ok" and h["weights"] == weights.name and h["views"] == 1  # no absolute path
+    assert h["weights_sha256"] == hashlib.sha256(weights.read_bytes()).hexdigest()
+    assert str(weights.parent) not in json.dumps(h)
     assert h["precision"] == choose_precision("auto").to_dict()
     assert h["seconds_warmup"] is not None  # the network was warmed up before the first request
 
@@ -175,3 +180,21 @@ def test_serve_refuses_bad_arguments_in_one_line(weights):
         r = subprocess.run([sys.executable, "-m", "regnet.serve", "--weights", str(weights), *argv], cwd=ROOT,
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and argv[0] in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_chunked_body_is_held_to_the_limit_while_it_is_read(server):
+    import http.client
+    import urllib.parse
+
+    u = urllib.parse.urlparse(server[0])
+    conn = http.client.HTTPConnection(u.hostname, u.port, timeout=60)
+
+    def body():  # 9 MiB in 1 MiB chunks, no Content-Length: the server was started with --max-request-mb 8
+        for _ in range(9):
+            yield b"\0" * 2**20
+
+    conn.request("POST", "/detect", body=body(), encode_chunked=True)
+    r = conn.getresponse()
+    doc = json.loads(r.read())
+    assert r.status == 413 and "exceeds 8388608 bytes" in doc["error"]
+    conn.close()
