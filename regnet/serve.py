@@ -40,8 +40,13 @@ from .cli import ArgumentParser, int_in, number_in, run
 from .core.inputs import InputError
 
 MAX_BODY = 512 * 1024 * 1024
-"""The default limit of a request body, bytes (``--max-request-mb``); enforced while the body is read."""
-"""The largest request body, bytes (a 1280 x 720 uint16 depth with its rgb is about 4.6 MB)."""
+"""The default limit of a request body, bytes (``--max-request-mb``; a 1280 x 720 uint16 depth with its rgb is
+about 4.6 MB); enforced while the body is read."""
+
+MAX_PIXELS = 4096 * 4096
+"""The most pixels of a request's image (``depth``, ``rgb``, ``mask``, ``segmentation``)."""
+MAX_POINTS = 10_000_000
+"""The most points of a request's cloud (``points``, ``colors``)."""
 
 ARRAYS = ("depth", "intrinsics", "rgb", "mask", "segmentation", "points", "colors", "camera_pose", "extrinsics")
 """The arrays a request's ``.npz`` may hold."""
@@ -87,6 +92,36 @@ def parse_params(query) -> dict:
     return out
 
 
+def check_declared_sizes(archive: zipfile.ZipFile, names: list[str]) -> None:
+    """Refuses (InputError) an array of the request whose ``.npy`` header declares more than the request may
+    hold: an image over :data:`MAX_PIXELS` pixels (4 channels at most), a cloud over :data:`MAX_POINTS` points,
+    a small array (intrinsics, poses) over 16 values, or any other dtype than numbers and bools. Only the
+    headers are read: a 49 kB archive declaring a 5000 x 5000 image, or a header claiming 80 GB, is refused
+    before a byte of it is decompressed."""
+    from numpy.lib import format as npy
+
+    members = set(archive.namelist())
+    for n in names:
+        with archive.open(n + ".npy" if n + ".npy" in members else n) as fh:
+            try:
+                version = npy.read_magic(fh)
+                shape, _, dtype = (npy.read_array_header_1_0(fh) if version == (1, 0) else npy.read_array_header_2_0(fh))
+            except (ValueError, OSError, EOFError) as e:
+                raise InputError(f"array {n!r}: not a readable .npy header ({e})") from None
+        if dtype.kind not in "biuf":
+            raise InputError(f"array {n!r}: dtype {dtype} (numbers or bools only)")
+        count = math.prod(shape)
+        if n in ("depth", "rgb", "mask", "segmentation"):
+            pixels = math.prod(shape[:2]) if len(shape) >= 2 else count
+            if pixels > MAX_PIXELS or count > 4 * MAX_PIXELS:
+                raise InputError(f"array {n!r}: shape {tuple(shape)} is more than the {MAX_PIXELS:,} pixels a request may hold")
+        elif n in ("points", "colors"):
+            if count > 3 * MAX_POINTS:
+                raise InputError(f"array {n!r}: shape {tuple(shape)} is more than the {MAX_POINTS:,} points a request may hold")
+        elif count > 16:
+            raise InputError(f"array {n!r}: shape {tuple(shape)}; at most 16 values")
+
+
 def read_request(body: bytes) -> dict[str, np.ndarray]:
     """The arrays of a request body (an ``.npz`` archive without pickles); InputError naming the problem."""
     if not body:
@@ -99,6 +134,7 @@ def read_request(body: bytes) -> dict[str, np.ndarray]:
             unknown = [n for n in names if n not in ARRAYS]
             if unknown:
                 raise InputError(f"unknown array {unknown[0]!r} in the request; known: {', '.join(ARRAYS)}")
+            check_declared_sizes(z.zip, names)  # before anything is decompressed
             return {n: z[n] for n in names}
     except InputError:
         raise
@@ -125,17 +161,17 @@ class Service:
 
         t0 = time.perf_counter()
         params = parse_params(query)
-        arrays = read_request(body)
-        cap = capture_from_arrays(arrays.get("depth"), arrays.get("intrinsics"), params["depth_scale"],
-                                  arrays.get("rgb"), arrays.get("mask"), arrays.get("segmentation"),
-                                  arrays.get("points"), arrays.get("colors"))
-        T = check_pose(arrays["extrinsics"], "extrinsics") if "extrinsics" in arrays else None
-        T_cam = None
-        if "camera_pose" in arrays:
-            if "depth" in arrays:
-                raise InputError("camera_pose is for clouds: a depth image's cloud is in the camera's frame")
-            T_cam = check_pose(arrays["camera_pose"], "camera_pose")
-        with self.slots:
+        with self.slots:  # decoding is inside the gate too: --concurrency bounds the memory of requests at once
+            arrays = read_request(body)
+            cap = capture_from_arrays(arrays.get("depth"), arrays.get("intrinsics"), params["depth_scale"],
+                                      arrays.get("rgb"), arrays.get("mask"), arrays.get("segmentation"),
+                                      arrays.get("points"), arrays.get("colors"))
+            T = check_pose(arrays["extrinsics"], "extrinsics") if "extrinsics" in arrays else None
+            T_cam = None
+            if "camera_pose" in arrays:
+                if "depth" in arrays:
+                    raise InputError("camera_pose is for clouds: a depth image's cloud is in the camera's frame")
+                T_cam = check_pose(arrays["camera_pose"], "camera_pose")
             res = self.detector(cap.points, cap.colors, T_world_input=T, score_threshold=params["score_threshold"],
                                 top_k=params["top_k"], nms=params["nms"], seed=params["seed"],
                                 no_table=params["no_table"], instance=cap.instance, T_input_camera=T_cam)

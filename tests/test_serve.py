@@ -198,3 +198,34 @@ def test_a_chunked_body_is_held_to_the_limit_while_it_is_read(server):
     doc = json.loads(r.read())
     assert r.status == 413 and "exceeds 8388608 bytes" in doc["error"]
     conn.close()
+
+
+def test_declared_sizes_are_checked_before_anything_is_decompressed():
+    import io
+    import zipfile
+
+    from regnet.core.inputs import InputError
+    from regnet.serve import read_request
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, depth=np.zeros((5000, 5000), np.uint16), intrinsics=np.ones(4))
+    assert len(buf.getvalue()) < 200_000  # a small archive of a huge image
+    with pytest.raises(InputError, match="'depth'.*pixels"):
+        read_request(buf.getvalue())
+    # a header claiming 80 GB, with no data behind it
+    from numpy.lib import format as npy
+
+    head = io.BytesIO()
+    npy.write_array_header_1_0(head, {"descr": "<f8", "fortran_order": False, "shape": (10**5, 10**5)})
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("points.npy", head.getvalue())
+    with pytest.raises(InputError, match="'points'.*points a request may hold"):
+        read_request(buf.getvalue())
+    buf = io.BytesIO()
+    np.savez(buf, intrinsics=np.ones(100))
+    with pytest.raises(InputError, match="at most 16 values"):
+        read_request(buf.getvalue())
+    buf = io.BytesIO()
+    np.savez(buf, depth=np.zeros((4, 4), np.uint16), intrinsics=np.ones(4))
+    assert read_request(buf.getvalue())["depth"].shape == (4, 4)  # an ordinary request still passes
