@@ -180,7 +180,11 @@ class Service:
         return grasps_json(res.grasps, self.detector.gripper, st, res.rank_keys, res.hold_probabilities)
 
 
-def create_app(service: Service, max_body: int = MAX_BODY):
+TOKEN_ENV = "REGNET_SERVE_TOKEN"
+"""The environment variable that may hold the service's token instead of ``--token`` (kept out of ``ps``)."""
+
+
+def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = None):
     """The FastAPI application of ``service``: ``POST /detect``, ``GET /health``; every error a 4xx (or
     500) with ``{"error": one line}``."""
     from fastapi import FastAPI, Request
@@ -196,6 +200,18 @@ def create_app(service: Service, max_body: int = MAX_BODY):
 
     def error(status: int, message: str) -> JSONResponse:
         return JSONResponse({"error": one_line(Exception(message))}, status_code=status)
+
+    import hmac
+
+    expected = None if token is None else f"Bearer {token}".encode()
+
+    @app.middleware("http")
+    async def authorise(request, call_next):  # every path, before the body is read; constant-time comparison
+        if expected is not None:
+            given = request.headers.get("authorization", "").encode()
+            if not hmac.compare_digest(given, expected):
+                return error(401, "a missing or wrong token: send 'Authorization: Bearer <token>' (the server's --token)")
+        return await call_next(request)
 
     @app.exception_handler(HTTPException)
     async def http_error(request, exc):  # 404 unknown path, 405 wrong method: one line too
@@ -262,11 +278,23 @@ def build_parser() -> ArgumentParser:
                    help="with --hold-model: drop grasps whose hold probability is below P (regnet-infer --min-hold)")
     p.add_argument("--concurrency", type=int_in(1, 256), default=2, help="detector calls served at once, 1 to 256 (default 2)")
     p.add_argument("--threads", type=int_in(1, 1024), default=None, help="torch threads (default: torch's)")
+    p.add_argument("--token", default=None,
+                   help=f"require 'Authorization: Bearer TOKEN' on every request (or set {TOKEN_ENV}; needed beyond localhost)")
     p.add_argument("--max-request-mb", type=int_in(1, 4096), default=MAX_BODY // 2**20,
                    help=f"the largest request body accepted, MiB (default {MAX_BODY // 2**20}; larger ones get 413 "
                         "while they are read)")
     p.add_argument("--no-warmup", action="store_true", help="skip the network's warm-up call at start-up")
     return p
+
+
+def ipaddress_is_loopback(address: str) -> bool:
+    """Whether a bound address is this computer only (127.0.0.0/8, ::1)."""
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(address.split("%")[0]).is_loopback
+    except ValueError:
+        return False
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -313,7 +341,15 @@ def _body(args) -> int:
             __import__(mod)
         except ImportError:
             raise InputError(f"regnet-serve needs {mod}: pip install \"regnet[serve]\"") from None
+    import os
+
+    token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
+    if token is not None and (len(token) < 8 or not token.isprintable() or any(c.isspace() for c in token)):
+        raise InputError("--token: at least 8 printable characters without spaces")
     sock = _bind(args.host, args.port)  # before the load: a taken port fails fast
+    if token is None and not ipaddress_is_loopback(sock.getsockname()[0]):
+        print(f"regnet-serve: warning: listening on {args.host} beyond this computer with no token: anyone who can "
+              f"reach the port can use the detector (give --token or {TOKEN_ENV})", file=sys.stderr, flush=True)
     import torch
     import uvicorn
 
@@ -343,7 +379,7 @@ def _body(args) -> int:
                     "batch": det.batch, "precision": det.precision.to_dict(), "seconds_load": load,
                     "seconds_warmup": warm, "torch_threads": torch.get_num_threads()}
     host, port = sock.getsockname()[:2]
-    server = uvicorn.Server(uvicorn.Config(create_app(service, args.max_request_mb * 2**20), log_level="warning", access_log=False))
+    server = uvicorn.Server(uvicorn.Config(create_app(service, args.max_request_mb * 2**20, token), log_level="warning", access_log=False))
     shown = f"[{host}]" if ":" in host else host
     print(f"regnet-serve: listening on http://{shown}:{port} (weights {weights}, precision "
           f"{det.precision.name}, load {load} s, warm-up {warm} s)", flush=True)

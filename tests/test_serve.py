@@ -229,3 +229,53 @@ def test_declared_sizes_are_checked_before_anything_is_decompressed():
     buf = io.BytesIO()
     np.savez(buf, depth=np.zeros((4, 4), np.uint16), intrinsics=np.ones(4))
     assert read_request(buf.getvalue())["depth"].shape == (4, 4)  # an ordinary request still passes
+
+
+def _start(weights, *extra, env=None):
+    """A server process with ``extra`` flags: ``(url or None, process)`` once it listens (or has ended)."""
+    import os
+
+    proc = subprocess.Popen([sys.executable, "-m", "regnet.serve", "--port", "0", "--weights", str(weights), "--views", "1",
+                             "--no-warmup", *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **(env or {})})
+    first: list[str] = []
+    reader = threading.Thread(target=lambda: first.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(START_TIMEOUT)
+    m = re.search(r"listening on (http://[^:]+:\d+)", first[0] if first else "")
+    return (m.group(1) if m else None), proc
+
+
+def _stop(proc):
+    proc.terminate()
+    try:
+        return proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate(timeout=30)
+
+
+@pytest.mark.slow
+def test_a_token_guards_every_path_and_binding_beyond_localhost_without_one_warns(weights):
+    from regnet.io.serve_client import ServerError
+
+    url, proc = _start(weights, "--host", "127.0.0.1", env={"REGNET_SERVE_TOKEN": "s3cret-token"})
+    try:
+        assert url is not None
+        for c in (Client(url, timeout=60), Client(url, timeout=60, token="wrong-token")):
+            with pytest.raises(ServerError) as e:
+                c.health()
+            assert e.value.status == 401 and "token" in str(e.value)
+        assert Client(url, timeout=60, token="s3cret-token").health()["status"] == "ok"
+    finally:
+        _, err = _stop(proc)
+    assert "warning" not in err  # loopback with a token: nothing to warn about
+    url, proc = _start(weights, "--host", "0.0.0.0")
+    try:
+        assert url is not None
+    finally:
+        _, err = _stop(proc)
+    assert "warning: listening on 0.0.0.0 beyond this computer with no token" in err
+    r = subprocess.run([sys.executable, "-m", "regnet.serve", "--weights", str(weights), "--token", "short"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--token" in r.stderr and len(r.stderr.strip().splitlines()) == 1

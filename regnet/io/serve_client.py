@@ -35,17 +35,22 @@ def encode_capture(**arrays) -> bytes:
 
 
 class Client:
-    """``regnet-serve`` at ``url``; ``timeout`` seconds per request."""
+    """``regnet-serve`` at ``url``; ``timeout`` seconds per request; ``token``: the server's ``--token``
+    (sent as ``Authorization: Bearer``), if it has one."""
 
-    def __init__(self, url: str = "http://127.0.0.1:8023", timeout: float = 120.0):
+    def __init__(self, url: str = "http://127.0.0.1:8023", timeout: float = 120.0, token: str | None = None):
         self.url = url.rstrip("/")
         self.timeout = timeout
+        self.token = token
 
     def _call(self, path: str, body: bytes | None = None, params: dict | None = None) -> dict:
         q = ("?" + urllib.parse.urlencode({k: str(v).lower() if isinstance(v, bool) else v
                                            for k, v in params.items()})) if params else ""
+        headers = {"Content-Type": "application/octet-stream"} if body is not None else {}
+        if self.token is not None:
+            headers["Authorization"] = f"Bearer {self.token}"
         req = urllib.request.Request(self.url + path + q, data=body, method="POST" if body is not None else "GET",
-                                     headers={"Content-Type": "application/octet-stream"} if body is not None else {})
+                                     headers=headers)
         try:
             with urllib.request.urlopen(req, timeout=self.timeout) as r:
                 return json.loads(r.read())
