@@ -25,6 +25,7 @@ Run ``regnet-serve [--host 127.0.0.1] [--port 8023] [--weights W] [--precision a
 once it answers.
 """
 
+import asyncio
 import io
 import json
 import math
@@ -180,11 +181,15 @@ class Service:
         return grasps_json(res.grasps, self.detector.gripper, st, res.rank_keys, res.hold_probabilities)
 
 
+BODY_IDLE_SECONDS = 30.0
+"""A request body from which nothing arrives for this long is answered 408 and its connection closed."""
+
 TOKEN_ENV = "REGNET_SERVE_TOKEN"
 """The environment variable that may hold the service's token instead of ``--token`` (kept out of ``ps``)."""
 
 
-def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = None):
+def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = None,
+               body_idle: float = BODY_IDLE_SECONDS):
     """The FastAPI application of ``service``: ``POST /detect``, ``GET /health``; every error a 4xx (or
     500) with ``{"error": one line}``."""
     from fastapi import FastAPI, Request
@@ -227,7 +232,7 @@ def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = N
         return error(422, f"{where}: {first.get('msg', 'invalid request')}")
 
     @app.get("/health")
-    def health():
+    async def health():  # on the event loop, not in the detection threads: it answers at once under load
         return service.info
 
     @app.post("/detect")
@@ -236,7 +241,14 @@ def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = N
         if size is not None and size.isdigit() and int(size) > max_body:
             return error(413, f"the request body is {int(size)} bytes; at most {max_body}")
         chunks, n = [], 0
-        async for chunk in request.stream():  # a chunked body (no Content-Length) is held to the limit as it arrives
+        stream = request.stream().__aiter__()
+        while True:  # a chunked body (no Content-Length) is held to the limit as it arrives; a stalled one ends
+            try:
+                chunk = await asyncio.wait_for(stream.__anext__(), body_idle)
+            except StopAsyncIteration:
+                break
+            except asyncio.TimeoutError:
+                return error(408, f"the request body stalled: nothing arrived for {body_idle:g} s")
             n += len(chunk)
             if n > max_body:
                 return error(413, f"the request body exceeds {max_body} bytes")
@@ -280,6 +292,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--threads", type=int_in(1, 1024), default=None, help="torch threads (default: torch's)")
     p.add_argument("--token", default=None,
                    help=f"require 'Authorization: Bearer TOKEN' on every request (or set {TOKEN_ENV}; needed beyond localhost)")
+    p.add_argument("--body-timeout", type=number_in(0.1, 3600), default=BODY_IDLE_SECONDS, metavar="S",
+                   help=f"answer 408 to a request body from which nothing arrives for S seconds (default {BODY_IDLE_SECONDS:g})")
     p.add_argument("--max-request-mb", type=int_in(1, 4096), default=MAX_BODY // 2**20,
                    help=f"the largest request body accepted, MiB (default {MAX_BODY // 2**20}; larger ones get 413 "
                         "while they are read)")
@@ -379,7 +393,8 @@ def _body(args) -> int:
                     "batch": det.batch, "precision": det.precision.to_dict(), "seconds_load": load,
                     "seconds_warmup": warm, "torch_threads": torch.get_num_threads()}
     host, port = sock.getsockname()[:2]
-    server = uvicorn.Server(uvicorn.Config(create_app(service, args.max_request_mb * 2**20, token), log_level="warning", access_log=False))
+    server = uvicorn.Server(uvicorn.Config(create_app(service, args.max_request_mb * 2**20, token, args.body_timeout),
+                                            log_level="warning", access_log=False))
     shown = f"[{host}]" if ":" in host else host
     print(f"regnet-serve: listening on http://{shown}:{port} (weights {weights}, precision "
           f"{det.precision.name}, load {load} s, warm-up {warm} s)", flush=True)

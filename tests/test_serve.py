@@ -279,3 +279,21 @@ def test_a_token_guards_every_path_and_binding_beyond_localhost_without_one_warn
     r = subprocess.run([sys.executable, "-m", "regnet.serve", "--weights", str(weights), "--token", "short"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--token" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_stalled_body_is_answered_408_and_health_answers(weights):
+    import socket
+    import urllib.parse
+
+    url, proc = _start(weights, "--host", "127.0.0.1", "--body-timeout", "1")
+    try:
+        assert url is not None
+        u = urllib.parse.urlparse(url)
+        with socket.create_connection((u.hostname, u.port), timeout=30) as s:
+            s.sendall(b"POST /detect HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n\r\n" + b"PK" + b"\0" * 998)
+            answer = s.recv(4096).decode("latin-1")  # nothing more is sent: the server gives up after 1 s
+        assert answer.startswith("HTTP/1.1 408") and "stalled" in answer
+        assert Client(url, timeout=30).health()["status"] == "ok"
+    finally:
+        _stop(proc)
