@@ -283,9 +283,10 @@ def load_input(args, need_colors: bool = True) -> tuple:
     depth = read_depth(args.depth, args.depth_scale)
     _check_pixels(args, depth.shape)
     if args.mask:
+        from .io.frame import check_mask_values
+
         m = _image_for_depth(args.mask, "--mask", depth.shape)
-        if m.dtype.kind == "f" and not np.isfinite(m).all():
-            raise InputError(f"--mask {args.mask}: holds NaN or inf; a mask is 0 (unused) or non-zero (used)")
+        check_mask_values(m, f"--mask {args.mask}")
         depth = np.where(m != 0, depth, 0.0)
         if not (depth > 0).any():
             raise InputError(f"--mask {args.mask}: no masked pixel has a depth reading")
@@ -301,10 +302,11 @@ def load_input(args, need_colors: bool = True) -> tuple:
             cols = rgb_colors(args.rgb, depth.shape, flat)
     inst = None
     if args.segmentation:
+        from .io.frame import check_instances
+
         seg = _image_for_depth(args.segmentation, "--segmentation", depth.shape)
-        if seg.dtype.kind not in "ui":
-            raise InputError(f"--segmentation {args.segmentation}: instance ids must be integers, got {seg.dtype}")
-        inst = seg.reshape(-1)[flat].astype(np.int64)
+        inst = seg.reshape(-1)[flat].astype(np.int64) if seg.dtype.kind in "ui" else np.zeros(0, np.int64)
+        check_instances(seg, inst, f"--segmentation {args.segmentation}")
     return pts, cols, inst, flat, depth.shape
 
 

@@ -63,6 +63,11 @@ def _flag(text: str, name: str) -> bool:
 
 
 def _number(text: str, name: str, cast, ok, what: str):
+    import re
+
+    # Python's int() and float() take "1_000", " 7 " and "١٢": a parameter is plain ASCII digits
+    if not re.fullmatch(r"[+-]?[0-9]+" if cast is int else r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?", text):
+        raise InputError(f"{name}={text}: must be {'an integer' if cast is int else 'a number'}")
     try:
         v = cast(text)
     except ValueError:
@@ -86,7 +91,12 @@ PARAMS = {
 def parse_params(query) -> dict:
     """The ``/detect`` settings from the query parameters (a mapping of name -> text)."""
     out = {"score_threshold": 0.5, "seed": 0, "top_k": 1000, "depth_scale": 1000.0, "nms": True, "no_table": False}
-    for k, v in query.items():
+    items = list(query.multi_items()) if hasattr(query, "multi_items") else list(query.items())
+    seen = [k for k, _ in items]
+    repeated = sorted({k for k in seen if seen.count(k) > 1})
+    if repeated:
+        raise InputError(f"query parameter {repeated[0]!r} is given {seen.count(repeated[0])} times; give it once")
+    for k, v in items:
         if k not in PARAMS:
             raise InputError(f"unknown query parameter {k!r}; known: {', '.join(PARAMS)}")
         out[k] = PARAMS[k](v, k)
@@ -255,7 +265,7 @@ def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = N
             chunks.append(chunk)
         body = b"".join(chunks)
         try:
-            doc = await run_in_threadpool(service.detect, body, dict(request.query_params))
+            doc = await run_in_threadpool(service.detect, body, request.query_params)
         except (InputError, CheckpointError) as e:
             return error(400, str(e))
         except Exception as e:  # noqa: BLE001  (a bug: still one line, and the server keeps serving)

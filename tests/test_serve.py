@@ -297,3 +297,26 @@ def test_a_stalled_body_is_answered_408_and_health_answers(weights):
         assert Client(url, timeout=30).health()["status"] == "ok"
     finally:
         _stop(proc)
+
+
+def test_the_service_refuses_what_regnet_infer_refuses():
+    from starlette.datastructures import QueryParams
+
+    from regnet.core.inputs import InputError
+    from regnet.io.frame import capture_from_arrays
+    from regnet.serve import parse_params
+
+    for q, words in (("seed=1&seed=2", "given 2 times"), ("seed=1_000", "seed=1_000"), ("top_k=%207", "top_k"),
+                     ("score_threshold=0x1", "score_threshold")):
+        with pytest.raises(InputError, match=words):
+            parse_params(QueryParams(q))
+    assert parse_params(QueryParams("seed=12&score_threshold=.25"))["seed"] == 12
+    depth = np.full((8, 8), 500, np.uint16)
+    K = np.array([10.0, 10.0, 4.0, 4.0])
+    with pytest.raises(InputError, match="mask: holds NaN"):
+        capture_from_arrays(depth, K, mask=np.full((8, 8), np.nan))
+    with pytest.raises(InputError, match="segmentation: no pixel .* instance id of 1 or more"):
+        capture_from_arrays(depth, K, segmentation=np.zeros((8, 8), np.uint8))
+    with pytest.raises(InputError, match="segmentation: holds negative ids"):
+        capture_from_arrays(depth, K, segmentation=np.full((8, 8), -1, np.int32))
+    assert capture_from_arrays(depth, K, segmentation=np.ones((8, 8), np.uint8)).instance.max() == 1

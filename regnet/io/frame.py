@@ -63,6 +63,23 @@ def depth_metres(depth, depth_scale: float = 1000.0, name: str = "depth") -> np.
     return m
 
 
+def check_mask_values(m: np.ndarray, name: str) -> None:
+    """A mask image is numbers or bools without NaN / inf (0: unused, non-zero: used); InputError naming ``name``."""
+    if m.dtype.kind == "f" and not np.isfinite(m).all():
+        raise InputError(f"{name}: holds NaN or inf; a mask is 0 (unused) or non-zero (used)")
+
+
+def check_instances(seg: np.ndarray, inst: np.ndarray, name: str) -> None:
+    """A segmentation image: integer ids, none negative, and some pixel with a depth reading (``inst``, the ids
+    of those pixels) holding an id of 1 or more (0 is the background); InputError naming ``name``."""
+    if seg.dtype.kind not in "ui":
+        raise InputError(f"{name}: instance ids must be integers, got {seg.dtype}")
+    if seg.dtype.kind == "i" and (seg < 0).any():
+        raise InputError(f"{name}: holds negative ids (min {int(seg.min())}); ids are 0 (background) or 1 and more")
+    if not (inst > 0).any():
+        raise InputError(f"{name}: no pixel with a depth reading has an instance id of 1 or more (0 is the background)")
+
+
 def capture_from_arrays(depth=None, intrinsics=None, depth_scale: float = 1000.0, rgb=None, mask=None,
                         segmentation=None, points=None, colors=None) -> Capture:
     """The cloud of a depth image (with ``intrinsics`` fx fy cx cy, pixels; optional ``rgb`` (H, W, 3),
@@ -96,6 +113,7 @@ def capture_from_arrays(depth=None, intrinsics=None, depth_scale: float = 1000.0
     if mask is not None:
         m = _array(mask, "mask", (2, 3))
         _same_size(m, "mask", d.shape)
+        check_mask_values(m, "mask")
         d = np.where((m if m.ndim == 2 else m[:, :, 0]) != 0, d, 0.0)
         if not (d > 0).any():
             raise InputError("mask: no masked pixel has a depth reading")
@@ -115,9 +133,8 @@ def capture_from_arrays(depth=None, intrinsics=None, depth_scale: float = 1000.0
     if segmentation is not None:
         s = _array(segmentation, "segmentation", (2,))
         _same_size(s, "segmentation", d.shape)
-        if s.dtype.kind not in "ui":
-            raise InputError(f"segmentation: instance ids must be integers, got {s.dtype}")
-        inst = s.reshape(-1)[flat].astype(np.int64)
+        inst = s.reshape(-1)[flat].astype(np.int64) if s.dtype.kind in "ui" else np.zeros(0, np.int64)
+        check_instances(s, inst, "segmentation")
     return Capture(pts, cols, inst)
 
 
