@@ -218,3 +218,29 @@ def test_infer_refuses_a_floor_without_a_hold_model_and_a_hold_model_that_is_not
     bad = tmp_path / "h.json"
     bad.write_text("{oops")
     assert_exit_2(main, [cloud, "--hold-model", bad], capsys, "--hold-model", str(bad))
+
+
+def test_a_hold_model_file_is_read_strictly(tmp_path):
+    import json as _json
+
+    from regnet.core.inputs import CheckpointError
+    from regnet.pipeline.hold import HOLD_FEATURES, HoldModel, load_hold_model
+
+    F = len(HOLD_FEATURES)
+    good = HoldModel(mean=(0.0,) * F, std=(1.0,) * F, weights=(0.0,) * F, bias=0.0).to_dict()
+    path = tmp_path / "m.hold.json"
+    for key, value, words in (("rerank", 1.7, "rerank must be an integer"), ("mean", "0" * F, "mean must be a list"),
+                              ("weights", [True] * F, "weights must be a list of numbers")):
+        path.write_text(_json.dumps({**good, key: value}))
+        with pytest.raises(CheckpointError, match=words):
+            load_hold_model(path)
+    path.write_text(_json.dumps({**good, "fitted_on": {"note": "x" * 3 * 2**20}}))  # 3 MiB, valid
+    assert load_hold_model(path).rerank == good["rerank"]
+
+
+def test_from_pretrained_of_something_that_is_not_a_path_is_the_checkpoint_error():
+    from regnet.core.inputs import CheckpointError
+    from regnet.pipeline.detector import GraspDetector
+
+    with pytest.raises(CheckpointError, match="a checkpoint is a file path, got int"):
+        GraspDetector.from_pretrained(123)

@@ -111,6 +111,11 @@ def test_the_detector_uses_a_holdnet_beside_its_weights(tmp_path):
     np.testing.assert_allclose(p, det.hold_model.probabilities(res.capture.points, res.grasps.transform(res.T_world_input).poses),
                                rtol=1e-5)
     np.testing.assert_allclose(np.sort(res.grasps.array, axis=0), np.sort(base.grasps.array, axis=0))
+    # one segmented object without a table: the hold model cannot run, and the stages say so
+    obj = pc[np.linalg.norm(pc - np.median(pc, axis=0), axis=1) < 0.05]
+    nt = GraspDetector.from_pretrained(weights, views=1, hold=True, min_hold=0.5)(
+        obj @ T_wc[:3, :3].T + T_wc[:3, 3], no_table=True, score_threshold=0.0)
+    assert "not used" in nt.stages["hold"] and "min_hold 0.5 not applied" in nt.stages["hold"]
 
 
 @pytest.mark.slow

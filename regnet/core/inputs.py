@@ -91,6 +91,8 @@ def check_checkpoint_file(path: str | os.PathLike, flag: str | None = None) -> N
     """Refuses, without torch and before any load, a checkpoint path that is not a readable regular file
     (:func:`regnet.core.inputs.input_file`: missing, a folder, a FIFO, a device); :class:`CheckpointError`
     naming ``flag`` (``--weights``, ``--resume``, ``--init``) when given."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise CheckpointError(f"{flag + ': ' if flag else ''}a checkpoint is a file path, got {type(path).__name__} {path!r}"[:200])
     try:
         input_file(path, flag, what="checkpoint")
     except InputError as e:

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from ..core.defaults import DEFAULT_BATCH, DEFAULT_KEEP_THRESHOLD, DEFAULT_VIEWS, DEFAULT_WEIGHTS
-from ..core.inputs import CheckpointError, InputError
+from ..core.inputs import CheckpointError, InputError, check_checkpoint_file
 from ..geometry.frames import invert_pose
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
@@ -232,6 +232,8 @@ class GraspDetector:
         ``hold=True`` the one fitted for those weights (:func:`~regnet.pipeline.hold.hold_model_path`), with a
         path that file, with False (the default) none. Raises CheckpointError if a file is missing or
         corrupted."""
+        if path is not None:
+            check_checkpoint_file(path)  # 123 or None-like junk: the checkpoint error, not a TypeError
         p = Path(path) if path is not None else DEFAULT_WEIGHTS
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
@@ -351,7 +353,10 @@ class GraspDetector:
             if self.min_hold is not None:
                 raise InputError("min_hold: the hold model was fitted for another gripper than the detector's")
             st["hold"] = "the hold model was fitted for another gripper: not used"
-        elif hm is not None and not c.no_table:
+        elif hm is not None and c.no_table:  # said, not silently skipped
+            st["hold"] = ("no_table: the hold model was not used (its inputs are measured over a table)"
+                          + (f"; min_hold {self.min_hold} not applied" if self.min_hold is not None else ""))
+        elif hm is not None:
             n = len(ranked.grasps)
             st["hold_reranked"] = reranked_count(self.hold_model, n)
             ranked, p_hold = rerank(ranked, c.capture, self.gripper, self.hold_model, self.min_hold)

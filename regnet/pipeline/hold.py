@@ -160,8 +160,17 @@ class HoldModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> "HoldModel":
-        return cls(mean=tuple(float(v) for v in d["mean"]), std=tuple(float(v) for v in d["std"]),
-                   weights=tuple(float(v) for v in d["weights"]), bias=float(d["bias"]), rerank=int(d["rerank"]),
+        def numbers(key):  # a list of JSON numbers: not a string of digits, not bools
+            v = d[key]
+            if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                raise ValueError(f"{key} must be a list of numbers, got {type(v).__name__}")
+            return tuple(float(x) for x in v)
+
+        r = d["rerank"]
+        if isinstance(r, bool) or not (isinstance(r, int) or (isinstance(r, float) and r.is_integer())):
+            raise ValueError(f"rerank must be an integer, got {r!r}")
+        return cls(mean=numbers("mean"), std=numbers("std"),
+                   weights=numbers("weights"), bias=float(d["bias"]), rerank=int(r),
                    features=tuple(d["features"]), gripper=None if d.get("gripper") is None else dict(d["gripper"]),
                    fitted_on=dict(d.get("fitted_on", {})))
 
@@ -181,7 +190,7 @@ def load_hold_model(path: str | os.PathLike) -> "HoldModel | HoldNet":
     if p.suffix == ".pt":
         return load_hold_net(p)
     try:  # a regular file of at most 1 MiB and bounded nesting (no FIFO, /dev/zero or 100,000-deep JSON)
-        d = read_json(p, "--hold-model", what="hold model")
+        d = read_json(p, "--hold-model", max_bytes=16 * 2**20, what="hold model")  # fitted_on may be long
     except InputError as e:
         raise CheckpointError(f"{e} (not a hold model)") from None
     try:
