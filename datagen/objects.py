@@ -504,6 +504,8 @@ def make_object_set(spec: str, scale: float = 1.0, cache_dir: str | os.PathLike 
             ``.obj/.stl/.ply`` files.
     """
     cd = str(default_cache_dir()) if cache_dir == "default" else (None if cache_dir is None else str(cache_dir))
+    if cd is not None and os.path.exists(cd) and not os.path.isdir(cd):  # a FIFO or a file was silently not used
+        raise ObjectError(f"--cache {cd}: exists and is not a folder")
     if not (np.isfinite(scale) and scale > 0):
         raise ObjectError(f"--scale must be a positive number, got {scale!r}")
     if spec in ("ycb", "ycb-novel"):

@@ -231,3 +231,15 @@ def test_the_ycb_shells_are_thin_walled_and_the_solids_are_not():
     assert novel.get("025_mug").thin_walled and novel.get("065-e_cups").thin_walled
     assert not train.get("002_master_chef_can").thin_walled and not novel.get("005_tomato_soup_can").thin_walled
     assert YCB_THIN_WALLED <= set(train.names) | set(novel.names)  # every name is a real YCB object
+
+
+def test_a_cache_that_is_not_a_folder_is_refused(tmp_path):
+    import os
+
+    from datagen.objects import ObjectError, make_object_set
+
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "file").write_text("x")
+    for bad in ("fifo", "file"):
+        with pytest.raises(ObjectError, match=f"--cache .*{bad}: exists and is not a folder"):
+            make_object_set("procedural", cache_dir=tmp_path / bad)
