@@ -294,6 +294,9 @@ def load_input(args, need_colors: bool = True) -> tuple:
     check_cloud_extent(pts, f"--depth {args.depth}", f"--depth-scale (now {args.depth_scale:g} units per metre)")
     cols = None
     if args.rgb:
+        from .io.clouds import check_colour_image
+
+        check_colour_image(args.rgb, "--rgb")  # a grey or truncated file is refused even when it is not decoded
         size = image_size(args.rgb, "--rgb")
         if size is not None and size != depth.shape:
             raise InputError(f"--rgb {args.rgb}: size {size[1]} x {size[0]} differs from the depth image's "

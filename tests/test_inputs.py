@@ -540,3 +540,28 @@ def test_graspset_load_and_a_checkpoint_with_a_deep_meta(tmp_path):
     torch.save(blob, path)
     with pytest.raises(CheckpointError, match="'meta' is not valid JSON"):
         load_checkpoint(path)
+
+
+def test_a_grey_or_truncated_rgb_is_refused_even_when_it_is_not_decoded(tmp_path, capsys):
+    import struct
+    import zlib
+
+    from regnet.viz.raster import write_png
+
+    depth = tmp_path / "d.npy"
+    np.save(depth, np.full((48, 64), 600, np.uint16))
+    write_png(tmp_path / "rgb.png", np.zeros((48, 64, 3), np.uint8), "--x")
+    data = (tmp_path / "rgb.png").read_bytes()
+    (tmp_path / "trunc.png").write_bytes(data[: len(data) - 20])
+    raw = np.zeros((48, 65), np.uint8).tobytes()  # a greyscale PNG: IHDR colour type 0
+
+    def chunk(tag, body):
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
+
+    (tmp_path / "grey.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 64, 48, 8, 0, 0, 0, 0))
+                                        + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+    np.save(tmp_path / "grey.npy", np.zeros((48, 64), np.uint8))
+    base = ["--depth", depth, "--intrinsics", 50, 50, 32, 24]
+    for name, words in (("trunc.png", "truncated PNG"), ("grey.png", "greyscale"), ("grey.npy", "not a colour image")):
+        err = _infer([*base, "--rgb", tmp_path / name], capsys)
+        assert "--rgb" in err and words in err, err

@@ -438,6 +438,24 @@ def check_image_file(path: str, what: str) -> None:
         pos = end
 
 
+def check_colour_image(path: str, what: str) -> None:
+    """Without decoding the pixels: a colour image file that is complete (:func:`check_image_file` for PNG and
+    JPEG) and has colour (a PNG's IHDR colour type is not grey, a ``.npy`` has 3 or 4 channels); InputError
+    naming ``what`` and the file. Decoding then cannot fail on a file the command accepted."""
+    name = f"{what} {path}"
+    if path.lower().endswith(".npy"):
+        with open(path, "rb") as f:
+            shape = npy_header(f, os.path.getsize(path), name).shape
+        if len(shape) != 3 or shape[2] not in (3, 4):
+            raise InputError(f"{name}: shape {tuple(shape)} is not a colour image (H x W x 3 or 4)")
+        return
+    check_image_file(path, what)
+    with open(path, "rb") as f:
+        head = f.read(26)
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and len(head) == 26 and head[25] in (0, 4):
+        raise InputError(f"{name}: a greyscale PNG; --rgb takes the colour image")
+
+
 def image_size(path: str, what: str) -> tuple[int, int] | None:
     """``(height, width)`` of a PNG (its IHDR chunk) or ``.npy`` (its header) without decoding the pixels;
     None for other formats. Raises InputError for a missing file or a damaged header."""
