@@ -565,3 +565,15 @@ def test_a_grey_or_truncated_rgb_is_refused_even_when_it_is_not_decoded(tmp_path
     for name, words in (("trunc.png", "truncated PNG"), ("grey.png", "greyscale"), ("grey.npy", "not a colour image")):
         err = _infer([*base, "--rgb", tmp_path / name], capsys)
         assert "--rgb" in err and words in err, err
+
+
+def test_a_few_far_outliers_are_named_as_outliers_not_as_millimetres(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.3, 0.3, (10000, 3)) + [0, 0, 0.8]
+    pts[:10] = 1e38  # 0.1%: a sensor's fill value
+    np.save(tmp_path / "c.npy", pts)
+    err = _infer([tmp_path / "c.npy"], capsys)
+    assert "10 of 10,000 points (0.1%)" in err and "outliers" in err and "--scale" not in err, err
+    np.save(tmp_path / "mm.npy", pts[10:] * 1000)  # millimetres: the whole cloud is too large
+    err = _infer([tmp_path / "mm.npy"], capsys)
+    assert "millimetres" in err and "--scale 0.001" in err, err

@@ -580,6 +580,15 @@ def check_cloud_extent(points: np.ndarray, name: str, fix: str) -> None:
         lo, hi = column_bounds(finite)
         ext = float((hi - lo).max())
         if ext > MAX_EXTENT:
+            # a few far points (a sensor's 1e38 fill value) are not a unit error: say which it is
+            q_lo, q_hi = np.percentile(finite, 0.5, axis=0), np.percentile(finite, 99.5, axis=0)
+            core = float((q_hi - q_lo).max())
+            if core <= MAX_EXTENT:
+                med = np.median(finite, axis=0)
+                far = int((np.abs(finite - med).max(axis=1) > MAX_EXTENT).sum())
+                raise InputError(f"{name}: {far:,} of {len(finite):,} points ({100.0 * far / len(finite):.2g}%) lie more "
+                                 f"than {MAX_EXTENT:g} m from the rest, which spans {core:.3g} m: remove those outliers "
+                                 "(a sensor's fill value?)")
             raise InputError(f"{name}: the points span {ext:.3g} m, far more than a table-top capture: it looks "
                              f"like millimetres; check {fix}")
 
