@@ -577,3 +577,12 @@ def test_a_few_far_outliers_are_named_as_outliers_not_as_millimetres(tmp_path, c
     np.save(tmp_path / "mm.npy", pts[10:] * 1000)  # millimetres: the whole cloud is too large
     err = _infer([tmp_path / "mm.npy"], capsys)
     assert "millimetres" in err and "--scale 0.001" in err, err
+
+
+def test_intrinsics_that_are_not_pixels_are_named_as_such(tmp_path, capsys):
+    depth = tmp_path / "d.npy"
+    np.save(depth, np.full((48, 64), 600, np.uint16))
+    for intr, words in (([1e-6, 1e-6, 32, 24], "fx 1e-06 pixels gives a 180.0-degree field of view"),
+                        ([50, 50, 32000, 24], "principal point (32000, 24) lies far outside")):
+        err = _infer(["--depth", depth, "--intrinsics", *intr], capsys)
+        assert words in err and "millimetres" not in err, err

@@ -504,6 +504,15 @@ def depth_to_cloud(depth: np.ndarray, intrinsics: tuple[float, float, float, flo
     fx, fy, cx, cy = (float(v) for v in intrinsics)
     if not all(np.isfinite([fx, fy, cx, cy])) or fx <= 0 or fy <= 0:
         raise InputError(f"--intrinsics: fx and fy must be positive and all four finite, got {intrinsics}")
+    H, W = depth.shape[:2]
+    for f, n, name in ((fx, W, "fx"), (fy, H, "fy")):
+        fov = 2.0 * np.degrees(np.arctan(n / (2.0 * f)))
+        if f < n / 20.0:  # wider than ~169 degrees: no depth camera; a focal length in metres or millimetres
+            raise InputError(f"--intrinsics: {name} {f:g} pixels gives a {fov:.1f}-degree field of view across {n} "
+                             "pixels; the intrinsics are in pixels (fx fy cx cy of the depth image)")
+    if not (-W <= cx <= 2 * W and -H <= cy <= 2 * H):
+        raise InputError(f"--intrinsics: the principal point ({cx:g}, {cy:g}) lies far outside the {W} x {H} image; "
+                         "the intrinsics are fx fy cx cy, in pixels")
     flat = np.flatnonzero(depth.reshape(-1) > 0)
     v, u = np.divmod(flat, depth.shape[1])
     z = depth.reshape(-1)[flat]
