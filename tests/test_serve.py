@@ -292,7 +292,13 @@ def test_a_stalled_body_is_answered_408_and_health_answers(weights):
         u = urllib.parse.urlparse(url)
         with socket.create_connection((u.hostname, u.port), timeout=30) as s:
             s.sendall(b"POST /detect HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n\r\n" + b"PK" + b"\0" * 998)
-            answer = s.recv(4096).decode("latin-1")  # nothing more is sent: the server gives up after 1 s
+            answer = b""
+            while b"stalled" not in answer:  # nothing more is sent: the server gives up after 1 s
+                part = s.recv(4096)
+                if not part:
+                    break
+                answer += part
+            answer = answer.decode("latin-1")
         assert answer.startswith("HTTP/1.1 408") and "stalled" in answer
         assert Client(url, timeout=30).health()["status"] == "ok"
     finally:

@@ -510,7 +510,7 @@ def depth_to_cloud(depth: np.ndarray, intrinsics: tuple[float, float, float, flo
         if f < n / 20.0:  # wider than ~169 degrees: no depth camera; a focal length in metres or millimetres
             raise InputError(f"--intrinsics: {name} {f:g} pixels gives a {fov:.1f}-degree field of view across {n} "
                              "pixels; the intrinsics are in pixels (fx fy cx cy of the depth image)")
-    if not (-W <= cx <= 2 * W and -H <= cy <= 2 * H):
+    if not (-20 * W <= cx <= 21 * W and -20 * H <= cy <= 21 * H):  # a crop's may lie outside it, not this far
         raise InputError(f"--intrinsics: the principal point ({cx:g}, {cy:g}) lies far outside the {W} x {H} image; "
                          "the intrinsics are fx fy cx cy, in pixels")
     flat = np.flatnonzero(depth.reshape(-1) > 0)
