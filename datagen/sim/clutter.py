@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from regnet.geometry import GraspSet, GripperConfig
-from regnet.geometry.frames import offset_along_approach, rotation_distance
+from regnet.geometry.frames import check_rotation, offset_along_approach, rotation_distance
 
 from ..config import CAMERAS, PLACEMENTS, SceneConfig, with_stereo_effects
 from ..layout import TABLE_COLOR
@@ -317,7 +317,7 @@ class MethodError(ValueError):
 def _poses(grasps) -> np.ndarray:
     """``(n, 4, 4)`` poses of a method's output (a GraspSet or an array of rigid transforms); :class:`MethodError`
     on anything else: not numbers, another shape, NaN or infinite values, a rotation part that is scaled,
-    sheared or reflected (|R^T R - I| or |det R - 1| above 1e-3), a last row other than (0, 0, 0, 1)."""
+    sheared or reflected (:func:`regnet.geometry.frames.check_rotation`), a last row other than (0, 0, 0, 1)."""
     if isinstance(grasps, GraspSet):
         return grasps.poses
     if grasps is None or isinstance(grasps, (str, bytes)):
@@ -331,13 +331,14 @@ def _poses(grasps) -> np.ndarray:
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all():
         what = "NaN or infinite values" if poses.ndim == 3 and poses.shape[1:] == (4, 4) else f"an array of shape {poses.shape}"
         raise MethodError(f"the method returned {what}; expected (n, 4, 4) finite poses")
-    R = poses[:, :3, :3]
-    bad = (np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > 1e-3) | (np.abs(np.linalg.det(R) - 1.0) > 1e-3)
-    bad |= np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-9
+    try:
+        check_rotation(poses[:, :3, :3], "their rotations")  # the project's tolerance (ORTHONORMAL_TOL)
+    except ValueError as e:
+        raise MethodError(f"the method returned poses that are not rigid transforms: {e}") from None
+    bad = np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-9
     if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise MethodError(f"the method returned {int(bad.sum())} poses that are not rigid transforms (the first: pose {k}: "
-                          "a scaled, sheared or reflected rotation, or a last row other than 0 0 0 1)")
+        raise MethodError(f"the method returned poses that are not rigid transforms: {int(bad.sum())} have a last row "
+                          f"other than 0 0 0 1 (the first: pose {int(np.flatnonzero(bad)[0])})")
     return poses
 
 
