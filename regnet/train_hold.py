@@ -183,31 +183,26 @@ def train_hold(cfg: HoldTrainConfig, resume: bool = False, progress: bool = True
         torch.set_num_threads(cfg.threads)
     net_cfg = init.config if init is not None else HoldNetConfig()
     rng = np.random.default_rng([cfg.seed, 1])
-    parts_x, parts_g, parts_y, parts_w, parts_va = [], [], [], [], []
-    va_kind = []  # per sample: 0 analytic, 1 executed
+    parts = []  # one per source: its samples, the loss weight of each, which are held out, kind 0 analytic / 1 executed
     if cfg.data:
         a = hold_samples(cfg.data, cfg.hold_labels, net_cfg, gripper, cfg.per_view, cfg.seed,
                          CaptureConfig().voxel_size, progress)
         scenes = np.unique(a["scene"])
         held_out = rng.choice(scenes, max(1, int(round(cfg.holdout * len(scenes)))), replace=False)
-        parts_x.append(a["x"]); parts_g.append(a["gravity"]); parts_y.append(a["y"])
-        parts_w.append(np.ones(len(a["y"]), np.float32)); parts_va.append(np.isin(a["scene"], held_out))
-        va_kind.append(np.zeros(len(a["y"]), np.int8))
+        parts.append((a, 1.0, np.isin(a["scene"], held_out), 0))
     if cfg.executed:
         e = executed_samples(cfg.executed, net_cfg, gripper, cfg.seed, progress)
         objects = sorted(set(e["group"].tolist()) - {""})
         pick = np.random.default_rng([cfg.seed, 5]).permutation(len(objects))[: max(1, int(round(cfg.holdout * len(objects))))]
-        held_objects = {objects[i] for i in pick} if objects else set()
-        parts_x.append(e["x"]); parts_g.append(e["gravity"]); parts_y.append(e["y"])
-        parts_w.append(np.full(len(e["y"]), cfg.executed_weight, np.float32))
-        parts_va.append(np.array([o in held_objects for o in e["group"]], bool))
-        va_kind.append(np.ones(len(e["y"]), np.int8))
-    samples = {"y": np.concatenate(parts_y), "kind": np.concatenate(va_kind)}
-    X = torch.from_numpy(np.concatenate(parts_x).astype(np.float32))
-    Gv = torch.from_numpy(np.concatenate(parts_g))
+        held_objects = {objects[i] for i in pick}
+        parts.append((e, cfg.executed_weight, np.array([o in held_objects for o in e["group"]], bool), 1))
+    samples = {"y": np.concatenate([d["y"] for d, *_ in parts]),
+               "kind": np.concatenate([np.full(len(d["y"]), kind, np.int8) for d, _, _, kind in parts])}
+    X = torch.from_numpy(np.concatenate([d["x"] for d, *_ in parts]).astype(np.float32))
+    Gv = torch.from_numpy(np.concatenate([d["gravity"] for d, *_ in parts]))
     Y = torch.from_numpy(samples["y"].astype(np.float32))
-    Wt = torch.from_numpy(np.concatenate(parts_w))
-    held = np.concatenate(parts_va)
+    Wt = torch.from_numpy(np.concatenate([np.full(len(d["y"]), w, np.float32) for d, w, _, _ in parts]))
+    held = np.concatenate([h for _, _, h, _ in parts])
     va = np.flatnonzero(held)
     tr = np.flatnonzero(~held)
     steps_per_epoch = len(tr) // cfg.batch
