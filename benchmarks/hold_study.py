@@ -37,6 +37,7 @@ import numpy as np
 from regnet.cli import ArgumentParser, int_in, run
 from regnet.core.atomic import write_text_atomic
 from regnet.core.inputs import InputError
+from regnet.io.executed import finished_rounds
 from regnet.pipeline.hold import HOLD_FEATURES, HoldModel, hold_features
 
 FEATURES = HOLD_FEATURES
@@ -160,15 +161,10 @@ def _collect(args) -> int:
 def _load(dirs: list[str]) -> list[dict]:
     rows = []
     for d in dirs:
-        done = set()
         rp = Path(d) / "rounds.jsonl"
         if not rp.exists():
             raise InputError(f"--analyse {d}: no rounds.jsonl (not a hold_study run)")
-        for line in rp.read_text().splitlines():
-            try:
-                done.add(json.loads(line)["index"])
-            except (ValueError, KeyError):
-                continue
+        done = finished_rounds(rp)
         for line in (Path(d) / "candidates.jsonl").read_text().splitlines():
             try:
                 a = json.loads(line)

@@ -28,7 +28,7 @@ import numpy as np
 from ..core.atomic import write_atomic
 from ..core.inputs import InputError
 
-__all__ = ["executed_view_files", "read_executed_view", "view_objects", "write_executed_view"]
+__all__ = ["executed_view_files", "finished_rounds", "read_executed_view", "view_objects", "write_executed_view"]
 
 KEYS = ("points", "poses", "success", "targets", "objects")
 
@@ -57,6 +57,18 @@ def write_executed_view(path: str | os.PathLike, points: np.ndarray, poses: np.n
     write_atomic(path, write, "--out")
 
 
+def finished_rounds(rounds_jsonl: str | os.PathLike) -> set[int]:
+    """The ``index`` of every round line of a run's ``rounds.jsonl``; a line cut by an interruption is left
+    out (its round runs again)."""
+    done = set()
+    for line in Path(rounds_jsonl).read_text().splitlines():
+        try:
+            done.add(int(json.loads(line)["index"]))
+        except (ValueError, KeyError, TypeError):
+            continue
+    return done
+
+
 def executed_view_files(dirs, flag: str = "--executed") -> list[tuple[Path, int, int, int]]:
     """``(file, run index, round, attempt)`` of every saved view of a finished round of the run folders
     ``dirs``, in order; a folder that is not such a run is an :class:`InputError` naming it (and ``flag``)."""
@@ -65,12 +77,7 @@ def executed_view_files(dirs, flag: str = "--executed") -> list[tuple[Path, int,
         rp, vd = Path(d) / "rounds.jsonl", Path(d) / "views"
         if not rp.is_file() or not vd.is_dir():
             raise InputError(f"{flag} {d}: not a hold_study run with saved views (rounds.jsonl and views/, --save-views)")
-        done = set()
-        for line in rp.read_text().splitlines():
-            try:
-                done.add(int(json.loads(line)["index"]))
-            except (ValueError, KeyError, TypeError):
-                continue  # a line cut by an interruption
+        done = finished_rounds(rp)
         for f in sorted(vd.glob("r*_a*.npz")):
             parts = f.stem.split("_")
             if len(parts) != 2 or not all(t[1:].isdigit() for t in parts):
