@@ -26,14 +26,19 @@ once it answers.
 """
 
 import asyncio
+import hashlib
+import hmac
 import io
 import json
 import math
+import os
+import re
 import socket
 import sys
 import threading
 import time
 import zipfile
+from pathlib import Path
 
 import numpy as np
 
@@ -63,8 +68,6 @@ def _flag(text: str, name: str) -> bool:
 
 
 def _number(text: str, name: str, cast, ok, what: str):
-    import re
-
     # Python's int() and float() take "1_000", " 7 " and "١٢": a parameter is plain ASCII digits
     if not re.fullmatch(r"[+-]?[0-9]+" if cast is int else r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?", text):
         raise InputError(f"{name}={text}: must be {'an integer' if cast is int else 'a number'}")
@@ -216,8 +219,6 @@ def create_app(service: Service, max_body: int = MAX_BODY, token: str | None = N
     def error(status: int, message: str) -> JSONResponse:
         return JSONResponse({"error": one_line(Exception(message))}, status_code=status)
 
-    import hmac
-
     expected = None if token is None else f"Bearer {token}".encode()
 
     @app.middleware("http")
@@ -365,8 +366,6 @@ def _body(args) -> int:
             __import__(mod)
         except ImportError:
             raise InputError(f"regnet-serve needs {mod}: pip install \"regnet[serve]\"") from None
-    import os
-
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
     if token is not None and (len(token) < 8 or not token.isprintable() or any(c.isspace() for c in token)):
         raise InputError("--token: at least 8 printable characters without spaces")
@@ -393,9 +392,6 @@ def _body(args) -> int:
     weights = str(args.weights or DEFAULT_WEIGHTS)
     service = Service(det, weights, args.concurrency)
     warm = None if args.no_warmup else _warmup(service)
-    import hashlib
-    from pathlib import Path
-
     digest = hashlib.sha256(Path(weights).read_bytes()).hexdigest()
     # the weights by name and digest: /health answers anyone who can reach the port, so no absolute path
     service.info = {"status": "ok", "weights": Path(weights).name, "weights_sha256": digest,
