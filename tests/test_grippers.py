@@ -219,6 +219,29 @@ def test_the_drawing_shows_the_body():
         assert top == pytest.approx(0.1 + hand.palm_depth + hand.housing_depth + hand.wrist_length)
 
 
+def test_the_body_is_drawn_translucent_and_exported_whole(tmp_path):
+    from regnet.viz.render import export_scene, render_grasps, view_cameras
+
+    T = grasp([0, 0, -1], [1, 0, 0], [0.0, 0.0, 0.1])  # pointing down: the housing is the top view's nearest part
+    xy = np.stack(np.meshgrid(np.linspace(-0.25, 0.25, 300), np.linspace(-0.25, 0.25, 300)), -1).reshape(-1, 2)
+    table = np.column_stack([xy, np.zeros(len(xy))])
+    grey = np.full((len(table), 3), 0.5)
+    gs = GraspSet.from_poses(T[None], scores=np.array([1.0]), gripper=PANDA)
+    (cam,) = view_cameras(table, gs, PANDA, 200, 200, views=("top",))
+    # a point of the housing outside the palm, the fingers and the wrist: the housing alone covers the table there
+    at = np.array([0.8 * PANDA.housing_width / 2, 0.0, 0.1 + PANDA.palm_depth + PANDA.housing_depth])  # closing: x
+    uv, _ = cam.project(at)
+    px = {a: render_grasps(table, grey, gs, PANDA, 200, 200, views=("top",), body_opacity=a)[int(uv[1]), int(uv[0])]
+          .astype(float) for a in (0.0, 0.25, 1.0)}
+    assert px[0.0][0] == px[0.0][1] == px[0.0][2]  # not drawn: the grey table
+    assert px[1.0][1] > px[1.0][0] + 40  # solid: the score's green
+    np.testing.assert_allclose(px[0.25], 0.75 * px[0.0] + 0.25 * px[1.0], atol=2)  # a quarter of the way
+    export_scene(tmp_path / "s.ply", table[:100], None, gs, PANDA)  # every part's corners, coloured
+    head = (tmp_path / "s.ply").read_bytes()[:400].decode(errors="ignore")
+    assert f"element vertex {100 + 8 * len(PANDA.hand_parts)}" in head
+    assert f"element face {12 * len(PANDA.hand_parts)}" in head
+
+
 def test_a_clutter_run_executes_with_the_presets_hand_and_records_it(tmp_path, capsys):
     pytest.importorskip("mujoco")
     from benchmarks.clutter import main

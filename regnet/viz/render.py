@@ -1,7 +1,8 @@
 """Headless pictures and self-contained exports of clouds with grippers (no display, no plotting library).
 
 * :func:`render_grasps` draws a cloud with solid, shaded grippers (palm and two
-  fingers from :meth:`GripperConfig.gripper_mesh_boxes`) coloured by score, a
+  fingers from :meth:`GripperConfig.gripper_mesh_boxes`, a real hand's body
+  translucent) coloured by score, a
   colour bar, eye-dome-lit points and a z-buffer, from one or several views
   derived from the table normal (``"oblique"``, ``"top"``, ``"side"``), tiled.
 * :func:`export_scene` writes the cloud plus gripper box meshes as ``.ply``
@@ -62,22 +63,28 @@ def gripper_corners(grasps: GraspSet, gripper: GripperConfig) -> np.ndarray:
 
 class GripperQuads(NamedTuple):
     """The faces of every gripper box: corners ``(Q, 4, 3)`` (counter-clockwise seen from
-    outside, metres), outward unit normals ``(Q, 3)``, and the grasp index ``(Q,)`` of each."""
+    outside, metres), outward unit normals ``(Q, 3)``, the grasp index ``(Q,)`` of each, and
+    ``body`` ``(Q,)`` bool: the face is one of the hand's body (:attr:`GripperConfig.body_parts`:
+    housing, wrist stub), which :func:`render_grasps` draws translucent."""
 
     corners: np.ndarray
     normals: np.ndarray
     grasp: np.ndarray
+    body: np.ndarray
 
 
 def gripper_quads(grasps: GraspSet, gripper: GripperConfig) -> GripperQuads:
-    """The faces of every grasp's boxes (palm and two fingers: ``Q = 3 x 6 n``, grasp by grasp,
-    box by box in :meth:`GripperConfig.gripper_mesh_boxes` order) as :class:`GripperQuads`."""
+    """The faces of every grasp's boxes (:attr:`GripperConfig.hand_parts`: palm, two fingers, then the
+    body's parts: ``Q = 6 x parts x n``, grasp by grasp, box by box in
+    :meth:`GripperConfig.gripper_mesh_boxes` order) as :class:`GripperQuads`."""
     n = len(grasps)
     corners = gripper_corners(grasps, gripper)[:, :, _BOX_QUADS]  # (n, parts, 6, 4, 3)
     parts = corners.shape[1]
     normals = np.einsum("nij,fj->nfi", grasps.poses[:, :3, :3], _BOX_NORMALS)  # (n, 6, 3)
     normals = np.broadcast_to(normals[:, None], (n, parts, 6, 3))
-    return GripperQuads(corners.reshape(-1, 4, 3), normals.reshape(-1, 3), np.repeat(np.arange(n), 6 * parts))
+    body = np.repeat(np.isin(gripper.hand_parts, gripper.body_parts), 6)  # (parts * 6,)
+    return GripperQuads(corners.reshape(-1, 4, 3), normals.reshape(-1, 3), np.repeat(np.arange(n), 6 * parts),
+                        np.tile(body, n))
 
 
 class Camera(NamedTuple):
@@ -185,9 +192,40 @@ def _auto_point_size(ij: np.ndarray) -> int:
     return int(np.clip(round(np.sqrt(2 * area / len(ij))), 1, 5))
 
 
+def _raster_faces(quads: GripperQuads, which: np.ndarray, cam: Camera, width: int, height: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest front face of ``quads[which]`` at every pixel: depth ``(npix,)`` (inf: none) and the
+    face's index into ``quads`` ``(npix,)`` (-1: none)."""
+    npix = width * height
+    zbuf, face = np.full(npix, np.inf), np.full(npix, -1)
+    centres = quads.corners.mean(axis=1)
+    vis = which & (np.einsum("qi,qi->q", quads.normals, cam.eye - centres) > 0)  # back faces culled
+    qi = np.nonzero(vis)[0]
+    quv, qz = cam.project(quads.corners[qi])
+    ahead = (qz > 1e-6).all(1)
+    qi, quv, qz = qi[ahead], quv[ahead], qz[ahead]
+    frag = convex_fragments(quv, qz, width, height)
+    np.minimum.at(zbuf, frag.pixel, frag.depth)
+    win = frag.depth <= zbuf[frag.pixel]
+    face[frag.pixel[win]] = qi[frag.polygon[win]]
+    return zbuf, face
+
+
+def _outline(face: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``(npix,)`` bool: pixels where the visible face (``-1``: none) changes to a neighbour's."""
+    vf = face.reshape(height, width)
+    edge = np.zeros((height, width), bool)
+    edge[:, 1:] |= vf[:, 1:] != vf[:, :-1]
+    edge[:, :-1] |= vf[:, 1:] != vf[:, :-1]
+    edge[1:, :] |= vf[1:, :] != vf[:-1, :]
+    edge &= vf >= 0
+    return edge.reshape(-1)
+
+
 def _render_tile(pts: np.ndarray, pcol: np.ndarray, quads: GripperQuads, qcol: np.ndarray, cam: Camera,
-                 width: int, height: int, point_size: int | None, ghost: float) -> np.ndarray:
-    """One view: points and gripper faces through one z-buffer; occluded grippers shown at ``ghost`` opacity."""
+                 width: int, height: int, point_size: int | None, ghost: float, body_opacity: float) -> np.ndarray:
+    """One view: points and gripper faces through one z-buffer; occluded grippers shown at ``ghost`` opacity;
+    the hands' bodies (housing, wrist) laid over the rest at ``body_opacity``."""
     npix = width * height
     uv, z = cam.project(pts)
     front = (z > 1e-6) & (uv[:, 0] > -8) & (uv[:, 0] < width + 8) & (uv[:, 1] > -8) & (uv[:, 1] < height + 8)
@@ -210,34 +248,24 @@ def _render_tile(pts: np.ndarray, pcol: np.ndarray, quads: GripperQuads, qcol: n
     img[pix[win]] = pcol[pid[win]]
     img *= _eye_dome(zpt.reshape(height, width)).reshape(-1, 1)
 
-    zg = np.full(npix, np.inf)
-    face = np.full(npix, -1)
     if len(quads.grasp):
-        centres = quads.corners.mean(axis=1)
-        vis = np.einsum("qi,qi->q", quads.normals, cam.eye - centres) > 0  # back faces culled
-        qi = np.nonzero(vis)[0]
-        quv, qz = cam.project(quads.corners[qi])
-        qi, quv, qz = qi[(qz > 1e-6).all(1)], quv[(qz > 1e-6).all(1)], qz[(qz > 1e-6).all(1)]
-        frag = convex_fragments(quv, qz, width, height)
-        np.minimum.at(zg, frag.pixel, frag.depth)
-        fw = frag.depth <= zg[frag.pixel]
-        face[frag.pixel[fw]] = qi[frag.polygon[fw]]
         light = _unit(np.array([-0.45, -0.75, -1.0]))  # camera frame: from the upper left, behind the viewer
         lambert = np.clip((quads.normals @ cam.rotation.T) @ light, 0.0, 1.0)
         shaded = qcol[quads.grasp] / 255.0 * (0.45 + 0.55 * lambert)[:, None]
+        # the palm and fingers: solid, through the points' z-buffer
+        zg, face = _raster_faces(quads, ~quads.body, cam, width, height)
         has = face >= 0
         front_g = has & (zg < zpt)
         behind = has & ~front_g
         img[front_g] = shaded[face[front_g]]
         img[behind] = (1 - ghost) * img[behind] + ghost * shaded[face[behind]]
-        # outlines where the visible face changes (between boxes, between faces, around grippers)
-        vf = np.where(front_g, face, -1).reshape(height, width)
-        edge = np.zeros((height, width), bool)
-        edge[:, 1:] |= vf[:, 1:] != vf[:, :-1]
-        edge[:, :-1] |= vf[:, 1:] != vf[:, :-1]
-        edge[1:, :] |= vf[1:, :] != vf[:-1, :]
-        edge &= vf >= 0
-        img[edge.reshape(-1)] *= 0.45
+        img[_outline(np.where(front_g, face, -1), width, height)] *= 0.45  # between boxes, faces, grippers
+        # the body (housing, wrist): translucent over whatever is nearer the camera than it is not
+        if quads.body.any() and body_opacity > 0:
+            zb, bface = _raster_faces(quads, quads.body, cam, width, height)
+            front_b = (bface >= 0) & (zb < np.minimum(zpt, zg))
+            img[front_b] = (1 - body_opacity) * img[front_b] + body_opacity * shaded[bface[front_b]]
+            img[_outline(np.where(front_b, bface, -1), width, height)] *= 1 - 0.55 * body_opacity
     return (np.clip(img, 0.0, 1.0) * 255).round().astype(np.uint8).reshape(height, width, 3)
 
 
@@ -260,7 +288,7 @@ def _draw_colorbar(img: np.ndarray, x: int, y: int, h: int) -> None:
 def _all_quads(grasps: GraspSet, gripper: GripperConfig) -> GripperQuads:
     if len(grasps):
         return gripper_quads(grasps, gripper)
-    return GripperQuads(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    return GripperQuads(np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool))
 
 
 def _drawn(n: int, width: int, height: int) -> np.ndarray | slice:
@@ -303,7 +331,8 @@ def view_cameras(points: np.ndarray, grasps: GraspSet, gripper: GripperConfig, w
 
 def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSet, gripper: GripperConfig,
                   width: int = 800, height: int = 600, up: np.ndarray | None = None,
-                  views: Sequence[str] = ("oblique",), point_size: int | None = None, ghost: float = 0.3) -> np.ndarray:
+                  views: Sequence[str] = ("oblique",), point_size: int | None = None, ghost: float = 0.3,
+                  body_opacity: float = 0.25) -> np.ndarray:
     """A picture of a cloud with its grasps, one ``width x height`` tile per view, tiled left to right.
 
     Args:
@@ -312,6 +341,10 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
         grasps: drawn as solid palm + finger boxes of ``gripper``, coloured by
             score (:func:`score_colors`, colour bar on the right of the last tile),
             flat-shaded, outlined; parts hidden behind points show at ``ghost`` opacity.
+            A hand's body (:attr:`GripperConfig.body_parts`: housing and wrist stub, 20 cm
+            of a real hand behind its fingers) is laid over the picture at ``body_opacity``
+            (0: not drawn, 1: solid) where nothing nearer the camera hides it, so the
+            fingers and the objects stay visible through it.
         up: the table normal in the points' frame (default +z); every view is
             derived from it and the cloud's extent (:data:`VIEWS`, :func:`view_cameras`).
         views: names from :data:`VIEWS`.
@@ -331,7 +364,7 @@ def render_grasps(points: np.ndarray, colors: np.ndarray | None, grasps: GraspSe
     qcol = score_colors(grasps.scores) if len(grasps) else np.zeros((0, 3), np.uint8)
     tiles = []
     for k, (view, cam) in enumerate(zip(views, cams)):
-        tile = _render_tile(pts, pcol, quads, qcol, cam, width, height, point_size, ghost)
+        tile = _render_tile(pts, pcol, quads, qcol, cam, width, height, point_size, ghost, body_opacity)
         draw_text(tile, view, 8, 8)
         if k == len(views) - 1:
             label = f"{len(grasps)} grasps"
@@ -408,7 +441,8 @@ def export_scene(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray
     pts = np.asarray(points, np.float32)
     col = _uint8_colors(colors, len(pts))
     corners = gripper_corners(grasps, gripper).reshape(-1, 8, 3) if len(grasps) else np.zeros((0, 8, 3))
-    gcol = np.repeat(score_colors(grasps.scores), 3 * 8, axis=0) if len(grasps) else np.zeros((0, 3), np.uint8)
+    parts = len(gripper.hand_parts)  # palm, two fingers and the body's parts: 8 corners each
+    gcol = np.repeat(score_colors(grasps.scores), parts * 8, axis=0) if len(grasps) else np.zeros((0, 3), np.uint8)
     faces = (_BOX_FACES[None] + 8 * np.arange(len(corners))[:, None, None]).reshape(-1, 3) + len(pts)
     ext = os.path.splitext(path)[1].lower()
     if ext == ".html":
