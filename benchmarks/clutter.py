@@ -48,7 +48,7 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--method", default="regnet",
                    help="regnet, baseline, random, or module:function (default regnet); module:function IMPORTS AND RUNS "
                         "that Python code: give only code you trust")
-    p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights; with --gripper panda the Panda's own)")
     add_hold_flags(p, what="regnet's grasps")
     add_gripper_flags(p, what="the hand the simulation executes with (its size, body and grip force) and regnet "
                               "checks its proposals with")
@@ -193,11 +193,15 @@ def _main(args) -> int:
     if hand is not None:  # the hand's size, body and force: part of what the run measures
         run_cfg["gripper"] = hand.to_dict()
     if args.method == "regnet":  # the hold model and floor that run (none recorded: none ran)
-        from regnet.core.defaults import DEFAULT_WEIGHTS
+        from regnet.core.defaults import DEFAULT_WEIGHTS, default_weights
+        from regnet.geometry.presets import gripper_name
         from regnet.pipeline.hold import hold_model_for
 
-        try:
-            hp = hold_model_for(args.weights or DEFAULT_WEIGHTS, args.hold_model)
+        shipped = default_weights(None if hand is None else gripper_name(hand))
+        if args.weights is None and shipped != DEFAULT_WEIGHTS:  # the hand's own, not the default weights
+            run_cfg["shipped_weights"] = shipped.name
+        try:  # the weights regnet_method loads (GraspDetector.from_pretrained): for a preset hand, its own if shipped
+            hp = hold_model_for(args.weights or shipped, args.hold_model)
         except CheckpointError as e:
             raise InputError(str(e)) from None
         if hp is not None:

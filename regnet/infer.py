@@ -108,7 +108,7 @@ def build_parser() -> ArgumentParser:
     add_hold_flags(p, min_hold=False)
     p.add_argument("--no-table", action="store_true",
                    help="the cloud is one segmented object without a table (its frame z up, or --extrinsics)")
-    p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", help="checkpoint (default: the shipped weights; with --gripper panda the Panda's own)")
     add_gripper_flags(p)
     p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
     p.add_argument("--output", help="grasps.json | grasps.npz | grasps.npy (17-column GraspNet-API)")

@@ -348,7 +348,7 @@ def build_parser() -> ArgumentParser:
     p = ArgumentParser(prog="python -m regnet.serve", description="REGNet grasp detection as a long-lived HTTP service.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this computer only)")
     p.add_argument("--port", type=int_in(0, 65535), default=8023, help="TCP port (default 8023; 0: a free port, printed)")
-    p.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    p.add_argument("--weights", help="checkpoint (default: the shipped weights; with --gripper panda the Panda's own)")
     p.add_argument("--device", default="cpu", help="torch device of the network: cpu, cuda, cuda:N (default cpu)")
     add_hold_flags(p, min_hold=False)
     add_gripper_flags(p)
@@ -439,7 +439,6 @@ def _body(args) -> int:
     import torch
     import uvicorn
 
-    from .core.defaults import DEFAULT_WEIGHTS
     from .geometry.presets import GripperMismatch, describe
     from .pipeline.detector import GraspDetector
 
@@ -452,7 +451,7 @@ def _body(args) -> int:
     except GripperMismatch as e:  # the hand is too far from the weights'
         raise InputError(f"--gripper {args.gripper}: {e.reason}") from None
     load = round(time.perf_counter() - t, 3)
-    weights = str(args.weights or DEFAULT_WEIGHTS)
+    weights = str(det.weights_path)
     service = Service(det, weights, args.concurrency)
     warm = None if args.no_warmup else _warmup(service)
     digest = hashlib.sha256(Path(weights).read_bytes()).hexdigest()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -10,6 +11,7 @@ import torch
 from conftest import assert_exit_2, grasp
 
 from regnet import ModelConfig, RegNet, save_checkpoint
+from regnet.core.defaults import DEFAULT_WEIGHTS, default_weights
 from regnet.core.inputs import InputError
 from regnet.geometry import GraspSet, GripperConfig
 from regnet.geometry.gripper import BODY_BOXES, HAND_BOXES
@@ -138,10 +140,10 @@ def test_the_detector_checks_every_grasp_with_the_users_hand_and_says_which_hand
     with pytest.raises(InputError, match="opening 14.0 cm is too far"):
         GraspDetector(model, gripper=GRIPPER_PRESETS["robotiq-2f140"].config)
     assert GraspDetector(model, gripper=GRIPPER_PRESETS["robotiq-2f140"].config, any_gripper=True).gripper.width == 0.14
-    # the shipped weights' proposals checked with the Panda hand (the hold model, fitted for the default hand, is
+    # the default weights' proposals checked with the Panda hand (the hold model, fitted for the default hand, is
     # not used with it, and the output says so)
     base = GraspDetector.from_pretrained(hold=False)(pc, T_world_input=T_wc)
-    res = GraspDetector.from_pretrained(gripper=PANDA)(pc, T_world_input=T_wc)
+    res = GraspDetector.from_pretrained(DEFAULT_WEIGHTS, gripper=PANDA)(pc, T_world_input=T_wc)
     assert res.stages["gripper"] == {"checked": describe(PANDA), "weights": describe(G)}
     assert base.stages["gripper"]["checked"]["preset"] == "regnet" and "another gripper" in res.stages["hold"]
     assert res.grasps.gripper == PANDA and np.allclose(res.grasps.widths, PANDA.width)
@@ -154,6 +156,22 @@ def test_the_detector_checks_every_grasp_with_the_users_hand_and_says_which_hand
     slab = base.grasps.transform(base.T_world_input)
     as_panda = slab.for_gripper(PANDA)
     assert not (hand_free(cloud[~table], as_panda, PANDA) & hand_above_table(as_panda, PANDA, margin=1e-6)).all()
+
+
+def test_the_panda_gets_its_own_shipped_weights_and_any_other_hand_the_default_ones():
+    from regnet.model.checkpoint import load_checkpoint
+    from regnet.pipeline.detector import GraspDetector
+
+    path = default_weights("panda")
+    assert path != DEFAULT_WEIGHTS and path.parent == DEFAULT_WEIGHTS.parent and path.exists()
+    assert load_checkpoint(path)[0].gripper == PANDA  # trained for exactly the preset's hand
+    assert default_weights(None) == default_weights("regnet") == default_weights("robotiq-2f85") == DEFAULT_WEIGHTS
+    det = GraspDetector.from_pretrained(gripper=PANDA)
+    assert det.weights_path == path and det.model.gripper == PANDA and det.gripper == PANDA
+    assert det.hold_model is None  # no HoldNet shipped for it: its HoldNet was tried on val and not adopted
+    stronger = dataclasses.replace(PANDA, grip_force=140.0)  # not the preset: the default weights, re-checked
+    det = GraspDetector.from_pretrained(gripper=stronger, hold=False)
+    assert det.weights_path == DEFAULT_WEIGHTS and det.model.gripper == G and det.gripper == stronger
 
 
 def test_infer_takes_a_preset_and_refuses_a_hand_the_weights_do_not_fit(tmp_path, capsys):
@@ -254,6 +272,13 @@ def test_a_clutter_run_executes_with_the_presets_hand_and_records_it(tmp_path, c
     assert main(["--out", str(out), "--protocol", "single", "--rounds", "1", "--objects", "procedural",
                  "--method", "baseline", "--gripper", "regnet-wrist", "--no-progress"]) == 2  # another hand, another run
     assert "other settings" in capsys.readouterr().err
+    # regnet with the Panda and no --weights: the Panda's own shipped weights, and the run says so
+    own = tmp_path / "own"
+    assert main(["--out", str(own), "--protocol", "single", "--rounds", "1", "--objects", "procedural",
+                 "--gripper", "panda", "--no-progress", "--threads", "1"]) == 0
+    cfg = json.loads((own / "config.json").read_text())
+    assert cfg["weights"] is None and cfg["shipped_weights"] == default_weights("panda").name
+    assert "hold_model" not in cfg  # none beside them
 
 
 def test_the_oracle_of_one_hand_is_refused_for_another(tmp_path, capsys):

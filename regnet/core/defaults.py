@@ -8,8 +8,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "regnet_small.pt"
-"""The shipped weights, loaded when no path is given."""
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+"""The folder of the shipped weights, their HoldNets and their model card."""
+
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "regnet_small.pt"
+"""The shipped weights, loaded when no path is given (for REGNet's hand; for another: :data:`HAND_WEIGHTS`)."""
+
+HAND_WEIGHTS = {"panda": WEIGHTS_DIR / "regnet_small_panda.pt"}
+"""Shipped weights fine-tuned for a hand preset (``regnet.geometry.presets``), by preset name: loaded instead of
+:data:`DEFAULT_WEIGHTS` when no path is given and the hand is exactly that preset (``--gripper panda``;
+docs/grippers.md, "Retraining for a hand"). Any other hand is checked on the default weights' proposals."""
+
+
+def default_weights(preset: str | None = None) -> Path:
+    """The shipped weights for the hand preset named ``preset`` (:data:`HAND_WEIGHTS`), else :data:`DEFAULT_WEIGHTS`."""
+    return HAND_WEIGHTS.get(preset, DEFAULT_WEIGHTS) if preset else DEFAULT_WEIGHTS
 
 EXAMPLE_CLOUD = Path(__file__).resolve().parents[1] / "examples" / "tabletop.ply"
 """The capture ``regnet-infer --example`` runs on: a generated tabletop (``regnet/examples/README.md``)."""

@@ -35,12 +35,12 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ..core.defaults import DEFAULT_WEIGHTS, HOLD_MODEL_AUTO
+from ..core.defaults import HOLD_MODEL_AUTO, default_weights
 from ..core.inputs import CheckpointError, InputError, check_checkpoint_file
 from ..geometry.frames import invert_pose
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
-from ..geometry.presets import GripperMismatch, describe, weights_gripper_problem
+from ..geometry.presets import GripperMismatch, describe, gripper_name, weights_gripper_problem
 from ..io.clouds import check_cloud, check_colors
 from ..io.poses import check_rigid
 from ..model.checkpoint import load_checkpoint
@@ -204,6 +204,8 @@ class GraspDetector:
         self.hold_source: str | None = None if hold_model is None else type(hold_model).__name__
         """The hold model's file name (:meth:`from_pretrained`; its class where one was given), None without
         one; the output's ``hold_model`` stage where it ran."""
+        self.weights_path: Path | None = None
+        """The checkpoint file :meth:`from_pretrained` loaded (None where the model was given)."""
         if hold_model is None and settings.get("min_hold"):  # asked for here, not a config's default
             raise InputError("min_hold needs a hold model (none was given or found beside the weights)")
 
@@ -270,14 +272,17 @@ class GraspDetector:
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu",
                         hold: bool | str | os.PathLike = HOLD_MODEL_AUTO, config: DetectorConfig | None = None,
                         **kw) -> "GraspDetector":
-        """Loads ``path`` (default: the shipped weights) and a hold model (:mod:`regnet.pipeline.hold`): with
+        """Loads ``path`` (default: the shipped weights, :func:`~regnet.core.defaults.default_weights`: those
+        fine-tuned for the ``gripper=`` preset where they are shipped, e.g. the Panda's) and a hold model
+        (:mod:`regnet.pipeline.hold`): with
         ``hold="auto"`` (the default) the HoldNet beside the weights where there is one, else none; with
         ``True`` the hold model fitted for those weights (:func:`~regnet.pipeline.hold.hold_model_path`, an
         error where there is none); with a path that file; with False none. ``config`` and ``kw`` as the
         constructor's. Raises CheckpointError if a file is missing or corrupted."""
         if path is not None:
             check_checkpoint_file(path)  # 123 or None-like junk: the checkpoint error, not a TypeError
-        p = Path(path) if path is not None else DEFAULT_WEIGHTS
+        hand = kw.get("gripper")
+        p = Path(path) if path is not None else default_weights(None if hand is None else gripper_name(hand))
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
                                   "`python -m regnet.train` and pass --weights RUN/last.pt")
@@ -290,6 +295,7 @@ class GraspDetector:
         det = cls(model.to(dev), config, **kw)
         if hp is not None:
             det.hold_source = hp.name
+        det.weights_path = p
         return det
 
     # ------------------------------------------------------------------ one call
