@@ -608,6 +608,7 @@ def test_fused_training_max_is_the_same_function_with_the_same_gradients(monkeyp
     """The backbone in training mode with the neighbour max before BN's affine map and ReLU, or after them."""
     from regnet.model import backbone
 
+    torch.manual_seed(0)  # the network's initial weights (unseeded, they depended on the tests run before)
     cfg = tiny(use_rgb=True)
     xyz, rgb, _, _ = scene_batch(2, cfg.num_points)
     base = backbone.PointNet2(cfg).train()
@@ -626,8 +627,11 @@ def test_fused_training_max_is_the_same_function_with_the_same_gradients(monkeyp
                      {k: b.clone() for k, b in net.named_buffers()}))
     (o0, g0, b0), (o1, g1, b1) = runs
     torch.testing.assert_close(o1, o0, rtol=1e-3, atol=1e-4)  # float32: BN statistics summed in another order
-    for k in g0:  # float32 rounding through five BN layers: within 0.2% of each gradient's largest entry
-        assert float((g1[k] - g0[k]).abs().max()) <= 2e-3 * float(g0[k].abs().max()) + 1e-6, k
+    # float32 rounding through five BN layers in training mode (their statistics' gradients cancel): within 1% of
+    # each gradient's largest entry (over 12 seeds of the initial weights the worst was 0.7%, a BN bias); a wrong
+    # max / min branch differs by the gradient itself
+    for k in g0:
+        assert float((g1[k] - g0[k]).abs().max()) <= 1e-2 * float(g0[k].abs().max()) + 1e-6, k
     for k in b0:
         torch.testing.assert_close(b1[k], b0[k], rtol=1e-5, atol=1e-6, msg=k)
 
