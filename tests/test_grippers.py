@@ -275,7 +275,7 @@ def test_a_clutter_run_executes_with_the_presets_hand_and_records_it(tmp_path, c
     # regnet with the Panda and no --weights: the Panda's own shipped weights, and the run says so
     own = tmp_path / "own"
     assert main(["--out", str(own), "--protocol", "single", "--rounds", "1", "--objects", "procedural",
-                 "--gripper", "panda", "--no-progress", "--threads", "1"]) == 0
+                 "--gripper", "panda", "--no-progress"]) == 0  # no --threads: it would stay set for later tests
     cfg = json.loads((own / "config.json").read_text())
     assert cfg["weights"] is None and cfg["shipped_weights"] == default_weights("panda").name
     assert "hold_model" not in cfg  # none beside them
