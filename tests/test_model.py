@@ -617,21 +617,31 @@ def test_fused_training_max_is_the_same_function_with_the_same_gradients(monkeyp
             if isinstance(m, torch.nn.BatchNorm1d):
                 m.weight.copy_(torch.linspace(-1.0, 1.5, m.weight.numel()))
                 m.bias.copy_(torch.linspace(-0.2, 0.3, m.bias.numel()))
-    runs = []
-    for fused in (False, True):
+
+    def run(fused: bool, threads: int):
         monkeypatch.setattr(backbone, "FUSED_TRAINING_MAX", fused)
-        net = copy.deepcopy(base)
-        out = net(xyz, rgb)
-        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
-        runs.append((out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()},
-                     {k: b.clone() for k, b in net.named_buffers()}))
-    (o0, g0, b0), (o1, g1, b1) = runs
+        old = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            net = copy.deepcopy(base)
+            out = net(xyz, rgb)
+            (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+        finally:
+            torch.set_num_threads(old)
+        return (out.detach(), {k: p.grad.clone() for k, p in net.named_parameters()},
+                {k: b.clone() for k, b in net.named_buffers()})
+
+    threads = torch.get_num_threads()
+    (o0, g0, b0), (o1, g1, b1) = run(False, threads), run(True, threads)
+    _, g_other, _ = run(False, 1 if threads > 1 else 2)  # the same path, its sums in another order
     torch.testing.assert_close(o1, o0, rtol=1e-3, atol=1e-4)  # float32: BN statistics summed in another order
-    # float32 rounding through five BN layers in training mode (their statistics' gradients cancel): within 1% of
-    # each gradient's largest entry (over 12 seeds of the initial weights the worst was 0.7%, a BN bias); a wrong
-    # max / min branch differs by the gradient itself
+    # The gradients through five BN layers in training mode are ill-conditioned in float32 (their statistics'
+    # gradients cancel): the unfused path alone moves by up to 5% of a gradient's largest entry between 1 and 2
+    # threads. The fused path must stay within three times that spread of the unfused one (plus 0.2%); a wrong
+    # max / min branch moves a gradient by its own size.
     for k in g0:
-        assert float((g1[k] - g0[k]).abs().max()) <= 1e-2 * float(g0[k].abs().max()) + 1e-6, k
+        spread = float((g_other[k] - g0[k]).abs().max())
+        assert float((g1[k] - g0[k]).abs().max()) <= 3 * spread + 2e-3 * float(g0[k].abs().max()) + 1e-6, k
     for k in b0:
         torch.testing.assert_close(b1[k], b0[k], rtol=1e-5, atol=1e-6, msg=k)
 
