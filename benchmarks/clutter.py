@@ -193,11 +193,11 @@ def _main(args) -> int:
     if hand is not None:  # the hand's size, body and force: part of what the run measures
         run_cfg["gripper"] = hand.to_dict()
     if args.method == "regnet":  # the hold model and floor that run (none recorded: none ran)
-        from regnet.core.defaults import DEFAULT_WEIGHTS, default_weights
-        from regnet.geometry.presets import gripper_name
+        from regnet.core.defaults import DEFAULT_WEIGHTS
+        from regnet.geometry.presets import shipped_weights_for
         from regnet.pipeline.hold import hold_model_for
 
-        shipped = default_weights(None if hand is None else gripper_name(hand))
+        shipped = shipped_weights_for(hand)
         if args.weights is None and shipped != DEFAULT_WEIGHTS:  # the hand's own, not the default weights
             run_cfg["shipped_weights"] = shipped.name
         try:  # the weights regnet_method loads (GraspDetector.from_pretrained): for a preset hand, its own if shipped

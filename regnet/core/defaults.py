@@ -22,7 +22,7 @@ docs/grippers.md, "Retraining for a hand"). Any other hand is checked on the def
 
 def default_weights(preset: str | None = None) -> Path:
     """The shipped weights for the hand preset named ``preset`` (:data:`HAND_WEIGHTS`), else :data:`DEFAULT_WEIGHTS`."""
-    return HAND_WEIGHTS.get(preset, DEFAULT_WEIGHTS) if preset else DEFAULT_WEIGHTS
+    return HAND_WEIGHTS.get(preset, DEFAULT_WEIGHTS)
 
 EXAMPLE_CLOUD = Path(__file__).resolve().parents[1] / "examples" / "tabletop.ply"
 """The capture ``regnet-infer --example`` runs on: a generated tabletop (``regnet/examples/README.md``)."""

@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from .gripper import GripperConfig
 
 __all__ = ["GRIPPER_PRESETS", "GripperMismatch", "GripperPreset", "describe", "gripper_from_spec", "gripper_name", "presets_json",
-           "weights_gripper_problem"]
+           "shipped_weights_for", "weights_gripper_problem"]
 
 _FRANKA = "Franka Emika, Panda datasheet and product manual, 'Franka Hand' technical data"
 _FRANKA_URDF = "franka_description URDF (hand.urdf.xacro: finger joints at z = 0.0584 m from the hand flange)"
@@ -153,6 +153,14 @@ def gripper_from_spec(spec: str | Mapping, flag: str = "--gripper") -> "GripperC
 def gripper_name(gripper: "GripperConfig") -> str | None:
     """The preset name of ``gripper``, or None where it is none of them."""
     return next((name for name, p in GRIPPER_PRESETS.items() if p.config == gripper), None)
+
+
+def shipped_weights_for(gripper: "GripperConfig | None") -> Path:
+    """The shipped weights for ``gripper`` (None: REGNet's hand): those fine-tuned for its preset where they are
+    shipped (:data:`~regnet.core.defaults.HAND_WEIGHTS`; the preset exactly), else the default weights."""
+    from ..core.defaults import default_weights
+
+    return default_weights(None if gripper is None else gripper_name(gripper))
 
 
 def weights_gripper_problem(trained: "GripperConfig", used: "GripperConfig") -> str | None:

@@ -35,12 +35,12 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ..core.defaults import HOLD_MODEL_AUTO, default_weights
+from ..core.defaults import HOLD_MODEL_AUTO
 from ..core.inputs import CheckpointError, InputError, check_checkpoint_file
 from ..geometry.frames import invert_pose
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
-from ..geometry.presets import GripperMismatch, describe, gripper_name, weights_gripper_problem
+from ..geometry.presets import GripperMismatch, describe, shipped_weights_for, weights_gripper_problem
 from ..io.clouds import check_cloud, check_colors
 from ..io.poses import check_rigid
 from ..model.checkpoint import load_checkpoint
@@ -272,7 +272,7 @@ class GraspDetector:
     def from_pretrained(cls, path: str | os.PathLike | None = None, device: str = "cpu",
                         hold: bool | str | os.PathLike = HOLD_MODEL_AUTO, config: DetectorConfig | None = None,
                         **kw) -> "GraspDetector":
-        """Loads ``path`` (default: the shipped weights, :func:`~regnet.core.defaults.default_weights`: those
+        """Loads ``path`` (default: the shipped weights, :func:`~regnet.geometry.presets.shipped_weights_for`: those
         fine-tuned for the ``gripper=`` preset where they are shipped, e.g. the Panda's) and a hold model
         (:mod:`regnet.pipeline.hold`): with
         ``hold="auto"`` (the default) the HoldNet beside the weights where there is one, else none; with
@@ -281,8 +281,7 @@ class GraspDetector:
         constructor's. Raises CheckpointError if a file is missing or corrupted."""
         if path is not None:
             check_checkpoint_file(path)  # 123 or None-like junk: the checkpoint error, not a TypeError
-        hand = kw.get("gripper")
-        p = Path(path) if path is not None else default_weights(None if hand is None else gripper_name(hand))
+        p = Path(path) if path is not None else shipped_weights_for(kw.get("gripper"))
         if path is None and not p.exists():
             raise CheckpointError(f"no shipped weights at {p}: this build has none yet; train with "
                                   "`python -m regnet.train` and pass --weights RUN/last.pt")
