@@ -31,6 +31,8 @@ __all__ = [
     "MIN_COMPONENT_FACES",
     "HOLLOW_TRAIN",
     "HOLLOW_VAL",
+    "TOOLS_TRAIN",
+    "TOOLS_VAL",
     "NAMED_SETS",
     "ObjectAsset",
     "ObjectError",
@@ -45,6 +47,7 @@ __all__ = [
     "default_cache_dir",
     "make_object_set",
     "hollow_asset",
+    "tool_asset",
     "procedural_asset",
     "random_shape",
     "val_random_shape",
@@ -141,6 +144,9 @@ class ObjectAsset:
     thin_walled: bool = False
     """A shell (mug, bowl, cup, pitcher): grasp centres are drawn area-uniformly instead of near the centre
     of mass (:func:`datagen.grasps.sample_centers`), which lies in the cavity, far from the rim and handle."""
+    density: float | None = None
+    """The object's own density, kg/m^3, for its simulated mass (the procedural tools, :mod:`datagen.tools`);
+    None: ``PhysicsConfig.density`` (or a published mass)."""
 
     @property
     def extent(self) -> np.ndarray:
@@ -303,7 +309,7 @@ PROCEDURAL_SHAPES: dict[str, tuple[str, tuple[float, ...]]] = {
 
 #: The ``--objects`` names of the built-in sets (anything else is a folder);
 #: their objects are rebuilt from the names a scene file stores.
-NAMED_SETS = ("ycb", "ycb-novel", "procedural", "random", "hollow", "val")
+NAMED_SETS = ("ycb", "ycb-novel", "procedural", "random", "hollow", "val", "tools", "val-tools")
 
 #: Number of shapes of ``--objects random`` (names ``rand_0000`` ... ``rand_0199``).
 RANDOM_SHAPES = 200
@@ -313,6 +319,10 @@ RANDOM_SHAPES = 200
 HOLLOW_TRAIN = range(0, 160)
 #: ... and in ``--objects val`` (held out of every training set, for choosing weights).
 HOLLOW_VAL = range(160, 200)
+#: Indices of :func:`datagen.tools.tool_shape` in ``--objects tools`` (training; names ``tool_0000`` ...) ...
+TOOLS_TRAIN = range(0, 160)
+#: ... and in ``--objects val-tools`` (held out of every training set, for choosing weights).
+TOOLS_VAL = range(160, 200)
 #: Number of random-family shapes in ``--objects val`` (names ``vrnd_0000`` ...) ...
 VAL_RANDOM = 20
 #: ... drawn as :func:`random_shape` but from generators seeded with this constant (not ``random``'s).
@@ -387,13 +397,36 @@ def hollow_asset(index: int) -> ObjectAsset:
                        thin_walled=kind != "bottle")
 
 
+def tool_asset(index: int) -> ObjectAsset:
+    """The tool ``tool_XXXX`` (:func:`datagen.tools.tool_shape`) with its exact convex parts and its own
+    density; deterministic. The mesh is the parts' hulls concatenated (each a closed surface), re-centred on
+    the parts' volume-weighted centroid (the simulation's centre of mass)."""
+    import trimesh
+
+    from .tools import tool_parts, tool_shape
+
+    name = f"tool_{index:04d}"
+    kind, p = tool_shape(index)
+    hulls = [trimesh.convex.convex_hull(q) for q in tool_parts(kind, p)]
+    vols = np.array([h.volume for h in hulls])
+    center = (np.array([h.center_mass for h in hulls]) * vols[:, None]).sum(0) / vols.sum()
+    m = trimesh.util.concatenate(hulls)
+    v = np.asarray(m.vertices, np.float64) - center
+    hv, hf = _hull(v, name)
+    return ObjectAsset(name, v, np.asarray(m.faces, np.int32), hv, hf, _name_color(name),
+                       tuple(np.asarray(h.vertices, np.float64) - center for h in hulls), density=p["density"])
+
+
 def procedural_asset(name: str) -> ObjectAsset:
     """Build one of :data:`PROCEDURAL_SHAPES`, ``rand_XXXX`` (:func:`random_shape`), ``vrnd_XXXX``
-    (:func:`val_random_shape`) or ``hol_XXXX`` (:func:`hollow_asset`); deterministic."""
+    (:func:`val_random_shape`), ``hol_XXXX`` (:func:`hollow_asset`) or ``tool_XXXX`` (:func:`tool_asset`);
+    deterministic."""
     import trimesh
 
     if name.startswith("hol_") and name[4:].isdigit():
         return hollow_asset(int(name[4:]))
+    if name.startswith("tool_") and name[5:].isdigit():
+        return tool_asset(int(name[5:]))
     kind, p = _shape(name)
     if kind == "box":
         m = trimesh.creation.box(extents=p)
@@ -438,7 +471,8 @@ class ObjectSet:
     """
 
     kind: str
-    """``"ycb"`` (training split), ``"ycb-novel"``, ``"procedural"``, ``"random"``, ``"hollow"``, ``"val"`` or ``"dir"``."""
+    """``"ycb"`` (training split), ``"ycb-novel"``, ``"procedural"``, ``"random"``, ``"hollow"``, ``"val"``,
+    ``"tools"``, ``"val-tools"`` or ``"dir"``."""
     names: tuple[str, ...]
     """Object names, sorted."""
     root: str | None = None
@@ -452,9 +486,10 @@ class ObjectSet:
 
     @property
     def built_in(self) -> bool:
-        """The shapes made in code (procedural, random, hollow, val): built by name, convex or exactly
-        decomposed; the file-based sets (YCB, a folder) load meshes and need a convex decomposition to simulate."""
-        return self.kind in ("procedural", "random", "hollow", "val")
+        """The shapes made in code (procedural, random, hollow, val, tools, val-tools): built by name, convex or
+        exactly decomposed; the file-based sets (YCB, a folder) load meshes and need a convex decomposition to
+        simulate."""
+        return self.kind in ("procedural", "random", "hollow", "val", "tools", "val-tools")
 
     def get(self, name: str) -> ObjectAsset:
         """The asset called ``name`` (cached in this process)."""
@@ -490,6 +525,12 @@ class ObjectSet:
             out["use"] = "validation (choosing weights); in no training set"
             out["hollow_indices"] = [HOLLOW_VAL.start, HOLLOW_VAL.stop]
             out["val_random"] = {"indices": [0, VAL_RANDOM], "seed": VAL_RANDOM_SEED}
+        if self.kind == "tools":
+            out["use"] = "training"
+            out["tool_indices"] = [TOOLS_TRAIN.start, TOOLS_TRAIN.stop]
+        if self.kind == "val-tools":
+            out["use"] = "validation (choosing weights); in no training set"
+            out["tool_indices"] = [TOOLS_VAL.start, TOOLS_VAL.stop]
         return out
 
 
@@ -497,7 +538,8 @@ _MEMO: dict[tuple, ObjectAsset] = {}
 
 
 def make_object_set(spec: str, scale: float = 1.0, cache_dir: str | os.PathLike | None = "default") -> ObjectSet:
-    """Resolve ``--objects``: ``ycb``, ``ycb-novel``, ``procedural``, ``random``, ``hollow``, ``val`` or a folder path.
+    """Resolve ``--objects``: ``ycb``, ``ycb-novel``, ``procedural``, ``random``, ``hollow``, ``val``, ``tools``,
+    ``val-tools`` or a folder path.
 
     Raises:
         ObjectError: for a missing folder or a folder without
@@ -520,6 +562,9 @@ def make_object_set(spec: str, scale: float = 1.0, cache_dir: str | os.PathLike 
     if spec == "val":
         names = tuple(f"hol_{i:04d}" for i in HOLLOW_VAL) + tuple(f"vrnd_{i:04d}" for i in range(VAL_RANDOM))
         return ObjectSet("val", names, None, 1.0, None)
+    if spec in ("tools", "val-tools"):
+        idx = TOOLS_TRAIN if spec == "tools" else TOOLS_VAL
+        return ObjectSet(spec, tuple(f"tool_{i:04d}" for i in idx), None, 1.0, None)
     root = Path(spec)
     if not root.is_dir():
         raise ObjectError(f"--objects {spec}: not {', '.join(repr(n) for n in NAMED_SETS)} or an existing folder")

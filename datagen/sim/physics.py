@@ -5,10 +5,12 @@ handle grasp closes on the hull's lid. File-based objects (YCB, ``--objects DIR`
 into convex parts with CoACD (the ``coacd`` wheel), once per mesh and settings, cached as npz beside the
 generator's hull cache; the procedural and random shapes are convex by construction and keep their hull;
 the hollow shapes (mugs, bowls, cups, bottles, pitchers of ``--objects hollow`` / ``val``) bring their own
-exact decomposition (:mod:`datagen.hollow`: revolved wall segments, bottom disk, handle boxes).
+exact decomposition (:mod:`datagen.hollow`: revolved wall segments, bottom disk, handle boxes), and so do
+the tools (:mod:`datagen.tools`: rods, boxes, a frustum).
 
 Masses: the YCB objects with a published mass (Calli et al. 2015, the YCB benchmark paper) get it; any
-other object gets ``density`` times the volume of its parts, clipped to ``mass_range``. The mass is spread
+other object gets ``density`` (a procedural tool its own, ``ObjectAsset.density``) times the volume of its
+parts, clipped to ``mass_range``. The mass is spread
 over the parts in proportion to their volumes and MuJoCo computes each part's inertia from its shape, so
 a hollow object gets the inertia of its walls (a density on one hull would make it several times too
 heavy and too inert).
@@ -220,5 +222,6 @@ def object_physics(asset: ObjectAsset, cfg: PhysicsConfig, decompose: bool, scal
     if asset.name in YCB_MASSES:
         mass, source = YCB_MASSES[asset.name] * float(scale) ** 3, "YCB"
     else:
-        mass, source = float(np.clip(cfg.density * total, *cfg.mass_range)), "density"
+        rho = cfg.density if asset.density is None else asset.density  # a tool's own (datagen.tools)
+        mass, source = float(np.clip(rho * total, *cfg.mass_range)), "density"
     return ObjectPhysics(asset.name, tuple((v, f) for v, f, _ in parts), tuple(p[2] for p in parts), mass, source)
