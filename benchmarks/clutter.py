@@ -52,7 +52,7 @@ def build_parser() -> ArgumentParser:
     add_hold_flags(p, what="regnet's grasps")
     add_gripper_flags(p, what="the hand the simulation executes with (its size, body and grip force) and regnet "
                               "checks its proposals with")
-    p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, or a folder of meshes")
+    p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, tools, val-tools, or a folder of meshes")
     p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (for a folder)")
     p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
     p.add_argument("--camera", choices=sorted(CAMERAS), default="kinect_v2", help="camera model (default kinect_v2)")

@@ -29,7 +29,7 @@ def build_parser() -> ArgumentParser:
     d = OracleConfig()
     p = ArgumentParser(prog="python -m benchmarks.oracle", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="run folder (created; a rerun with the same arguments resumes)")
-    p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, or a folder of meshes")
+    p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, tools, val-tools, or a folder of meshes")
     p.add_argument("--scale", type=float, default=1.0, help="factor from mesh file units to metres (for a folder)")
     p.add_argument("--cache", default=None, help="mesh / hull / decomposition cache folder (default as the generator's)")
     p.add_argument("--poses", type=int_in(1, 1000), default=d.poses, help=f"resting poses per object (default {d.poses})")

@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="ycb (YCB training split), ycb-novel (held-out split), procedural (12 fixed shapes), random "
         "(200 seeded random boxes, cylinders and superquadrics), hollow (160 seeded mugs, bowls, cups, bottles, "
         "pitchers: training), val (40 held-out hollow + 20 held-out random shapes: for choosing weights only), "
+        "tools (160 seeded hammers, drills, spatulas, wrenches, sprayers of their own densities: training), "
+        "val-tools (40 held-out tools: for choosing weights only), "
         "or a folder of .obj/.stl/.ply meshes in metres",
     )
     p.add_argument("--scale", type=number_in(1e-6, 1e3), default=1.0,
