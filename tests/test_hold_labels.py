@@ -219,6 +219,13 @@ def test_training_targets_are_the_grasps_that_hold(procedural_views, tmp_path, c
     assert t.scores.shape[0] == int(keep.sum()) < t0.scores.shape[0]
     assert np.allclose(t.scores.numpy(), score[keep])
     assert np.allclose(t.closing_centers.numpy(), t0.closing_centers.numpy()[keep])
+    # hold_target "score": every labelled grasp stays in G (the RN's y is the geometric one), scored by holding
+    sc = ViewDataset(data, 512, G, files=files, hold=hold_labels(cfg, files), hold_target="score")
+    _, _, ts = sc[0]
+    assert np.allclose(ts.closing_centers.numpy(), t0.closing_centers.numpy())
+    assert np.allclose(ts.scores.numpy(), score) and not np.allclose(ts.scores.numpy(), t0.scores.numpy())
+    with pytest.raises(InputError, match="--hold-target score: .*give --hold-labels"):
+        TrainConfig(data=(str(data),), out="x", hold_target="score")  # without --hold-labels it would change nothing
     # refused: a count that does not match --data, executed labels, labels of another dataset
     with pytest.raises(InputError, match="hold_labels|hold-labels"):
         TrainConfig(data=(str(data),), out="x", hold_labels=(str(an), str(an)))
@@ -237,7 +244,12 @@ def test_training_targets_are_the_grasps_that_hold(procedural_views, tmp_path, c
     assert train_main(["--data", str(data), "--hold-labels", str(an), "--out", str(run), "--epochs", "1", "--max-steps", "1",
                        "--preset", "small", "--points", "2048", "--batch-size", "2", "--quiet", "--no-augment"]) == 0
     _, meta = load_checkpoint(run / "last.pt")
-    assert meta["train_config"]["hold_labels"] == [str(an)]
+    assert meta["train_config"]["hold_labels"] == [str(an)] and meta["train_config"]["hold_target"] == "set"
+    run2 = tmp_path / "run2"
+    assert train_main(["--data", str(data), "--hold-labels", str(an), "--hold-target", "score", "--out", str(run2),
+                       "--epochs", "1", "--max-steps", "1", "--preset", "small", "--points", "2048", "--batch-size", "2",
+                       "--quiet", "--no-augment"]) == 0
+    assert load_checkpoint(run2 / "last.pt")[1]["train_config"]["hold_target"] == "score"
 
 
 def test_the_swept_hand_stays_out_of_walls_and_the_table() -> None:

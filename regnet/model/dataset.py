@@ -22,14 +22,20 @@ class ViewDataset(torch.utils.data.Dataset):
     """Generator views as ``(xyz (N,3), rgb (N,3), SceneTargets)`` items."""
 
     def __init__(self, root: str | os.PathLike, num_points: int, gripper: GripperConfig, augment: bool = False,
-                 seed: int = 0, files: list[str] | None = None, hold: dict[str, dict[int, np.ndarray]] | None = None):
+                 seed: int = 0, files: list[str] | None = None, hold: dict[str, dict[int, np.ndarray]] | None = None,
+                 hold_target: str = "set"):
         self.files = files if files is not None else view_files(root)
         if not self.files:
             raise ValueError(f"no generator view files (*_view_*.npz) under {root}")
         self.num_points, self.gripper, self.augment, self.seed = num_points, gripper, augment, seed
         self.hold = hold
         """Physical labels (:func:`read_hold_labels`) by the real path of each view file's folder; with them a
-        view's ground truth is :func:`hold_targets` of its scene's margins."""
+        view's ground truth is :func:`hold_targets` of its scene's margins: with ``hold_target="set"`` the grasps
+        that hold, with their scores; with ``"score"`` every labelled grasp, scored by the hold score (0 where it
+        slips), so that what is a grasp at all (the RN's y) stays the geometric label."""
+        if hold_target not in ("set", "score"):
+            raise ValueError(f"hold_target must be 'set' or 'score', got {hold_target!r}")
+        self.hold_target = hold_target
         self.epoch = 0
 
     def __len__(self) -> int:
@@ -47,7 +53,8 @@ class ViewDataset(torch.utils.data.Dataset):
             if len(margin) != len(poses):
                 raise InputError(f"{self.files[i]}: {len(poses)} grasps, its physical labels {len(margin)}")
             keep, scores = hold_targets(margin)
-            poses, scores = poses[keep], scores[keep]
+            if self.hold_target == "set":
+                poses, scores = poses[keep], scores[keep]
         scene_points = None
         if scene_file is not None:  # the complete scene cloud, for the RN's collision label
             sf = os.path.join(os.path.dirname(self.files[i]), scene_file)

@@ -72,6 +72,9 @@ MAX_WORKERS = 256
 MAX_POINTS = 1_000_000
 """Upper bound of ``--points`` and ``--refine-samples``."""
 
+HOLD_TARGETS = ("set", "score")
+"""What physical labels change in the ground truth (:attr:`TrainConfig.hold_target`; :class:`ViewDataset`)."""
+
 RESUMABLE = ("epochs", "max_steps", "save_every", "workers", "device", "quiet", "resume", "out")
 """TrainConfig fields that may differ when a run is resumed: a longer ``--epochs`` or another
 ``--max-steps`` cap (both only with ``--lr-schedule step``: the cosine schedule is fixed by the run's total
@@ -96,6 +99,11 @@ class TrainConfig:
                                          "folder per --data folder in its order: the ground truth is then the grasps "
                                          "that carry their object's weight, scored by the friction left over "
                                          "(regnet.io.views.hold_targets)", nargs="+", metavar="DIR")
+    hold_target: str = _flag("set", "what --hold-labels change: 'set' (the ground truth G is the grasps that hold, "
+                                    "scored by the friction left over) or 'score' (G stays every labelled grasp, so "
+                                    "the RN's y stays the geometric label, collision-free and near a labelled grasp; "
+                                    "only the scores become the hold score, 0 for a grasp that slips)",
+                             choices=HOLD_TARGETS)
     out: str = _flag("", "run folder (checkpoints, metrics.jsonl, loss.png)", required=True)
     preset: str = _flag("small", "model size (ModelConfig.preset)", choices=("small", "paper"))
     variant: str = _flag("w_rn", "Table III variant", choices=VARIANTS)
@@ -140,6 +148,9 @@ class TrainConfig:
             (bool(self.out), "out", "give the run folder"),
             (not self.hold_labels or len(self.hold_labels) == len(self.data), "hold_labels",
              f"give one labels folder per --data folder ({len(self.data)}), got {len(self.hold_labels)}"),
+            (self.hold_target in HOLD_TARGETS, "hold_target", f"must be one of {', '.join(HOLD_TARGETS)}"),
+            (self.hold_target == "set" or bool(self.hold_labels), "hold_target",
+             "'score' takes the scores from physical labels: give --hold-labels"),
             (self.preset in ("small", "paper"), "preset", "must be small or paper"),
             (self.variant in VARIANTS, "variant", f"must be one of {', '.join(VARIANTS)}"),
             (self.assignment in ("min_loss", "nearest"), "assignment", "must be min_loss or nearest"),
@@ -478,7 +489,7 @@ def train(cfg: TrainConfig) -> dict:
         start_epoch, history = resume_from(out / "last.pt", cfg, model, opt)
     ddp_model = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     ds = ViewDataset(cfg.data[0], mcfg.num_points, gripper, augment=not cfg.no_augment, seed=cfg.seed, files=train_files,
-                     hold=hold_labels(cfg, train_files))
+                     hold=hold_labels(cfg, train_files), hold_target=cfg.hold_target)
     meta_base = {"data": [os.path.abspath(d) for d in cfg.data], "val_files": len(val_files),
                  "train_files": len(train_files), "train_config": cfg.to_dict(), "precision": precision.to_dict()}
     steps_per_epoch = len(epoch_batches(len(ds), cfg, 0, rank, world))
