@@ -269,13 +269,13 @@ def _main(args) -> int:
     cache: dict = {}
     with open(log, "a") as fh:
         for i in todo:
-            hook = None
-            if render_dir is not None or frames_dir is not None:
-                def hook(k, img, T_wc, T_wg, att, end, i=i):
-                    if frames_dir is not None:
-                        _frame(frames_dir, f"{i:04d}_{k:02d}", img)
-                    if render_dir is not None:
-                        _render(render_dir / f"round_{i:04d}_attempt_{k:02d}.png", img, T_wc, T_wg, att, end, gripper)
+            def draw(k, img, T_wc, T_wg, att, end, i=i):
+                if frames_dir is not None:
+                    _frame(frames_dir, f"{i:04d}_{k:02d}", img)
+                if render_dir is not None:
+                    _render(render_dir / f"round_{i:04d}_attempt_{k:02d}.png", img, T_wc, T_wg, att, end, gripper)
+
+            hook = draw if render_dir is not None or frames_dir is not None else None
             try:
                 r = run_round(i, objects, method, gripper, cfg, hook, cache)
             except MethodError as e:  # the rounds before this one are kept

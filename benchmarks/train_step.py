@@ -201,7 +201,7 @@ def _main(argv: list[str]) -> int:
         "rounds": args.rounds, "torch": torch.__version__, "load_average_1min": load,
         "data": args.data or "one generated procedural scene", "variants": {},
     }
-    print(f"| variant | steps/s | total s | " + " | ".join(PHASES) + " |")
+    print("| variant | steps/s | total s | " + " | ".join(PHASES) + " |")
     print("|---|---|---|" + "---|" * len(PHASES))
     for v, (_, _, times) in runs.items():
         med = {k: statistics.median(t[k] for t in times) for k in (*PHASES, "total")}

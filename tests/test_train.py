@@ -264,8 +264,18 @@ def test_init_fine_tunes_from_a_checkpoint_and_rejects_a_misfit(data, tmp_path, 
     base = tmp_path / "base"
     assert train_main(["--data", str(data), "--out", str(base), "--epochs", "1", *COMMON]) == 0
     ft = tmp_path / "ft"
-    assert train_main(["--data", str(data), "--out", str(ft), "--epochs", "1", "--init", str(base / "last.pt"), *COMMON]) == 0
-    assert _history(ft)[0]["total"] < _history(base)[0]["total"]  # it starts from the trained weights
+    assert train_main(["--data", str(data), "--out", str(ft), "--epochs", "1", "--seed", "1", "--init",
+                       str(base / "last.pt"), *COMMON]) == 0
+    # it starts from the trained weights: after its 2 steps it is nearer to them than the same run (seed 1)
+    # without --init is (by weights, not by loss: 2 steps' losses move with the thread count)
+    fresh = tmp_path / "fresh"
+    assert train_main(["--data", str(data), "--out", str(fresh), "--epochs", "1", "--seed", "1", *COMMON]) == 0
+    w_base, w_ft, w_fresh = (load_checkpoint(r / "last.pt")[0].state_dict() for r in (base, ft, fresh))
+
+    def dist(a, b):
+        return sum(float((a[k].float() - b[k].float()).pow(2).sum()) for k in a if a[k].is_floating_point()) ** 0.5
+
+    assert dist(w_ft, w_base) < 0.2 * dist(w_fresh, w_base)
     # another variant takes the backbone and keeps its own heads fresh
     ds = tmp_path / "ds"
     assert train_main(["--data", str(data), "--out", str(ds), "--epochs", "1", "--variant", "direct_single",
