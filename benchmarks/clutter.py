@@ -50,6 +50,9 @@ def build_parser() -> ArgumentParser:
                         "that Python code: give only code you trust")
     p.add_argument("--weights", default=None, help="regnet's checkpoint (default: the shipped weights; with --gripper panda the Panda's own)")
     add_hold_flags(p, what="regnet's grasps")
+    p.add_argument("--max-torque", type=number_in(0.0, 100.0, lo_open=True), default=None, metavar="R",
+                   help="regnet's torque check: demote grasps whose estimated gravity torque about the closing axis "
+                        "exceeds R times the fingers' torsional capacity (regnet.pipeline.selection; default: off)")
     add_gripper_flags(p, what="the hand the simulation executes with (its size, body and grip force) and regnet "
                               "checks its proposals with")
     p.add_argument("--objects", default="ycb-novel", help="ycb-novel (default), ycb, procedural, random, hollow, val, tools, val-tools, or a folder of meshes")
@@ -165,7 +168,8 @@ def _main(args) -> int:
     if args.weights is not None and args.method != "regnet":
         raise InputError(f"--weights is only used by --method regnet (got --method {args.method})")
     for flag, given in (("--hold-model", args.hold_model not in (False, HOLD_MODEL_AUTO)),
-                        ("--min-hold", args.min_hold != DEFAULT_MIN_HOLD)):
+                        ("--min-hold", args.min_hold != DEFAULT_MIN_HOLD),
+                        ("--max-torque", args.max_torque is not None)):
         if given and args.method != "regnet":
             raise InputError(f"{flag} is only used by --method regnet (got --method {args.method})")
     check_hold_flags(args)
@@ -208,6 +212,8 @@ def _main(args) -> int:
             run_cfg["hold_model"] = True if args.hold_model in (True, HOLD_MODEL_AUTO) else args.hold_model
             if args.min_hold:
                 run_cfg["min_hold"] = args.min_hold
+        if args.max_torque is not None:
+            run_cfg["max_torque"] = args.max_torque
     cfg_path, log = out / "config.json", out / "rounds.jsonl"
     old = None
     if cfg_path.exists():  # a damaged folder is one line, not a traceback
@@ -230,7 +236,8 @@ def _main(args) -> int:
     from regnet.geometry.presets import GripperMismatch
 
     try:  # before anything is written: a mistyped --method leaves no run folder behind
-        method = make_method(args.method, args.weights, cfg.seed, args.hold_model, args.min_hold, hand, args.any_gripper)
+        method = make_method(args.method, args.weights, cfg.seed, args.hold_model, args.min_hold, hand, args.any_gripper,
+                             args.max_torque)
     except GripperMismatch as e:
         raise InputError(f"--gripper {args.gripper}: {e.reason}") from None
     except ValueError as e:

@@ -40,17 +40,19 @@ def depth_cloud(depth: np.ndarray, intrinsics, rgb: np.ndarray | None) -> tuple[
 
 
 def regnet_method(weights: str | None = None, hold="auto", min_hold: float | None = DEFAULT_MIN_HOLD,
-                  gripper: GripperConfig | None = None, any_gripper: bool = False) -> Method:
+                  gripper: GripperConfig | None = None, any_gripper: bool = False,
+                  max_torque: float | None = None) -> Method:
     """regnet's ``GraspDetector`` with its defaults (the shipped weights unless ``weights``; the hold model
     ``hold`` as :meth:`~regnet.pipeline.detector.GraspDetector.from_pretrained` takes it, by default the HoldNet
     beside the weights, and where one runs the floor ``min_hold``; its proposals checked with ``gripper``, by
-    default the weights' hand), as a user runs it on a depth image: the cloud in the camera frame, grasps back
-    in it."""
+    default the weights' hand; ``max_torque``: the selection's torque check, off by default), as a user runs it
+    on a depth image: the cloud in the camera frame, grasps back in it."""
     from regnet.pipeline.config import DetectorConfig
     from regnet.pipeline.detector import GraspDetector
 
     # the floor as a setting of the config: it applies where a hold model runs (a keyword would demand one)
-    det = GraspDetector.from_pretrained(weights, hold=hold, config=DetectorConfig(min_hold=min_hold), gripper=gripper,
+    det = GraspDetector.from_pretrained(weights, hold=hold, config=DetectorConfig(min_hold=min_hold, max_torque=max_torque),
+                                        gripper=gripper,
                                         any_gripper=any_gripper)
 
     def predict(depth, intrinsics, rgb, gripper):
@@ -128,18 +130,20 @@ METHODS: dict[str, Callable[..., Method]] = {
     "random": lambda weights, seed, **options: random_method(seed),
 }
 """Built-in methods by name: ``(weights, seed, **options) -> Method``; the options (``hold``, ``min_hold``,
-``gripper``, ``any_gripper``: :func:`regnet_method`'s) are regnet's only."""
+``gripper``, ``any_gripper``, ``max_torque``: :func:`regnet_method`'s) are regnet's only."""
 
 
 def make_method(spec: str, weights: str | None = None, seed: int = 0, hold="auto",
                 min_hold: float | None = DEFAULT_MIN_HOLD, gripper: GripperConfig | None = None,
-                any_gripper: bool = False) -> Method:
+                any_gripper: bool = False, max_torque: float | None = None) -> Method:
     """A method by name (:data:`METHODS`) or ``module:function`` (imported; the function is the method);
     ``hold``, ``min_hold``: regnet's hold model ("auto": the HoldNet beside its weights where there is one; True:
     the hold model beside them; a path; False: none) and the floor on its probability; ``gripper``: the hand
-    regnet checks its proposals with (the world's; None: the weights'). Raises ValueError naming what is wrong."""
+    regnet checks its proposals with (the world's; None: the weights'); ``max_torque``: regnet's torque check
+    (:attr:`~regnet.pipeline.config.DetectorConfig.max_torque`). Raises ValueError naming what is wrong."""
     if spec in METHODS:
-        return METHODS[spec](weights, seed, hold=hold, min_hold=min_hold, gripper=gripper, any_gripper=any_gripper)
+        return METHODS[spec](weights, seed, hold=hold, min_hold=min_hold, gripper=gripper, any_gripper=any_gripper,
+                             max_torque=max_torque)
     if ":" not in spec:
         raise ValueError(f"--method {spec}: not one of {', '.join(sorted(METHODS))} or module:function")
     mod, _, fn = spec.partition(":")

@@ -127,6 +127,12 @@ class DetectorConfig:
     """Where a hold model runs, the grasps whose P(held) is below this are dropped, in [0, 1) (the default,
     :data:`~regnet.core.defaults.DEFAULT_MIN_HOLD`, was chosen on ``val``); 0 or None: every grasp. Without a
     hold model it does nothing (the output's ``hold`` stage says so)."""
+    max_torque: float | None = field(default=None, metadata=_number(
+        0, 100, "the selection's torque check: demote grasps whose estimated gravity torque about the closing axis "
+                "exceeds R times what the fingers' torsional friction resists at the hand's grip force (default: off)",
+        lo_open=True, optional=True, metavar="R"))
+    """The selection's torque check (:attr:`~regnet.pipeline.selection.SelectionConfig.max_torque`,
+    :func:`~regnet.pipeline.selection.gravity_torques`), in (0, 100]; None: off."""
     workspace_height: float = field(default=0.35, metadata=_number(
         0, 10, "keep points up to this height above the table, metres", lo_open=True))
     """The capture keeps points up to this height above the support plane, metres

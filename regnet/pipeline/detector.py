@@ -258,7 +258,11 @@ class GraspDetector:
     @property
     def selection(self) -> SelectionConfig | None:
         """The selection checks' settings, or None where the config switches them off."""
-        return self._selection if self.config.selection else None
+        if not self.config.selection:
+            return None
+        if self.config.max_torque is None or self.config.max_torque == self._selection.max_torque:
+            return self._selection
+        return dataclasses.replace(self._selection, max_torque=self.config.max_torque)
 
     @property
     def object_fallback(self) -> GroupFallback | None:

@@ -37,7 +37,7 @@ from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from ..model.holdnet import HoldNet, load_hold_net
 from .capture import PreparedCapture
-from .selection import Ranked, gravity_levers, view_antipodal
+from .selection import Ranked, gravity_levers, object_boxes, view_antipodal
 
 __all__ = ["HOLD_FEATURES", "HoldModel", "auto_hold_model_path", "hold_features", "hold_model_for", "hold_model_path",
            "hold_probabilities", "holdnet_path", "load_hold_model", "rerank", "reranked_count"]
@@ -79,22 +79,15 @@ def hold_features(grasps: GraspSet, rank_keys: np.ndarray, capture: PreparedCapt
     out[:, col["lever"]] = gravity_levers(grasps, pts, labels)
     lo, hi = (np.asarray(b, float) for b in gripper.boxes()["closing"])
     cc = grasps.closing_centers
-    for k in np.unique(grasps.object_ids):
+    for k, (com, length, volume) in object_boxes(pts, labels, grasps.object_ids).items():
         P = pts[labels == k]
-        if len(P) == 0:
-            continue
-        h = float(P[:, 2].max())
-        mean_xy = P[:, :2].mean(axis=0)
-        xy = P[:, :2] - mean_xy
-        _, vec = np.linalg.eigh(xy.T @ xy)
-        ext = np.ptp(xy @ vec, axis=0)
-        com = np.array([*mean_xy, 0.5 * h])
+        h = 2.0 * float(com[2])
         for j in np.flatnonzero(grasps.object_ids == k):
             local = (P - grasps.origins[j]) @ grasps.rotations[j]
             inside = np.all((local > lo) & (local < hi), axis=1)
             L = local[inside]
-            out[j, col["height"]], out[j, col["length"]] = h, float(ext.max())
-            out[j, col["volume"]] = float(ext[0] * ext[1] * h)
+            out[j, col["height"]], out[j, col["length"]] = h, length
+            out[j, col["volume"]] = volume
             out[j, col["offset"]] = float(np.linalg.norm(com - cc[j]))
             out[j, col["closing_points"]] = float(inside.sum())
             out[j, col["object_width"]] = float(np.ptp(L[:, 1])) if len(L) else 0.0

@@ -376,7 +376,8 @@ def _select_and_check(grasps: GraspSet, capture: PreparedCapture, points: np.nda
     if sel is not None:
         if features is None:
             features = selection_features(grasps, points, gripper, T_world_camera, sel, normal_points=capture.points,
-                                          normal_labels=None if sel.max_lever is None else capture.labels)
+                                          normal_labels=None if sel.max_lever is None and sel.max_torque is None
+                                          else capture.labels)
         ranked = rank(grasps, features, sel)
         st["selection_passed"] = int(ranked.passed.sum())
     else:

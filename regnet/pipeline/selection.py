@@ -22,6 +22,12 @@ camera they were seen from, decide which grasps go first:
   friction must resist that torque; executed in MuJoCo, grasps on a hammer's
   handle slip out during the lift. Off by default: it did not carry over from
   the training objects to the novel ones (docs/simulation.md).
+* **torque** (opt-in, :attr:`SelectionConfig.max_torque`; where the objects
+  are known): the torque of the object's estimated weight about the closing
+  axis (:func:`gravity_torques`: a density times its observed box, times the
+  lever), in multiples of what the fingers' torsional friction resists at the
+  hand's grip force. The lever alone treats a pencil and a drill alike; heavy
+  objects slip from grasps far from their centre of mass and light ones do not.
 
 The grasps are then ranked by a key that mixes the network's score with the
 antipodal score in view, ``(1 - w) * score + w * view_antipodal`` with
@@ -51,9 +57,11 @@ from .. import ops
 from ..geometry.grasp_set import GraspSet
 from ..geometry.gripper import GripperConfig
 from ..geometry.rules import antipodal_from_crop, closing_crop, estimate_normals
+from ..geometry.wrench import GRAVITY, ContactPhysics
 
 __all__ = ["MAX_CELLS", "Ranked", "SelectionConfig", "SelectionFeatures", "angular_spacing", "gravity_levers",
-           "hand_samples", "hidden_fraction", "rank", "selection_features", "view_antipodal"]
+           "gravity_torques", "hand_samples", "hidden_fraction", "object_boxes", "rank", "selection_features",
+           "view_antipodal"]
 
 MAX_CELLS = 4_000_000
 """Most cells of :func:`hidden_fraction`'s depth buffer (16 MB)."""
@@ -75,6 +83,14 @@ class SelectionConfig:
     success from 55% to 65% (``benchmarks.hold_study``); on the novel objects' paper protocol 5 cm changed
     nothing (57.6% / 86.4% against 57.9% / 85.8%) and made a long bottle worse, so it is off
     (docs/simulation.md)."""
+    max_torque: float | None = None
+    """Largest estimated gravity torque about the closing axis (:func:`gravity_torques`), in multiples of the
+    fingers' torsional capacity ``2 * torsional_friction * grip_force``; None (the default): no such check."""
+    torque_density: float = 500.0
+    """The density the torque check gives an object's observed box (its points' principal rectangle in the
+    table plane times its height), kg/m^3: the simulation's density for objects of unknown mass."""
+    torsional_friction: float = ContactPhysics.torsional_friction
+    """Torsional friction of a finger pad, metres (the simulation's)."""
     antipodal_weight: float = 0.5
     """Weight ``w`` of the antipodal score in view in the ranking key ``(1 - w) * score + w * view antipodal``,
     in [0, 1] (0: the network's score alone)."""
@@ -102,6 +118,13 @@ class SelectionConfig:
             raise ValueError(f"cell_factor must be > 0, got {self.cell_factor!r}")
         if self.max_lever is not None and not (np.isfinite(self.max_lever) and self.max_lever > 0.0):
             raise ValueError(f"max_lever must be > 0 or None, got {self.max_lever!r}")
+        for name in ("max_torque",):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be > 0 or None, got {v!r}")
+        if not (np.isfinite(self.torque_density) and self.torque_density > 0.0
+                and np.isfinite(self.torsional_friction) and self.torsional_friction > 0.0):
+            raise ValueError("torque_density and torsional_friction must be > 0")
         if not (np.isfinite(self.normal_radius) and self.normal_radius > 0.0):
             raise ValueError(f"normal_radius must be > 0, got {self.normal_radius!r}")
         if int(self.samples) < 2 or int(self.normal_neighbours) < 3:
@@ -244,6 +267,46 @@ def gravity_levers(grasps: GraspSet, points: np.ndarray, labels: np.ndarray) -> 
     return out
 
 
+def object_boxes(points: np.ndarray, labels: np.ndarray, ids: np.ndarray) -> dict[int, tuple[np.ndarray, float, float]]:
+    """For each object id of ``ids`` with points among the observed ``points (N, 3)`` (their ``labels (N,)``;
+    z up, the table at z = 0): ``(com (3,), length, volume)``: its estimated centre of mass (the points' mean
+    in the table plane, half its height), the longer side of its points' principal rectangle in the table plane,
+    and that rectangle times its height (its observed box), metres and m^3."""
+    out = {}
+    for k in np.unique(ids):
+        P = points[labels == k]
+        if len(P) == 0:
+            continue
+        h = float(P[:, 2].max())
+        mean_xy = P[:, :2].mean(axis=0)
+        xy = P[:, :2] - mean_xy
+        _, vec = np.linalg.eigh(xy.T @ xy)
+        ext = np.ptp(xy @ vec, axis=0)
+        out[int(k)] = (np.array([*mean_xy, 0.5 * h]), float(ext.max()), float(ext[0] * ext[1] * h))
+    return out
+
+
+def gravity_torques(grasps: GraspSet, points: np.ndarray, labels: np.ndarray, gripper: GripperConfig,
+                    density: float = 500.0, torsional_friction: float = ContactPhysics.torsional_friction
+                    ) -> np.ndarray:
+    """``(n,)`` each grasp's estimated gravity torque about its closing axis, in multiples of the fingers'
+    torsional capacity: ``density * volume * g * lever / (2 * torsional_friction * gripper.grip_force)``, with the
+    object's observed box ``volume`` (:func:`object_boxes`) and the gravity ``lever`` (:func:`gravity_levers`).
+    Two soft-finger contacts resist a torque about the line through them by torsional friction alone (the
+    analytic hold test's model, :mod:`regnet.geometry.wrench`); above 1 the estimate says the grasp slips
+    unless the object is lighter than its box suggests. A grasp whose object has no point gets 0."""
+    n = len(grasps)
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    lever = gravity_levers(grasps, points, labels)
+    capacity = 2.0 * torsional_friction * gripper.grip_force
+    for k, (_, _, vol) in object_boxes(points, labels, grasps.object_ids).items():
+        m = grasps.object_ids == k
+        out[m] = density * vol * GRAVITY * lever[m] / capacity
+    return out
+
+
 class Ranked(NamedTuple):
     """Grasps in ranking order, best first, with their ranking keys (:func:`rank`)."""
 
@@ -270,6 +333,9 @@ class SelectionFeatures(NamedTuple):
     lever: np.ndarray | None = None
     """``(n,)`` the gravity lever (:func:`gravity_levers`), metres, or None where the objects are not known
     (the lever check is then skipped)."""
+    torque: np.ndarray | None = None
+    """``(n,)`` the estimated gravity torque in multiples of the fingers' torsional capacity
+    (:func:`gravity_torques`), or None where the objects are not known (the torque check is then skipped)."""
 
 
 def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperConfig,
@@ -292,7 +358,7 @@ def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperCon
             voxel-downsampled copy is faster on large captures).
         normal_labels: ``(len(normal_points),)`` the object id of each of those points (the capture's
             labels), matching the grasps' ``object_ids``, in a frame with z up and the table at z = 0: the
-            lever check's objects (None: that check is skipped).
+            lever and torque checks' objects (None: those checks are skipped).
     """
     npts = points if normal_points is None else normal_points
     anti = view_antipodal(npts, grasps, gripper, cfg.normal_radius, cfg.normal_neighbours)
@@ -300,29 +366,35 @@ def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperCon
     if T_points_camera is not None:
         hidden = hidden_fraction(points, grasps, gripper, T_points_camera, cell, cfg.margin, cfg.samples,
                                  cfg.cell_factor)
-    lever = None if normal_labels is None else gravity_levers(grasps, npts, normal_labels)
-    return SelectionFeatures(anti, hidden, lever)
+    lever = torque = None
+    if normal_labels is not None:
+        lever = gravity_levers(grasps, npts, normal_labels)
+        torque = gravity_torques(grasps, npts, normal_labels, gripper, cfg.torque_density, cfg.torsional_friction)
+    return SelectionFeatures(anti, hidden, lever, torque)
 
 
 def rank(grasps: GraspSet, features: SelectionFeatures,
          cfg: SelectionConfig = SelectionConfig()) -> Ranked:
     """The grasps ordered by the ranking key, best first: ``(1 - w) * score + w * view antipodal``
     (``w`` = ``cfg.antipodal_weight``), times ``cfg.demote`` for those that fail a check
-    (``view antipodal < cfg.min_antipodal``, ``hidden > cfg.max_hidden``, or ``lever > cfg.max_lever``);
+    (``view antipodal < cfg.min_antipodal``, ``hidden > cfg.max_hidden``, ``lever > cfg.max_lever`` or
+    ``torque > cfg.max_torque``);
     ties keep the input order.
 
     Returns:
         :class:`Ranked` ``(grasps, rank_keys, passed)``: the grasps sorted best first (scores unchanged),
         their keys, and whether each passed both checks, in that order.
     """
-    anti, hidden, lever = features
-    if len(anti) != len(grasps) or any(f is not None and len(f) != len(grasps) for f in (hidden, lever)):
+    anti, hidden, lever, torque = features
+    if len(anti) != len(grasps) or any(f is not None and len(f) != len(grasps) for f in (hidden, lever, torque)):
         raise ValueError(f"features of {len(anti)} grasps for {len(grasps)} grasps")
     ok = anti >= cfg.min_antipodal
     if hidden is not None:
         ok &= hidden <= cfg.max_hidden
     if lever is not None and cfg.max_lever is not None:
         ok &= lever <= cfg.max_lever
+    if torque is not None and cfg.max_torque is not None:
+        ok &= torque <= cfg.max_torque
     key = (1.0 - cfg.antipodal_weight) * grasps.scores + cfg.antipodal_weight * anti
     keys = np.where(ok, key, key * cfg.demote)
     order = np.argsort(-keys, kind="stable")
