@@ -393,3 +393,70 @@ def test_an_object_whose_passing_grasps_all_collide_at_full_resolution_keeps_its
     # with every grasp kept, the same two survive, in the same order
     every = finish(gs, cap, full, G, PostprocessConfig(selection=SelectionConfig(), keep_failed=True), np.eye(4), feats, {})
     np.testing.assert_allclose(every.grasps.origins, out.grasps.origins)
+
+
+def test_gravity_torque_is_the_estimated_weight_times_the_lever_over_the_torsional_capacity():
+    from dataclasses import replace
+
+    from regnet.geometry.wrench import GRAVITY
+    from regnet.pipeline.selection import (SelectionConfig, SelectionFeatures, gravity_levers, gravity_torques,
+                                           object_boxes, rank)
+
+    g = GripperConfig()
+    # object 1: a bar 20 x 2 cm, 2 cm tall (its observed box 8e-6 m^3); object 2: a block 16 x 8 cm, 10 cm tall
+    bar = np.stack(np.meshgrid(np.linspace(0, 0.2, 41), np.linspace(-0.01, 0.01, 5), np.linspace(0, 0.02, 5)),
+                   -1).reshape(-1, 3)
+    block = np.stack(np.meshgrid(np.linspace(0.5, 0.66, 33), np.linspace(-0.04, 0.04, 17), np.linspace(0, 0.1, 11)),
+                     -1).reshape(-1, 3)
+    pts, labels = np.concatenate([bar, block]), np.r_[np.ones(len(bar), int), np.full(len(block), 2)]
+    boxes = object_boxes(pts, labels, np.array([1, 2]))
+    assert boxes[1][2] == pytest.approx(0.2 * 0.02 * 0.02, rel=1e-6) and boxes[2][2] == pytest.approx(0.16 * 0.08 * 0.1, rel=1e-6)
+    assert boxes[2][1] == pytest.approx(0.16) and np.allclose(boxes[2][0], [0.58, 0.0, 0.05])
+    down = np.array([0.0, 0.0, -1.0])
+
+    def pose(centre, closing):
+        y = np.asarray(closing, float) / np.linalg.norm(closing)
+        return grasp_pose(np.asarray(centre, float) - down * g.closing_center_offset,
+                          np.stack([down, y, np.cross(down, y)], axis=1))
+
+    # each object grasped 6 cm from its centre of mass across its long side, and at its centre
+    T = np.stack([pose([0.04, 0.0, 0.01], [0, 1, 0]), pose([0.1, 0.0, 0.01], [0, 1, 0]),
+                  pose([0.52, 0.0, 0.05], [0, 1, 0]), pose([0.58, 0.0, 0.05], [0, 1, 0])])
+    gs = GraspSet.from_poses(T, scores=[0.9, 0.8, 0.7, 0.6], object_ids=np.array([1, 1, 2, 2]), gripper=g)
+    lever = gravity_levers(gs, pts, labels)
+    vol = np.array([boxes[1][2], boxes[1][2], boxes[2][2], boxes[2][2]])
+    want = 500.0 * vol * GRAVITY * lever / (2 * 0.005 * g.grip_force)  # the formula, written out
+    got = gravity_torques(gs, pts, labels, g)
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    # the same 6 cm lever: the bar's torque is a small fraction of the capacity, the block's almost twice it
+    assert lever[0] == pytest.approx(0.06, abs=1e-9) and lever[2] == pytest.approx(0.06, abs=1e-9)
+    assert got[0] < 0.2 and 1.5 < got[2] and got[1] == pytest.approx(0.0, abs=1e-9)
+    # a stronger grip resists more: the ratio falls with the grip force
+    np.testing.assert_allclose(gravity_torques(gs, pts, labels, replace(g, grip_force=70.0)), got * 20.0 / 70.0, rtol=1e-9)
+    # rank demotes only the block's far grasp; off by default
+    feats = SelectionFeatures(np.ones(4), None, lever, got)
+    r = rank(gs, feats, SelectionConfig(antipodal_weight=0.0, max_torque=1.0))
+    assert r.grasps.scores.tolist() == [0.9, 0.8, 0.6, 0.7] and r.passed.tolist() == [True, True, True, False]
+    assert SelectionConfig().max_torque is None
+    assert rank(gs, feats, SelectionConfig(antipodal_weight=0.0)).grasps.scores.tolist() == [0.9, 0.8, 0.7, 0.6]
+    with pytest.raises(ValueError, match="max_torque"):
+        SelectionConfig(max_torque=-1.0)
+
+
+def test_the_detector_config_switches_the_torque_check_on():
+    from regnet.core.inputs import InputError
+    from regnet.pipeline.config import DetectorConfig
+
+    assert DetectorConfig().max_torque is None
+    assert DetectorConfig(max_torque=3).max_torque == 3.0
+    with pytest.raises(InputError, match="max_torque"):
+        DetectorConfig(max_torque=0.0)
+    from regnet.pipeline.detector import GraspDetector
+    from regnet.pipeline.selection import SelectionConfig
+
+    det = GraspDetector.from_pretrained(hold=False, config=DetectorConfig(max_torque=3.0))
+    assert det.selection.max_torque == 3.0 and det.postprocess_config().selection.max_torque == 3.0
+    assert GraspDetector.from_pretrained(hold=False).selection.max_torque is None
+    own = GraspDetector.from_pretrained(hold=False, selection=SelectionConfig(max_torque=2.0))
+    assert own.selection.max_torque == 2.0  # a selection given whole keeps its own check
+    assert GraspDetector.from_pretrained(hold=False, config=DetectorConfig(max_torque=3.0, selection=False)).selection is None

@@ -234,6 +234,8 @@ def test_cli_resumes_to_the_same_figures(tmp_path, capsys):
     (["--gripper", "ufo"], "--gripper ufo: not a preset"),
     (["--gripper", "robotiq-2f140"], "opening 14.0 cm is too far"),
     (["--method", "random", "--any-gripper"], "--any-gripper"),
+    (["--method", "baseline", "--max-torque", "3"], "--max-torque"),
+    (["--max-torque", "0"], "--max-torque"),
 ])
 def test_cli_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert _cli("--out", str(tmp_path / "o"), *args) == 2
