@@ -85,7 +85,10 @@ class SelectionConfig:
     (docs/simulation.md)."""
     max_torque: float | None = None
     """Largest estimated gravity torque about the closing axis (:func:`gravity_torques`), in multiples of the
-    fingers' torsional capacity ``2 * torsional_friction * grip_force``; None (the default): no such check."""
+    fingers' torsional capacity ``2 * torsional_friction * grip_force``; None (the default): no such check.
+    Executed in clutter (paper protocol, 25 rounds) 3 raised first-grasp success on the held-out tools
+    (``val-tools``) from 51.5% to 67.1% but lowered it on ``val`` from 72.3% to 68.8% (a pitcher's observed
+    box is mostly empty, so its rim and handle grasps are demoted), so it is off (docs/simulation.md)."""
     torque_density: float = 500.0
     """The density the torque check gives an object's observed box (its points' principal rectangle in the
     table plane times its height), kg/m^3: the simulation's density for objects of unknown mass."""
