@@ -273,6 +273,12 @@ def read_hold_labels(folder: str | os.PathLike, data: str | os.PathLike, flag: s
     return out
 
 
+HOLD_TARGETS = ("set", "score")
+"""What physical labels change in a view's ground truth (``regnet.train --hold-target``): ``set``, *G* becomes the
+grasps that hold (:func:`hold_targets`' ``keep``) with their scores; ``score``, *G* stays every labelled grasp and
+only the scores become the hold score (0 where it slips)."""
+
+
 def hold_targets(margin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The ground truth a physical label gives (a departure from the paper, whose G is every collision-free
     grasp scored by its antipodal score): ``keep`` the grasps whose margin is above 1 (they carry their

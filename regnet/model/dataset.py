@@ -14,7 +14,7 @@ import torch
 
 from ..core.inputs import InputError
 from ..geometry.gripper import GripperConfig
-from ..io.views import hold_targets, view_files
+from ..io.views import HOLD_TARGETS, hold_targets, view_files
 from .targets import SceneTargets
 
 
@@ -33,8 +33,8 @@ class ViewDataset(torch.utils.data.Dataset):
         view's ground truth is :func:`hold_targets` of its scene's margins: with ``hold_target="set"`` the grasps
         that hold, with their scores; with ``"score"`` every labelled grasp, scored by the hold score (0 where it
         slips), so that what is a grasp at all (the RN's y) stays the geometric label."""
-        if hold_target not in ("set", "score"):
-            raise ValueError(f"hold_target must be 'set' or 'score', got {hold_target!r}")
+        if hold_target not in HOLD_TARGETS:
+            raise ValueError(f"hold_target must be one of {', '.join(HOLD_TARGETS)}, got {hold_target!r}")
         self.hold_target = hold_target
         self.epoch = 0
 

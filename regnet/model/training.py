@@ -37,6 +37,7 @@ from typing import Any, NamedTuple
 from ..core.atomic import write_text_atomic
 from ..core.defaults import PRECISIONS
 from ..core.inputs import CheckpointError, InputError, check_checkpoint_file, check_folder
+from ..io.views import HOLD_TARGETS
 from .config import VARIANTS, ModelConfig
 from .precision import torch_device
 
@@ -71,9 +72,6 @@ MAX_WORKERS = 256
 """Upper bound of ``--workers``."""
 MAX_POINTS = 1_000_000
 """Upper bound of ``--points`` and ``--refine-samples``."""
-
-HOLD_TARGETS = ("set", "score")
-"""What physical labels change in the ground truth (:attr:`TrainConfig.hold_target`; :class:`ViewDataset`)."""
 
 RESUMABLE = ("epochs", "max_steps", "save_every", "workers", "device", "quiet", "resume", "out")
 """TrainConfig fields that may differ when a run is resumed: a longer ``--epochs`` or another
