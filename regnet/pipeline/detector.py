@@ -260,7 +260,7 @@ class GraspDetector:
         """The selection checks' settings, or None where the config switches them off."""
         if not self.config.selection:
             return None
-        if self.config.max_torque is None or self.config.max_torque == self._selection.max_torque:
+        if self.config.max_torque is None:  # a SelectionConfig given whole keeps its own check
             return self._selection
         return dataclasses.replace(self._selection, max_torque=self.config.max_torque)
 

@@ -119,9 +119,7 @@ class SelectionConfig:
             raise ValueError(f"margin must be a finite number >= 0, got {self.margin!r}")
         if not (np.isfinite(self.cell_factor) and self.cell_factor > 0.0):
             raise ValueError(f"cell_factor must be > 0, got {self.cell_factor!r}")
-        if self.max_lever is not None and not (np.isfinite(self.max_lever) and self.max_lever > 0.0):
-            raise ValueError(f"max_lever must be > 0 or None, got {self.max_lever!r}")
-        for name in ("max_torque",):
+        for name in ("max_lever", "max_torque"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be > 0 or None, got {v!r}")
@@ -290,19 +288,21 @@ def object_boxes(points: np.ndarray, labels: np.ndarray, ids: np.ndarray) -> dic
 
 
 def gravity_torques(grasps: GraspSet, points: np.ndarray, labels: np.ndarray, gripper: GripperConfig,
-                    density: float = 500.0, torsional_friction: float = ContactPhysics.torsional_friction
-                    ) -> np.ndarray:
+                    density: float = 500.0, torsional_friction: float = ContactPhysics.torsional_friction,
+                    lever: np.ndarray | None = None) -> np.ndarray:
     """``(n,)`` each grasp's estimated gravity torque about its closing axis, in multiples of the fingers'
     torsional capacity: ``density * volume * g * lever / (2 * torsional_friction * gripper.grip_force)``, with the
     object's observed box ``volume`` (:func:`object_boxes`) and the gravity ``lever`` (:func:`gravity_levers`).
     Two soft-finger contacts resist a torque about the line through them by torsional friction alone (the
     analytic hold test's model, :mod:`regnet.geometry.wrench`); above 1 the estimate says the grasp slips
-    unless the object is lighter than its box suggests. A grasp whose object has no point gets 0."""
+    unless the object is lighter than its box suggests. A grasp whose object has no point gets 0. ``lever``:
+    the grasps' :func:`gravity_levers`, where the caller has them already."""
     n = len(grasps)
     out = np.zeros(n)
     if n == 0:
         return out
-    lever = gravity_levers(grasps, points, labels)
+    if lever is None:
+        lever = gravity_levers(grasps, points, labels)
     capacity = 2.0 * torsional_friction * gripper.grip_force
     for k, (_, _, vol) in object_boxes(points, labels, grasps.object_ids).items():
         m = grasps.object_ids == k
@@ -372,7 +372,8 @@ def selection_features(grasps: GraspSet, points: np.ndarray, gripper: GripperCon
     lever = torque = None
     if normal_labels is not None:
         lever = gravity_levers(grasps, npts, normal_labels)
-        torque = gravity_torques(grasps, npts, normal_labels, gripper, cfg.torque_density, cfg.torsional_friction)
+        torque = gravity_torques(grasps, npts, normal_labels, gripper, cfg.torque_density, cfg.torsional_friction,
+                                 lever)
     return SelectionFeatures(anti, hidden, lever, torque)
 
 
